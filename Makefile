@@ -1,0 +1,32 @@
+# Two entry points: `make demo` (the main job) and `make test` (the whole suite).
+# Both create .venv in the repo root on first use. torch is installed first as
+# torch==2.13.0 so that nothing pulls a CUDA build.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[train,test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/uavnav demo
+
+test: $(STAMP)
+	$(BIN)/ruff check simvehicle autonomy training tests bench
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check simvehicle autonomy training tests bench
+
+bench: $(STAMP)
+	$(BIN)/python bench/sim.py --json
+
+clean:
+	rm -rf $(VENV) build *.egg-info
