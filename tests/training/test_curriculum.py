@@ -1,0 +1,64 @@
+"""Curriculum stages: fixed schedules, promotion by moving-average goal rate, resume."""
+
+from __future__ import annotations
+
+import pytest
+
+from training.curriculum import PAPER, Curriculum, CurriculumState, Stage
+
+
+def test_paper_schedule_is_200_then_100():
+    st = CurriculumState(PAPER)
+    assert PAPER.fixed_iterations == 300
+    switches = [i for i in range(300) if st.record(0.0)]
+    assert switches == [199, 299]
+    assert st.finished
+    with pytest.raises(RuntimeError):
+        st.record(1.0)
+
+
+def test_promotion_waits_for_a_full_window_above_threshold():
+    cur = Curriculum((Stage("a", "empty-room", promote_goal_rate=0.9),
+                      Stage("b", "paper-room", iterations=3)), window=5)
+    st = CurriculumState(cur)
+    # Four high iterations: the window is not full yet, so no promotion.
+    assert not any(st.record(0.95) for _ in range(4))
+    # A low fifth one: MA = (4 * 0.95 + 0.5) / 5 = 0.86 < 0.9.
+    assert st.record(0.5) is False
+    # The low one stays in the window for four more iterations.
+    assert [st.record(0.95) for _ in range(5)] == [False, False, False, False, True]
+    assert st.stage.name == "b"
+
+
+def test_promotion_exact_threshold_and_reset_of_window():
+    cur = Curriculum((Stage("a", "empty-room", promote_goal_rate=0.8),
+                      Stage("b", "paper-room", iterations=2)), window=3)
+    st = CurriculumState(cur)
+    assert [st.record(r) for r in (0.5, 0.9, 0.9)] == [False, False, False]  # MA 0.767
+    assert st.record(0.9) is True  # MA 0.9 >= 0.8
+    assert st.stage.name == "b" and st.moving_average() is None
+
+
+def test_max_iterations_forces_promotion_and_min_iterations_delays_it():
+    cur = Curriculum((Stage("a", "empty-room", promote_goal_rate=0.99, max_iterations=4),
+                      Stage("b", "paper-room", promote_goal_rate=0.5, min_iterations=5)),
+                     window=2)
+    st = CurriculumState(cur)
+    assert [st.record(0.1) for _ in range(4)] == [False, False, False, True]
+    assert [st.record(1.0) for _ in range(5)] == [False, False, False, False, True]
+    assert st.finished
+
+
+def test_state_round_trip_for_resume():
+    st = CurriculumState(PAPER)
+    for _ in range(203):
+        st.record(0.5)
+    again = CurriculumState.from_json(PAPER, st.to_json())
+    assert (again.stage_index, again.iteration_in_stage) == (1, 3)
+    assert again.moving_average() == pytest.approx(0.5)
+    assert Curriculum.from_json(PAPER.to_json()) == PAPER
+
+
+def test_stage_needs_a_length():
+    with pytest.raises(ValueError, match="iterations"):
+        Stage("x", "empty-room")
