@@ -1,0 +1,161 @@
+"""Environment checks: gymnasium and SB3 checkers, seeding, pickling, autoreset semantics."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.vec_env import VecEnv
+
+import training  # noqa: F401  (registers the id)
+from training.envs import ENV_ID, IndoorNavEnv, IndoorNavVectorEnv, NavEnvConfig
+from training.envs.sb3_vec import IndoorNavVecEnv
+
+
+def _rollout_single(env, seed, steps=80):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace = [obs]
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(int(rng.integers(15)))
+        trace.append(np.r_[obs, r, term, trunc])
+        if term or trunc:
+            obs, _ = env.reset()
+            trace.append(obs)
+    return np.concatenate(trace)
+
+
+def test_gymnasium_check_env_passes():
+    env = gym.make(ENV_ID, scenario="paper-room").unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any checker warning fails the test
+        gym_check_env(env, skip_render_check=True)
+
+
+def test_sb3_check_env_passes():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(IndoorNavEnv(scenario="paper-room"), warn=True)
+
+
+def test_vector_entry_point_and_gymnasium_vector_api():
+    venv = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point",
+                        scenario="paper-room")
+    assert isinstance(venv.unwrapped, IndoorNavVectorEnv)
+    obs, _ = venv.reset(seed=3)
+    assert obs.shape == (4, 38)
+    assert venv.observation_space.contains(obs)
+    seen_final = False
+    for _ in range(120):
+        obs, r, term, trunc, info = venv.step(np.full(4, 2))  # full speed, no turn
+        assert venv.observation_space.contains(obs)
+        if (term | trunc).any():
+            assert info["_final_obs"][term | trunc].all()
+            seen_final = True
+    assert seen_final
+
+
+def test_same_seed_same_rollout_and_different_seed_differs():
+    a = _rollout_single(IndoorNavEnv(scenario="paper-room"), seed=11)
+    b = _rollout_single(IndoorNavEnv(scenario="paper-room"), seed=11)
+    c = _rollout_single(IndoorNavEnv(scenario="paper-room"), seed=12)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+def test_noise_is_seeded_too():
+    from simvehicle.disturbance import DisturbanceConfig
+
+    cfg = dict(scenario="paper-room", lidar_noise_std_m=0.05,
+               disturbance=DisturbanceConfig(pos_noise_std_m=0.1, wind_gust_std_m_s=0.3))
+    a = _rollout_single(IndoorNavEnv(**cfg), seed=5, steps=40)
+    b = _rollout_single(IndoorNavEnv(**cfg), seed=5, steps=40)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_pickling_round_trip_continues_identically():
+    env = IndoorNavEnv(scenario="paper-room")
+    env.reset(seed=4)
+    env.step(0)
+    clone = pickle.loads(pickle.dumps(env))
+    for a in (2, 7, 12, 0, 4):
+        x, y = env.step(a), clone.step(a)
+        np.testing.assert_array_equal(x[0], y[0])
+        assert x[1:4] == y[1:4]
+
+
+def test_sb3_vecenv_terminal_observation_and_truncation():
+    cfg = NavEnvConfig(scenario="empty-room", max_episode_steps=6)
+    venv = IndoorNavVecEnv(cfg, num_envs=8, seed=0)
+    assert isinstance(venv, VecEnv)
+    venv.reset()
+    for step in range(6):
+        venv.step_async(np.full(8, 12))  # hover in place (speed 0, no turn)
+        obs2, rewards, dones, infos = venv.step_wait()
+        if step < 5:
+            assert not dones.any()
+    # all eight time out together after 6 steps: truncated, not failed
+    assert dones.all()
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True
+        assert info["reason"] == "timeout" and info["timeout"]
+        assert info["terminal_observation"].shape == (38,)
+        assert info["episode"]["l"] == 6
+    # the returned observations are of the new episodes, not the terminal ones
+    assert not np.array_equal(obs2, np.stack([i["terminal_observation"] for i in infos]))
+
+
+def test_collision_terminates_and_is_not_truncation():
+    venv = IndoorNavVecEnv(NavEnvConfig(scenario="paper-room"), num_envs=32, seed=1)
+    venv.reset()
+    reasons = []
+    for _ in range(200):
+        venv.step_async(np.full(32, 2))  # 1 m/s straight ahead until something happens
+        _, rewards, dones, infos = venv.step_wait()
+        for i in np.flatnonzero(dones):
+            reasons.append(infos[i]["reason"])
+            if infos[i]["reason"] == "collision":
+                assert infos[i]["TimeLimit.truncated"] is False
+                assert infos[i]["reward_terms"]["terminal"] == -500.0
+                assert rewards[i] < -400
+            if infos[i]["reason"] == "goal":
+                assert infos[i]["reward_terms"]["terminal"] == 2000.0
+    assert "collision" in reasons
+
+
+def test_reward_terms_sum_to_reward():
+    env = IndoorNavEnv(scenario="empty-room", reward_model=1)
+    env.reset(seed=0)
+    for a in range(15):
+        _, r, _, _, info = env.step(a)
+        assert r == pytest.approx(sum(info["reward_terms"].values()), rel=1e-6)
+
+
+def test_starts_and_goals_are_distinct_candidate_points():
+    env = IndoorNavEnv(scenario="paper-room")
+    pts = {tuple(p) for p in env.sim.scenarios[0].points_ne_m}
+    for seed in range(30):
+        _, info = env.reset(seed=seed)
+        s, g = tuple(info["start_ne_m"]), tuple(info["goal_ne_m"])
+        assert s in pts and g in pts and s != g
+
+
+def test_procedural_pool_assigns_rooms_round_robin():
+    venv = IndoorNavVecEnv(NavEnvConfig(scenario="procedural:0-3"), num_envs=8, seed=0)
+    assert len(venv.sim.groups) == 4
+    assert list(venv.sim.slot_room) == [0, 1, 2, 3, 0, 1, 2, 3]
+    venv.reset()
+    venv.step_async(np.zeros(8, dtype=int))
+    venv.step_wait()
+
+
+def test_bad_settings_are_explained():
+    with pytest.raises(TypeError, match="unknown IndoorNav settings"):
+        IndoorNavEnv(scenaro="paper-room")
+    with pytest.raises(ValueError, match="reward_model"):
+        NavEnvConfig(reward_model=3)

@@ -1,0 +1,47 @@
+"""Typed configuration of the navigation environments (one source of defaults)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from simvehicle.disturbance import DisturbanceConfig
+
+
+@dataclass(frozen=True)
+class NavEnvConfig:
+    """What an IndoorNav environment simulates.
+
+    scenario: built-in name, TOML path, or ``procedural:A-B`` (a pool of generated rooms
+      with seeds A..B; each vehicle slot flies one room of the pool, assigned round-robin).
+    reward_model: 1 or 2 (paper.md).
+    decision_period_s: time between two policy decisions (the study does not state it).
+    goal_radius_m: None = the scenario's.
+    max_episode_steps: decisions before the episode is truncated (a timeout).
+    disturbance: sensor noise / gusts of the simulated vehicle (off by default).
+    """
+
+    scenario: str = "empty-room"
+    reward_model: int = 2
+    lidar_beams: int = 36
+    lidar_range_m: float = 10.0
+    lidar_noise_std_m: float = 0.0
+    lidar_dropout_prob: float = 0.0
+    decision_period_s: float = 0.5
+    goal_radius_m: float | None = None
+    max_episode_steps: int = 300
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+
+    def __post_init__(self) -> None:
+        if self.reward_model not in (1, 2):
+            raise ValueError(f"reward_model must be 1 or 2, got {self.reward_model!r}")
+        if not self.decision_period_s > 0:
+            raise ValueError(f"decision_period_s must be > 0, got {self.decision_period_s!r}")
+        if self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps!r}")
+        if self.goal_radius_m is not None and not self.goal_radius_m > 0:
+            raise ValueError(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
+
+    def with_scenario(self, scenario: str) -> NavEnvConfig:
+        from dataclasses import replace
+
+        return replace(self, scenario=scenario)

@@ -1,0 +1,214 @@
+"""The batched navigation simulation behind every training environment.
+
+N vehicle slots fly the paper's task at once on :mod:`simvehicle` physics and lidar: no
+Python loop over vehicles (only over rooms, when a pool of rooms is used). Per decision
+step: action table -> body-frame setpoints -> physics for one decision period -> lidar
+scan -> OBSTACLE_DISTANCE view -> the runtime's own observation function
+(:func:`autonomy.observation.build_observation`) -> reward terms.
+
+Episodes: start and goal are two distinct candidate points of the slot's room, the initial
+yaw is uniform in [-pi, pi); goal (within the goal radius) and collision terminate, the
+step limit truncates. Randomness only from the generator given to :meth:`reset_slots`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from autonomy.actions import PAPER_ACTIONS, ActionTable
+from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
+from simvehicle.lidar import LidarConfig, cast, to_obstacle_distance
+from simvehicle.physics import BatchedMulticopter
+from training.envs.config import NavEnvConfig
+from training.envs.scenarios import resolve_scenarios
+from training.rewards import TERMS, RewardConfig, compute_rewards
+
+
+@dataclass
+class StepOutput:
+    """Everything one batched step produces, (N,) arrays unless stated."""
+
+    obs: np.ndarray  # (N, obs_size) float32, after the step (before any reset)
+    reward: np.ndarray
+    terminated: np.ndarray  # goal or collision
+    truncated: np.ndarray  # step limit reached without terminating
+    goal: np.ndarray
+    collision: np.ndarray
+    terms: dict[str, np.ndarray]
+    episode_return: np.ndarray  # return so far including this step
+    episode_length: np.ndarray  # steps so far including this step
+    distance_m: np.ndarray
+    heading_rad: np.ndarray
+
+
+class BatchedNavSim:
+    """N slots of the navigation task. Not a gym API itself: see the env adapters."""
+
+    def __init__(self, config: NavEnvConfig, num_envs: int, *,
+                 actions: ActionTable = PAPER_ACTIONS) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.config = config
+        self.num_envs = int(num_envs)
+        self.actions = actions
+        self.reward_cfg = RewardConfig(model=config.reward_model)
+        self.lidar = LidarConfig(num_beams=config.lidar_beams, max_range_m=config.lidar_range_m,
+                                 noise_std_m=config.lidar_noise_std_m,
+                                 dropout_prob=config.lidar_dropout_prob)
+        self.obs_spec = ObservationSpec(num_beams=config.lidar_beams,
+                                        max_range_m=config.lidar_range_m)
+        self.rng = np.random.default_rng()
+        self._build_groups(resolve_scenarios(config.scenario))
+        n = self.num_envs
+        self.goal_ne_m = np.zeros((n, 2))
+        self.start_ne_m = np.zeros((n, 2))
+        self.prev_distance_m = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.returns = np.zeros(n)
+        self.path_length_m = np.zeros(n)
+        self._setpoints = np.zeros((n, 4))
+
+    # ------------------------------------------------------------------ rooms
+    def _build_groups(self, scenarios: tuple) -> None:
+        """Assign slots to rooms round-robin; one physics batch per room."""
+        self.scenarios = scenarios
+        g = min(len(scenarios), self.num_envs)
+        self.slot_room = np.arange(self.num_envs) % g
+        self.groups = []
+        for k in range(g):
+            sc = scenarios[k]
+            idx = np.flatnonzero(self.slot_room == k)
+            phys = BatchedMulticopter(idx.size, sc.geometry, vehicle_radius_m=sc.vehicle_radius_m,
+                                      disturbance=self.config.disturbance, rng=self.rng)
+            self.groups.append((sc, idx, phys))
+        self.goal_radius_m = np.array([
+            self.config.goal_radius_m or scenarios[r].goal_radius_m for r in self.slot_room])
+
+    def set_scenario(self, spec: str) -> None:
+        """Switch every slot to another room (a curriculum stage change); call reset after."""
+        from dataclasses import replace
+
+        self.config = replace(self.config, scenario=spec)
+        self._build_groups(resolve_scenarios(spec))
+        for _, _, phys in self.groups:
+            phys.rng = self.rng
+
+    def seed(self, seed: int | None) -> None:
+        self.rng = np.random.default_rng(seed)
+        for _, _, phys in self.groups:
+            phys.rng = self.rng
+
+    # ------------------------------------------------------------------ state views
+    def true_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """True (pos_ne_m (N, 2), yaw_rad (N,)) of every slot."""
+        pos = np.empty((self.num_envs, 2))
+        yaw = np.empty(self.num_envs)
+        for _, idx, phys in self.groups:
+            pos[idx] = phys.state.pos_ned_m[:, :2]
+            yaw[idx] = phys.state.yaw_rad
+        return pos, yaw
+
+    def _measured_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        if not self.config.disturbance.has_sensor_noise:
+            return self.true_pose()
+        pos = np.empty((self.num_envs, 2))
+        yaw = np.empty(self.num_envs)
+        for _, idx, phys in self.groups:
+            m = phys.measured()
+            pos[idx] = m.pos_ned_m[:, :2]
+            yaw[idx] = m.yaw_rad
+        return pos, yaw
+
+    def observe(self) -> np.ndarray:
+        """Observation of every slot, (N, obs_size) float32."""
+        true_pos, true_yaw = self.true_pose()
+        distances = np.empty((self.num_envs, 72), dtype=np.uint16)
+        od = None
+        for sc, idx, _ in self.groups:
+            ranges = cast(sc.geometry, true_pos[idx], true_yaw[idx], self.lidar,
+                          self.rng if self.lidar.is_random else None)
+            od = to_obstacle_distance(ranges, self.lidar)
+            distances[idx] = od.distances_cm
+        pos, yaw = self._measured_pose()
+        return build_observation(self.obs_spec, pos, yaw, self.goal_ne_m, distances,
+                                 od.increment_deg, od.angle_offset_deg, od.min_distance_cm,
+                                 od.max_distance_cm)
+
+    # ------------------------------------------------------------------ episodes
+    def reset_slots(self, slots: np.ndarray) -> None:
+        """Start new episodes in ``slots`` (int indices): draw start, goal and yaw."""
+        slots = np.asarray(slots, dtype=np.int64)
+        if slots.size == 0:
+            return
+        for sc, idx, phys in self.groups:
+            mine = slots[np.isin(slots, idx)]
+            if mine.size == 0:
+                continue
+            pts = sc.points_ne_m
+            p = pts.shape[0]
+            a = self.rng.integers(0, p, size=mine.size)
+            b = self.rng.integers(0, p - 1, size=mine.size)
+            b = b + (b >= a)  # distinct from a
+            yaw = self.rng.uniform(-math.pi, math.pi, size=mine.size)
+            local = np.searchsorted(idx, mine)
+            pos = np.c_[pts[a], np.full(mine.size, -sc.altitude_m)]
+            phys.reset(local, pos, yaw)
+            self.start_ne_m[mine] = pts[a]
+            self.goal_ne_m[mine] = pts[b]
+        self.prev_distance_m[slots] = np.hypot(*(self.start_ne_m[slots] - self.goal_ne_m[slots]).T)
+        self.steps[slots] = 0
+        self.returns[slots] = 0.0
+        self.path_length_m[slots] = 0.0
+
+    def step(self, actions: np.ndarray) -> StepOutput:
+        """Apply one action per slot for one decision period."""
+        actions = np.asarray(actions).reshape(-1)
+        if actions.shape[0] != self.num_envs:
+            raise ValueError(f"expected {self.num_envs} actions, got {actions.shape[0]}")
+        sp = self.actions.to_setpoints(actions)  # (N, 2): forward m/s, yaw rate rad/s
+        self._setpoints[:, 0] = sp[:, 0]
+        self._setpoints[:, 3] = sp[:, 1]
+        collided = np.zeros(self.num_envs, dtype=bool)
+        before, _ = self.true_pose()
+        for _, idx, phys in self.groups:
+            res = phys.step(self._setpoints[idx], self.config.decision_period_s)
+            collided[idx] = res.collided
+        pos, yaw = self.true_pose()
+        self.path_length_m += np.hypot(*(pos - before).T)
+        distance = np.hypot(*(pos - self.goal_ne_m).T)
+        heading = heading_to_goal_rad(pos, yaw, self.goal_ne_m)
+        goal = (distance <= self.goal_radius_m) & ~collided
+        reward, terms = compute_rewards(
+            self.reward_cfg, prev_distance_m=self.prev_distance_m, distance_m=distance,
+            heading_rad=heading, speed_m_s=sp[:, 0], reached_goal=goal, collided=collided)
+        self.prev_distance_m = distance
+        self.steps += 1
+        self.returns += reward
+        terminated = goal | collided
+        truncated = (self.steps >= self.config.max_episode_steps) & ~terminated
+        return StepOutput(
+            obs=self.observe(), reward=reward.astype(np.float32), terminated=terminated,
+            truncated=truncated, goal=goal, collision=collided, terms=terms,
+            episode_return=self.returns.copy(), episode_length=self.steps.copy(),
+            distance_m=distance, heading_rad=heading)
+
+
+def slot_info(out: StepOutput, i: int, path_length_m: float, straight_m: float) -> dict:
+    """The per-slot ``info`` dict: reasons, reward terms, and episode stats when done."""
+    info = {
+        "goal": bool(out.goal[i]),
+        "collision": bool(out.collision[i]),
+        "timeout": bool(out.truncated[i]),
+        "distance_m": float(out.distance_m[i]),
+        "heading_rad": float(out.heading_rad[i]),
+        "reward_terms": {k: float(out.terms[k][i]) for k in TERMS},
+    }
+    if out.terminated[i] or out.truncated[i]:
+        info["reason"] = "goal" if out.goal[i] else "collision" if out.collision[i] else "timeout"
+        info["is_success"] = bool(out.goal[i])
+        info["episode"] = {"r": float(out.episode_return[i]), "l": int(out.episode_length[i]),
+                           "path_length_m": path_length_m, "straight_line_m": straight_m}
+    return info

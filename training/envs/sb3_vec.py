@@ -1,0 +1,115 @@
+"""Stable-Baselines3 VecEnv directly on the batched simulation (no DummyVecEnv of N envs).
+
+SB3 semantics: ``reset() -> obs``; ``step_wait() -> obs, rewards, dones, infos`` where a
+finished slot is reset at once, its last observation is in
+``infos[i]["terminal_observation"]`` and a time-limit end has
+``infos[i]["TimeLimit.truncated"] = True`` so PPO bootstraps it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from training.envs.config import NavEnvConfig
+from training.envs.core import BatchedNavSim, slot_info
+from training.envs.spaces import make_spaces
+
+
+class IndoorNavVecEnv(VecEnv):
+    def __init__(self, config: NavEnvConfig = NavEnvConfig(), num_envs: int = 64,
+                 seed: int | None = None) -> None:
+        self.sim = BatchedNavSim(config, num_envs)
+        obs_space, act_space = make_spaces(self.sim)
+        super().__init__(num_envs, obs_space, act_space)
+        self._actions: np.ndarray | None = None
+        self._seed = seed
+        self.sim.seed(seed)
+
+    @property
+    def config(self) -> NavEnvConfig:
+        return self.sim.config
+
+    def set_scenario(self, spec: str) -> None:
+        """Switch rooms (curriculum stage); the next ``reset`` starts episodes there."""
+        self.sim.set_scenario(spec)
+
+    def reset(self) -> np.ndarray:
+        if self._seed is not None:
+            self.sim.seed(self._seed)
+            self._seed = None
+        self.sim.reset_slots(np.arange(self.num_envs))
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self.sim.observe()
+
+    def seed(self, seed: int | None = None) -> Sequence[None | int]:
+        self._seed = seed
+        return [seed] * self.num_envs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        sim = self.sim
+        out = sim.step(self._actions)
+        self._actions = None
+        done = out.terminated | out.truncated
+        obs = out.obs
+        infos: list[dict[str, Any]] = []
+        ended = np.flatnonzero(done)
+        straight = np.hypot(*(sim.start_ne_m - sim.goal_ne_m).T)
+        for i in range(self.num_envs):
+            infos.append(slot_info(out, i, float(sim.path_length_m[i]), float(straight[i])))
+        if ended.size:
+            for i in ended:
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(out.truncated[i])
+            sim.reset_slots(ended)
+            obs = obs.copy()
+            obs[ended] = sim.observe()[ended]
+        return obs, out.reward, done, infos
+
+    def close(self) -> None:
+        pass
+
+    # --- SB3 attribute plumbing (one simulation, so every index shares it)
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        value = getattr(self, attr_name) if attr_name != "render_mode" else None
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        result = getattr(self, method_name)(*args, **kwargs)
+        return [result for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
+
+    def __getstate__(self):
+        return self.__dict__.copy()
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+
+
+def iter_infos(infos: Iterable[dict]) -> Iterable[dict]:
+    """The finished-episode infos of one step."""
+    return (i for i in infos if "reason" in i)
