@@ -154,6 +154,22 @@ def test_procedural_pool_assigns_rooms_round_robin():
     venv.step_wait()
 
 
+def test_large_pool_rotates_windows_and_keeps_the_fixed_room():
+    venv = IndoorNavVecEnv(NavEnvConfig(scenario="paper-room*8,procedural:0-7", max_rooms=4),
+                           num_envs=16, seed=0)
+    sim = venv.sim
+    assert sim.rotates_rooms
+    seen = set()
+    for _ in range(4):
+        names = [sc.name for sc in sim.scenarios]
+        assert names[0] == "paper-room" and len(names) == 3  # paper-room + 2 generated
+        assert (sim.slot_room == 0).sum() == 8  # half of the slots fly paper-room
+        seen.update(names[1:])
+        sim.rotate_rooms()
+        venv.reset()
+    assert seen == {f"procedural-{k}" for k in range(8)}
+
+
 def test_bad_settings_are_explained():
     with pytest.raises(TypeError, match="unknown IndoorNav settings"):
         IndoorNavEnv(scenaro="paper-room")

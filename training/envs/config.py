@@ -17,6 +17,8 @@ class NavEnvConfig:
     decision_period_s: time between two policy decisions (the study does not state it).
     goal_radius_m: None = the scenario's.
     max_episode_steps: decisions before the episode is truncated (a timeout).
+    max_rooms: at most this many pool entries are flown at once (one physics batch per
+      distinct room); larger pools rotate (see ``BatchedNavSim.rotate_rooms``).
     disturbance: sensor noise / gusts of the simulated vehicle (off by default).
     """
 
@@ -29,6 +31,7 @@ class NavEnvConfig:
     decision_period_s: float = 0.5
     goal_radius_m: float | None = None
     max_episode_steps: int = 300
+    max_rooms: int = 8
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
     def __post_init__(self) -> None:

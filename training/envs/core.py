@@ -61,6 +61,7 @@ class BatchedNavSim:
         self.obs_spec = ObservationSpec(num_beams=config.lidar_beams,
                                         max_range_m=config.lidar_range_m)
         self.rng = np.random.default_rng()
+        self._window = 0
         self._build_groups(resolve_scenarios(config.scenario))
         n = self.num_envs
         self.goal_ne_m = np.zeros((n, 2))
@@ -72,29 +73,51 @@ class BatchedNavSim:
         self._setpoints = np.zeros((n, 4))
 
     # ------------------------------------------------------------------ rooms
-    def _build_groups(self, scenarios: tuple) -> None:
-        """Assign slots to rooms round-robin; one physics batch per room."""
-        self.scenarios = scenarios
-        g = min(len(scenarios), self.num_envs)
-        self.slot_room = np.arange(self.num_envs) % g
+    def _build_groups(self, pool: tuple) -> None:
+        """Fly the current window of the room pool: one physics batch per distinct room.
+
+        A pool larger than ``config.max_rooms`` is flown a window at a time; window ``w``
+        takes pool entries ``w + k * stride`` (k < max_rooms, stride = len // max_rooms), so
+        a pool like ``paper-room*64,procedural:0-63`` keeps paper-room in every window
+        beside four generated rooms. Slots go round-robin over the window's entries.
+        """
+        self.pool = pool
+        m = min(len(pool), self.config.max_rooms, self.num_envs)
+        stride = max(1, len(pool) // m)
+        window = [pool[(self._window + k * stride) % len(pool)] for k in range(m)]
+        distinct: list = []
+        for sc in window:
+            if not any(sc is d for d in distinct):
+                distinct.append(sc)
+        entry_group = [next(g for g, d in enumerate(distinct) if d is sc) for sc in window]
+        self.slot_room = np.array([entry_group[i % m] for i in range(self.num_envs)])
+        self.scenarios = tuple(distinct)
         self.groups = []
-        for k in range(g):
-            sc = scenarios[k]
+        for k, sc in enumerate(distinct):
             idx = np.flatnonzero(self.slot_room == k)
             phys = BatchedMulticopter(idx.size, sc.geometry, vehicle_radius_m=sc.vehicle_radius_m,
                                       disturbance=self.config.disturbance, rng=self.rng)
             self.groups.append((sc, idx, phys))
         self.goal_radius_m = np.array([
-            self.config.goal_radius_m or scenarios[r].goal_radius_m for r in self.slot_room])
+            self.config.goal_radius_m or distinct[r].goal_radius_m for r in self.slot_room])
+
+    @property
+    def rotates_rooms(self) -> bool:
+        """True when the pool holds more rooms than one window flies."""
+        return len(self.pool) > min(self.config.max_rooms, self.num_envs)
+
+    def rotate_rooms(self) -> None:
+        """Move to the next window of the pool; call reset_slots on every slot after."""
+        self._window += 1
+        self._build_groups(self.pool)
 
     def set_scenario(self, spec: str) -> None:
         """Switch every slot to another room (a curriculum stage change); call reset after."""
         from dataclasses import replace
 
         self.config = replace(self.config, scenario=spec)
+        self._window = 0
         self._build_groups(resolve_scenarios(spec))
-        for _, _, phys in self.groups:
-            phys.rng = self.rng
 
     def seed(self, seed: int | None) -> None:
         self.rng = np.random.default_rng(seed)

@@ -9,7 +9,20 @@ from simvehicle.world import ProceduralConfig, Scenario, ScenarioError, generate
 
 @lru_cache(maxsize=64)
 def resolve_scenarios(spec: str) -> tuple[Scenario, ...]:
-    """``"paper-room"`` -> (paper-room,); ``"procedural:100-163"`` -> 64 generated rooms."""
+    """``"paper-room"`` -> (paper-room,); ``"procedural:100-163"`` -> 64 generated rooms;
+    a comma-separated list joins pools, and ``NAME*K`` repeats an entry K times (so it gets
+    K times the vehicle slots): ``"paper-room*16,procedural:0-47"``."""
+    if "," in spec:
+        return tuple(s for part in spec.split(",") for s in resolve_scenarios(part.strip()))
+    if "*" in spec:
+        name, _, count = spec.rpartition("*")
+        try:
+            k = int(count)
+        except ValueError:
+            raise ScenarioError(f"bad repetition in {spec!r}: write NAME*COUNT") from None
+        if k < 1:
+            raise ScenarioError(f"bad repetition in {spec!r}: COUNT must be >= 1")
+        return resolve_scenarios(name) * k
     if spec.startswith("procedural:"):
         body = spec.split(":", 1)[1]
         try:

@@ -1,0 +1,93 @@
+"""Training presets: ``paper`` (the study's RLlib setup mapped onto SB3) and ``fast``.
+
+``paper`` stays faithful (docs/training.md has the mapping); speed-ups go into ``fast``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from training.curriculum import PAPER, Curriculum, Stage
+
+
+@dataclass(frozen=True)
+class PPOSettings:
+    """PPO hyperparameters. ``num_envs * n_steps`` is the train batch of one iteration."""
+
+    num_envs: int = 50
+    n_steps: int = 200
+    learning_rate: float = 5e-5
+    gamma: float = 0.99
+    gae_lambda: float = 1.0
+    clip_range: float = 0.3
+    n_epochs: int = 30
+    minibatch_size: int = 128
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    activation: str = "tanh"
+    ent_coef: float = 0.0
+    vf_coef: float = 1.0
+    max_grad_norm: float = float("inf")
+    kl_penalty: bool = True
+    kl_coeff: float = 0.2
+    kl_target: float = 0.01
+    vf_clip: float | None = 10.0
+    normalize_advantage: bool = True
+    reward_scale: float = 1.0  # the learner sees reward * scale; metrics use raw rewards
+    torch_threads: int = 1
+
+    @property
+    def batch_steps(self) -> int:
+        return self.num_envs * self.n_steps
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    ppo: PPOSettings
+    curriculum: Curriculum
+    max_episode_steps: int = 300
+    decision_period_s: float = 0.5
+    description: str = ""
+    eval_episodes: int = 200
+    extra: dict = field(default_factory=dict)
+
+
+PAPER_PRESET = Preset(
+    name="paper",
+    ppo=PPOSettings(),
+    curriculum=PAPER,
+    description="RLlib 2021 PPO defaults + the study's lr/lambda/kl_coeff, 10,000-step "
+    "iterations, 200 iterations in empty-room then 100 in paper-room",
+)
+
+FAST_PRESET = Preset(
+    name="fast",
+    ppo=PPOSettings(
+        num_envs=128, n_steps=64, learning_rate=1e-3, gamma=0.99, gae_lambda=0.95,
+        clip_range=0.2, n_epochs=4, minibatch_size=1024, hidden_sizes=(128, 128),
+        ent_coef=0.003, vf_coef=0.5, max_grad_norm=0.5, kl_penalty=False, vf_clip=None,
+        reward_scale=0.01,
+    ),
+    curriculum=Curriculum((
+        Stage("no-obstacles", "empty-room", promote_goal_rate=0.95, min_iterations=5,
+              max_iterations=60),
+        Stage("obstacles", "paper-room", promote_goal_rate=0.97, min_iterations=20,
+              max_iterations=140),
+        # Generalisation: the paper's room (half the vehicles) among generated rooms whose
+        # seeds never overlap the evaluation's unseen rooms (1000+).
+        Stage("mixed-rooms", "paper-room*64,procedural:0-63", promote_goal_rate=0.97,
+              min_iterations=30, max_iterations=200),
+    )),
+    description="our wall-clock settings: 8,192-step iterations, 4 epochs of 1,024, larger "
+    "lr, reward scaled by 0.01, promotion by goal rate, a third stage mixing paper-room with "
+    "generated rooms",
+)
+
+PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET)}
+
+
+def get_preset(name: str, **overrides) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    p = PRESETS[name]
+    return replace(p, **overrides) if overrides else p

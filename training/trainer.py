@@ -1,0 +1,331 @@
+"""The PPO trainer: curriculum iterations, metrics (CSV + TensorBoard), progress, checkpoints,
+resume, and the policy-bundle export.
+
+One iteration = one PPO update on ``num_envs * n_steps`` freshly collected steps (the study's
+train batch). Metrics of an iteration count the episodes that finished while its batch was
+collected.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
+from autonomy.actions import PAPER_ACTIONS
+from autonomy.policy import save_bundle
+from training.curriculum import Curriculum, CurriculumState
+from training.envs.config import NavEnvConfig
+from training.envs.sb3_vec import IndoorNavVecEnv
+from training.ppo_kl import KLPenaltyPPO
+from training.presets import Preset, get_preset
+
+METRIC_FIELDS = [
+    "iteration", "stage", "stage_iteration", "scenario", "episodes", "goal_rate",
+    "collision_rate", "timeout_rate", "mean_return", "mean_episode_length", "goal_rate_ma5",
+    "steps", "iteration_s", "steps_per_s", "wall_s", "kl", "kl_coeff", "entropy",
+    "value_loss",
+]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    preset: str = "fast"
+    reward_model: int = 2
+    seed: int = 0
+    out_dir: str = "runs/fast"
+    checkpoint_every: int = 10
+    max_iterations: int | None = None  # stop early (tests, smoke runs)
+    curriculum: Curriculum | None = None  # None = the preset's
+    eval_episodes: int | None = None  # None = the preset's
+    progress: bool = True
+    tensorboard: bool = True
+
+
+class _ScaleReward(VecEnvWrapper):
+    """The learner sees ``reward * scale``; infos keep the raw episode statistics."""
+
+    def __init__(self, venv, scale: float) -> None:
+        super().__init__(venv)
+        self.scale = scale
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, r, d, i = self.venv.step_wait()
+        return obs, r * self.scale, d, i
+
+
+class _EpisodeCollector(BaseCallback):
+    """Collects finished-episode outcomes during a rollout."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.reset_counts()
+
+    def reset_counts(self) -> None:
+        self.reasons: list[str] = []
+        self.returns: list[float] = []
+        self.lengths: list[int] = []
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if "reason" in info:
+                self.reasons.append(info["reason"])
+                self.returns.append(info["episode"]["r"])
+                self.lengths.append(info["episode"]["l"])
+        return True
+
+
+class Trainer:
+    def __init__(self, config: TrainConfig) -> None:
+        self.config = config
+        preset = get_preset(config.preset)
+        if config.curriculum is not None:
+            preset = replace(preset, curriculum=config.curriculum)
+        self.preset: Preset = preset
+        self.out = Path(config.out_dir)
+        self.ckpt = self.out / "checkpoint"
+        self.metrics_csv = self.out / "metrics.csv"
+
+    # ------------------------------------------------------------------ setup
+    def _env_config(self, scenario: str) -> NavEnvConfig:
+        return NavEnvConfig(scenario=scenario, reward_model=self.config.reward_model,
+                            decision_period_s=self.preset.decision_period_s,
+                            max_episode_steps=self.preset.max_episode_steps)
+
+    def _make_model(self, env) -> PPO:
+        p = self.preset.ppo
+        kwargs: dict[str, Any] = dict(
+            n_steps=p.n_steps, batch_size=p.minibatch_size, n_epochs=p.n_epochs,
+            learning_rate=p.learning_rate, gamma=p.gamma, gae_lambda=p.gae_lambda,
+            clip_range=p.clip_range, ent_coef=p.ent_coef, vf_coef=p.vf_coef,
+            max_grad_norm=p.max_grad_norm, normalize_advantage=p.normalize_advantage,
+            policy_kwargs=dict(net_arch=dict(pi=list(p.hidden_sizes), vf=list(p.hidden_sizes)),
+                               activation_fn=torch.nn.Tanh if p.activation == "tanh"
+                               else torch.nn.ReLU),
+            seed=self.config.seed, device="cpu", verbose=0,
+        )
+        if p.kl_penalty or p.vf_clip is not None:
+            return KLPenaltyPPO("MlpPolicy", env, kl_coeff=p.kl_coeff if p.kl_penalty else 0.0,
+                                kl_target=p.kl_target, vf_clip=p.vf_clip, **kwargs)
+        return KLPenaltyPPO("MlpPolicy", env, kl_coeff=0.0, vf_clip=None, **kwargs)
+
+    def _seed_everything(self) -> None:
+        s = self.config.seed
+        random.seed(s)
+        np.random.seed(s)  # noqa: NPY002 - SB3 and torch helpers read the global state
+        torch.manual_seed(s)
+        torch.set_num_threads(self.preset.ppo.torch_threads)
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> dict:
+        cfg, p = self.config, self.preset.ppo
+        self._seed_everything()
+        self.out.mkdir(parents=True, exist_ok=True)
+        cur_state = CurriculumState(self.preset.curriculum)
+        iteration, wall_before = 0, 0.0
+        rows: list[dict] = []
+        resumed = (self.ckpt / "state.json").exists()
+        if resumed:
+            state = json.loads((self.ckpt / "state.json").read_text())
+            cur_state = CurriculumState.from_json(self.preset.curriculum, state["curriculum"])
+            iteration, wall_before = state["iteration"], state["wall_s"]
+            rows = [r for r in _read_rows(self.metrics_csv) if int(r["iteration"]) <= iteration]
+        base_env = IndoorNavVecEnv(self._env_config(cur_state.stage.scenario), p.num_envs,
+                                   seed=cfg.seed + iteration)
+        env = _ScaleReward(base_env, p.reward_scale) if p.reward_scale != 1.0 else base_env
+        if resumed:
+            model = KLPenaltyPPO.load(self.ckpt / "model.zip", env=env, device="cpu")
+            model.kl_coeff = state["kl_coeff"]
+            print(f"resumed {self.out} at iteration {iteration} "
+                  f"(stage {cur_state.stage.name})", file=sys.stderr)
+        else:
+            model = self._make_model(env)
+        if cfg.tensorboard:
+            from stable_baselines3.common.logger import configure
+
+            model.set_logger(configure(str(self.out / "tb"), ["tensorboard"]))
+        self._write_rows(rows)
+        collector = _EpisodeCollector()
+        limit = cur_state.curriculum.fixed_iterations
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.max_iterations or limit, initial=iteration, unit="it",
+                       desc=f"{self.preset.name}/m{cfg.reward_model}", dynamic_ncols=True)
+        start = time.perf_counter()
+        while not cur_state.finished and (cfg.max_iterations is None or iteration < cfg.max_iterations):
+            collector.reset_counts()
+            t0 = time.perf_counter()
+            if base_env.sim.rotates_rooms and iteration > 0:
+                base_env.sim.rotate_rooms()
+                model._last_obs = env.reset()
+                model._last_episode_starts = np.ones(p.num_envs, dtype=bool)
+            model.learn(total_timesteps=p.batch_steps, reset_num_timesteps=False,
+                        callback=collector, progress_bar=False)
+            dt = time.perf_counter() - t0
+            iteration += 1
+            row = self._row(iteration, cur_state, collector, dt, p.batch_steps,
+                            wall_before + time.perf_counter() - start, model)
+            switched = cur_state.record(row["goal_rate"])
+            rows.append(row)
+            self._append_row(row)
+            self._log_tb(model, row)
+            if bar is not None:
+                bar.set_postfix_str(f"{row['stage']} goal {row['goal_rate']:.0%} "
+                                    f"ma5 {row['goal_rate_ma5']:.0%} {row['steps_per_s']:.0f} st/s")
+                bar.update(1)
+            if switched and not cur_state.finished:
+                base_env.set_scenario(cur_state.stage.scenario)
+                model._last_obs = env.reset()
+                model._last_episode_starts = np.ones(p.num_envs, dtype=bool)
+            if iteration % cfg.checkpoint_every == 0 or cur_state.finished:
+                self._checkpoint(model, cur_state, iteration, wall_before + time.perf_counter() - start)
+        if bar is not None:
+            bar.close()
+        wall = wall_before + time.perf_counter() - start
+        self._checkpoint(model, cur_state, iteration, wall)
+        bundle = self.export_bundle(model, rows, wall)
+        return {"iterations": iteration, "wall_s": wall, "bundle": str(bundle),
+                "finished": cur_state.finished}
+
+    # ------------------------------------------------------------------ metrics
+    def _row(self, iteration, cur_state, col, dt, steps, wall, model) -> dict:
+        k = len(col.reasons)
+        goal = col.reasons.count("goal") / k if k else 0.0
+        # Moving average over this stage's iterations so far (this one included).
+        recent = list(cur_state._recent)[-(cur_state.curriculum.window - 1):] + [goal] \
+            if cur_state.curriculum.window > 1 else [goal]
+        stats = getattr(model, "last_train_stats", {})
+        return {
+            "iteration": iteration, "stage": cur_state.stage.name,
+            "stage_iteration": cur_state.iteration_in_stage + 1,
+            "scenario": cur_state.stage.scenario, "episodes": k, "goal_rate": goal,
+            "collision_rate": col.reasons.count("collision") / k if k else 0.0,
+            "timeout_rate": col.reasons.count("timeout") / k if k else 0.0,
+            "mean_return": float(np.mean(col.returns)) if k else 0.0,
+            "mean_episode_length": float(np.mean(col.lengths)) if k else 0.0,
+            "goal_rate_ma5": float(np.mean(recent)), "steps": iteration * steps,
+            "iteration_s": dt, "steps_per_s": steps / dt, "wall_s": wall,
+            "kl": stats.get("kl", 0.0), "kl_coeff": stats.get("kl_coeff", 0.0),
+            "entropy": stats.get("entropy", 0.0), "value_loss": stats.get("value_loss", 0.0),
+        }
+
+    def _write_rows(self, rows: list[dict]) -> None:
+        with self.metrics_csv.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+            w.writeheader()
+            w.writerows(rows)
+
+    def _append_row(self, row: dict) -> None:
+        with self.metrics_csv.open("a", newline="") as f:
+            csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(row)
+
+    def _log_tb(self, model, row: dict) -> None:
+        if not self.config.tensorboard:
+            return
+        for key in ("goal_rate", "collision_rate", "timeout_rate", "mean_return",
+                    "mean_episode_length", "goal_rate_ma5", "steps_per_s"):
+            model.logger.record(f"uavnav/{key}", row[key])
+        model.logger.dump(row["iteration"])
+
+    def _checkpoint(self, model, cur_state, iteration: int, wall: float) -> None:
+        self.ckpt.mkdir(parents=True, exist_ok=True)
+        model.save(self.ckpt / "model.zip")
+        state = {"iteration": iteration, "wall_s": wall, "kl_coeff": getattr(model, "kl_coeff", 0.0),
+                 "curriculum": cur_state.to_json()}
+        tmp = self.ckpt / "state.json.tmp"
+        tmp.write_text(json.dumps(state))
+        tmp.replace(self.ckpt / "state.json")
+
+    # ------------------------------------------------------------------ export
+    def export_bundle(self, model, rows: list[dict], wall: float) -> Path:
+        sim = model.get_env().unwrapped.sim if hasattr(model.get_env(), "unwrapped") else None
+        base = model.get_env()
+        while hasattr(base, "venv"):
+            base = base.venv
+        sim = base.sim
+        layers = _policy_layers(model)
+        value_layers = _value_layers(model)
+        by_stage: dict[str, dict] = {}
+        for r in rows:
+            s = by_stage.setdefault(r["stage"], {"iterations": 0, "max_goal_rate_ma5": 0.0,
+                                                 "scenario": r["scenario"]})
+            s["iterations"] += 1
+            s["final_goal_rate_ma5"] = float(r["goal_rate_ma5"])
+            s["max_goal_rate_ma5"] = max(s["max_goal_rate_ma5"], float(r["goal_rate_ma5"]))
+        spec = {
+            "observation": sim.obs_spec.to_json(),
+            "actions": PAPER_ACTIONS.to_json(),
+            "decision_period_s": self.preset.decision_period_s,
+            "lidar": {"num_beams": sim.lidar.num_beams, "max_range_m": sim.lidar.max_range_m},
+            "network": {"activation": self.preset.ppo.activation},
+            "reward_model": self.config.reward_model,
+            "max_episode_steps": self.preset.max_episode_steps,
+            "curriculum": self.preset.curriculum.to_json(),
+            "training": {
+                "preset": self.preset.name, "seed": self.config.seed,
+                "command": _command_line(self.config),
+                "iterations": len(rows), "steps": int(rows[-1]["steps"]) if rows else 0,
+                "wall_s": wall, "stages": by_stage, "ppo": _jsonable(asdict(self.preset.ppo)),
+                "python": platform.python_version(), "torch": torch.__version__,
+            },
+        }
+        return save_bundle(self.out / "bundle", spec, layers, value_layers)
+
+
+def _jsonable(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, float) and not np.isfinite(v):
+            out[k] = str(v)
+        elif isinstance(v, tuple):
+            out[k] = list(v)
+        else:
+            out[k] = v
+    return out
+
+
+def _linear_pairs(seq) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(m.weight.detach().cpu().numpy(), m.bias.detach().cpu().numpy())
+            for m in seq if isinstance(m, torch.nn.Linear)]
+
+
+def _policy_layers(model) -> list[tuple[np.ndarray, np.ndarray]]:
+    pol = model.policy
+    return _linear_pairs(pol.mlp_extractor.policy_net) + _linear_pairs([pol.action_net])
+
+
+def _value_layers(model) -> list[tuple[np.ndarray, np.ndarray]]:
+    pol = model.policy
+    return _linear_pairs(pol.mlp_extractor.value_net) + _linear_pairs([pol.value_net])
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _command_line(c: TrainConfig) -> str:
+    parts = ["uavnav", "train", "--preset", c.preset, "--reward-model", str(c.reward_model),
+             "--seed", str(c.seed), "--out", c.out_dir]
+    if c.max_iterations is not None:
+        parts += ["--max-iterations", str(c.max_iterations)]
+    return " ".join(parts)
