@@ -1,0 +1,441 @@
+"""Batched multicopter physics: response, frames, collisions, determinism, PX4 fit."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from simvehicle.disturbance import DisturbanceConfig, initial_gusts, next_gusts
+from simvehicle.physics import (
+    SETPOINT_FIELDS,
+    BatchedMulticopter,
+    DynamicsConfig,
+    DynamicsParams,
+    VehicleState,
+    step_dynamics,
+    step_with_collisions,
+)
+from simvehicle.world.geometry import Box, Cylinder, Geometry
+
+RECORDING = (
+    Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "px4-sih-response-seed1.csv"
+)
+ALT_M = -1.5
+# A pure first-order lag: no integral, no drag, limits far away.
+LAG = DynamicsConfig(
+    tau_xy_s=0.5,
+    ki_xy_1_s2=0.0,
+    drag_xy_1_s=0.0,
+    acc_max_xy_m_s2=1e3,
+    jerk_max_xy_m_s3=1e6,
+    max_substep_s=0.005,
+)
+HOLD = settings(derandomize=True, max_examples=40, deadline=None)
+
+
+def hovering(n: int, yaw_rad: float = 0.0, pos_ne=(10.0, 10.0)) -> VehicleState:
+    s = VehicleState.zeros(n)
+    s.pos_ned_m[:] = (pos_ne[0], pos_ne[1], ALT_M)
+    s.yaw_rad[:] = yaw_rad
+    return s
+
+
+def fly(state, setpoint, seconds, config=DynamicsConfig(), dt_s=0.05):
+    """Step under a constant setpoint; return the final state and the speed history."""
+    sp = np.tile(np.asarray(setpoint, dtype=float), (state.num_vehicles, 1))
+    speeds = []
+    for _ in range(int(round(seconds / dt_s))):
+        state = step_dynamics(state, sp, dt_s, config)
+        speeds.append(np.hypot(state.vel_ned_m_s[:, 0], state.vel_ned_m_s[:, 1]))
+    return state, np.array(speeds)
+
+
+# ---------------------------------------------------------------- step responses
+
+
+def test_setpoint_fields_order():
+    assert SETPOINT_FIELDS == ("vx_fwd_m_s", "vy_right_m_s", "vz_down_m_s", "yaw_rate_rad_s")
+
+
+def test_first_order_limit_reaches_63_percent_at_tau():
+    dt = 0.01
+    _, speed = fly(hovering(1), (1.0, 0, 0, 0), 5 * LAG.tau_xy_s, LAG, dt)
+    t = np.arange(1, speed.shape[0] + 1) * dt
+    at_tau = float(np.interp(LAG.tau_xy_s, t, speed[:, 0]))
+    assert at_tau == pytest.approx(1.0 - math.exp(-1.0), abs=0.01)
+    assert speed[-1, 0] == pytest.approx(1.0 - math.exp(-5.0), abs=0.01)
+
+
+def test_default_step_response_shape_and_final_value():
+    dt = 0.05
+    _, speed = fly(hovering(1), (1.0, 0, 0, 0), 40.0, dt_s=dt)
+    t = np.arange(1, speed.shape[0] + 1) * dt
+    t63 = t[np.argmax(speed[:, 0] >= 1.0 - math.exp(-1.0))]
+    # The PX4 SIH recording crosses 63 % about 1.1 s after a 1 m/s step.
+    assert 0.8 <= t63 <= 1.5
+    # Integral action removes the drag's steady-state error.
+    assert speed[-1, 0] == pytest.approx(1.0, abs=0.01)
+    assert speed.max() < 1.05
+
+
+def test_acceleration_and_jerk_limits_respected():
+    cfg = DynamicsConfig(acc_max_xy_m_s2=0.5, drag_xy_1_s=0.0, jerk_max_xy_m_s3=2.0)
+    state = hovering(1)
+    sp = np.array([[5.0, 0.0, 0.0, 0.0]])
+    dt = 0.05
+    prev_v, prev_thr = state.vel_ned_m_s.copy(), state.thrust_acc_ne_m_s2.copy()
+    for _ in range(100):
+        state = step_dynamics(state, sp, dt, cfg)
+        dv = np.linalg.norm(state.vel_ned_m_s[0, :2] - prev_v[0, :2]) / dt
+        dthr = np.linalg.norm(state.thrust_acc_ne_m_s2[0] - prev_thr[0]) / dt
+        assert dv <= cfg.acc_max_xy_m_s2 + 1e-9
+        assert dthr <= cfg.jerk_max_xy_m_s3 + 1e-9
+        assert np.linalg.norm(state.thrust_acc_ne_m_s2[0]) <= cfg.acc_max_xy_m_s2 + 1e-9
+        prev_v, prev_thr = state.vel_ned_m_s.copy(), state.thrust_acc_ne_m_s2.copy()
+    assert np.linalg.norm(state.thrust_acc_ne_m_s2[0]) == pytest.approx(0.5, abs=1e-9)
+
+
+def test_horizontal_speed_setpoint_is_clipped():
+    cfg = DynamicsConfig(vel_max_xy_m_s=2.0)
+    _, speed = fly(hovering(1), (30.0, 0, 0, 0), 40.0, cfg)
+    assert speed[-1, 0] == pytest.approx(2.0, abs=0.03)
+
+
+def test_substep_length_barely_changes_the_response():
+    fine = dataclasses.replace(DynamicsConfig(), max_substep_s=0.002)
+    sp = (1.0, 0.0, 0.0, 2.0 / 12.0)
+    _, coarse_speed = fly(hovering(1), sp, 10.0, dt_s=0.1)
+    _, fine_speed = fly(hovering(1), sp, 10.0, fine, dt_s=0.1)
+    assert np.max(np.abs(coarse_speed - fine_speed)) < 0.01  # 1 % of the setpoint
+
+
+# ---------------------------------------------------------------- frames and signs
+
+
+@pytest.mark.parametrize(
+    ("yaw_deg", "setpoint", "direction_ne"),
+    [
+        (90.0, (1.0, 0.0), (0.0, 1.0)),  # facing east, forward -> east
+        (0.0, (0.0, 1.0), (0.0, 1.0)),  # facing north, right -> east
+        (180.0, (1.0, 0.0), (-1.0, 0.0)),  # facing south, forward -> south
+        (-90.0, (0.0, 1.0), (1.0, 0.0)),  # facing west, right -> north
+    ],
+)
+def test_body_velocity_is_rotated_by_yaw(yaw_deg, setpoint, direction_ne):
+    start = hovering(1, math.radians(yaw_deg))
+    end, _ = fly(start, (setpoint[0], setpoint[1], 0.0, 0.0), 10.0)
+    moved = end.pos_ned_m[0, :2] - start.pos_ned_m[0, :2]
+    assert np.linalg.norm(moved) > 5.0
+    np.testing.assert_allclose(moved / np.linalg.norm(moved), direction_ne, atol=1e-9)
+
+
+def test_positive_yaw_rate_turns_clockwise():
+    start = hovering(1)
+    end, _ = fly(start, (1.0, 0.0, 0.0, 2.0 / 12.0), 6.0)
+    assert end.yaw_rad[0] > 0.5  # yaw grows: clockwise seen from above
+    assert end.yaw_rate_rad_s[0] == pytest.approx(2.0 / 12.0, abs=1e-3)
+    # Flying north and turning clockwise curves towards the east (right).
+    assert end.pos_ned_m[0, 1] - start.pos_ned_m[0, 1] > 0.3
+
+
+@HOLD
+@given(
+    yaw0=st.floats(-math.pi, math.pi - 1e-9),
+    rate=st.floats(-3.0, 3.0),
+    dt=st.floats(0.01, 2.0),
+)
+def test_yaw_stays_wrapped(yaw0, rate, dt):
+    end = step_dynamics(hovering(1, yaw0), np.array([[0.0, 0.0, 0.0, rate]]), dt, DynamicsConfig())
+    assert -math.pi <= end.yaw_rad[0] < math.pi
+
+
+def test_ground_clamps_z_and_vertical_speed():
+    state = hovering(1)
+    state.pos_ned_m[0, 2] = -0.1
+    for _ in range(60):
+        state = step_dynamics(state, np.array([[0.0, 0.0, 1.5, 0.0]]), 0.05, DynamicsConfig())
+        assert state.pos_ned_m[0, 2] <= 0.0
+    assert state.pos_ned_m[0, 2] == 0.0
+    assert state.vel_ned_m_s[0, 2] == 0.0
+    # Climbing from the ground works and follows the climb-rate limit.
+    state, _ = fly(state, (0.0, 0.0, -5.0, 0.0), 3.0)
+    assert state.vel_ned_m_s[0, 2] == pytest.approx(-DynamicsConfig().vel_max_up_m_s, abs=1e-3)
+
+
+# ---------------------------------------------------------------- batching and determinism
+
+
+def mixed_batch(n: int, seed: int) -> tuple[VehicleState, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    s = VehicleState.zeros(n)
+    s.pos_ned_m[:] = np.column_stack(
+        [rng.uniform(5, 25, n), rng.uniform(5, 25, n), np.full(n, ALT_M)]
+    )
+    s.yaw_rad[:] = rng.uniform(-math.pi, math.pi, n)
+    s.vel_ned_m_s[:, :2] = rng.uniform(-1, 1, (n, 2))
+    sp = np.column_stack(
+        [
+            rng.choice([0.0, 0.5, 1.0], n),
+            rng.uniform(-0.3, 0.3, n),
+            rng.uniform(-0.5, 0.5, n),
+            rng.choice([-2 / 12, -1 / 12, 0.0, 1 / 12, 2 / 12], n),
+        ]
+    )
+    return s, sp
+
+
+def test_batch_equals_separate_runs():
+    batch, sp = mixed_batch(6, seed=3)
+    singles = [batch.select([i]) for i in range(6)]
+    for _ in range(40):
+        batch = step_dynamics(batch, sp, 0.05, DynamicsConfig())
+        singles = [
+            step_dynamics(s, sp[i : i + 1], 0.05, DynamicsConfig()) for i, s in enumerate(singles)
+        ]
+    for i, s in enumerate(singles):
+        np.testing.assert_allclose(batch.pos_ned_m[i], s.pos_ned_m[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(batch.vel_ned_m_s[i], s.vel_ned_m_s[0], rtol=0, atol=1e-12)
+        assert batch.yaw_rad[i] == pytest.approx(s.yaw_rad[0], abs=1e-12)
+
+
+def test_per_vehicle_parameters_equal_separate_runs():
+    slow = DynamicsConfig(tau_xy_s=1.5, tau_yaw_s=1.0)
+    fast = DynamicsConfig()
+    params = DynamicsParams.from_configs([slow, fast])
+    state = hovering(2)
+    both, _ = fly(state, (1.0, 0.0, 0.0, 0.1), 3.0, params)
+    alone_slow, _ = fly(state.select([0]), (1.0, 0.0, 0.0, 0.1), 3.0, slow)
+    alone_fast, _ = fly(state.select([1]), (1.0, 0.0, 0.0, 0.1), 3.0, fast)
+    np.testing.assert_allclose(both.vel_ned_m_s[0], alone_slow.vel_ned_m_s[0], atol=1e-12)
+    np.testing.assert_allclose(both.vel_ned_m_s[1], alone_fast.vel_ned_m_s[0], atol=1e-12)
+    assert not np.allclose(both.vel_ned_m_s[0], both.vel_ned_m_s[1])
+
+
+def noisy_sim(seed: int) -> BatchedMulticopter:
+    dist = DisturbanceConfig(
+        pos_noise_std_m=0.05,
+        vel_noise_std_m_s=0.05,
+        yaw_noise_std_rad=0.01,
+        yaw_rate_noise_std_rad_s=0.01,
+        wind_gust_std_m_s=0.3,
+        wind_gust_tau_s=1.0,
+    )
+    sim = BatchedMulticopter(4, disturbance=dist, rng=np.random.default_rng(seed))
+    sim.reset(np.arange(4), np.array([10.0, 10.0, ALT_M]), 0.3)
+    return sim
+
+
+def rollout(sim: BatchedMulticopter) -> list[np.ndarray]:
+    _, sp = mixed_batch(4, seed=1)
+    out = []
+    for _ in range(30):
+        sim.step(sp, 0.05)
+        m = sim.measured()
+        out += [sim.state.pos_ned_m.copy(), m.pos_ned_m, m.vel_ned_m_s, m.yaw_rad]
+    return out
+
+
+def test_same_seed_same_rollout_with_noise_and_gusts():
+    a, b, c = rollout(noisy_sim(7)), rollout(noisy_sim(7)), rollout(noisy_sim(8))
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not all(np.array_equal(x, z) for x, z in zip(a, c, strict=True))
+
+
+def test_gusts_push_vehicles_and_noise_only_touches_measurements():
+    sim = noisy_sim(5)
+    for _ in range(40):
+        sim.step(np.zeros((4, 4)), 0.05)
+    assert np.all(np.hypot(sim.state.vel_ned_m_s[:, 0], sim.state.vel_ned_m_s[:, 1]) > 1e-4)
+    truth = sim.state.copy()
+    m = sim.measured()
+    np.testing.assert_array_equal(sim.state.pos_ned_m, truth.pos_ned_m)
+    assert np.all(m.pos_ned_m != truth.pos_ned_m)
+    assert np.all((-math.pi <= m.yaw_rad) & (m.yaw_rad < math.pi))
+
+
+def test_disturbances_off_by_default():
+    sim = BatchedMulticopter(3, rng=np.random.default_rng(0))
+    sim.reset(slice(None), np.array([5.0, 5.0, ALT_M]), 0.0)
+    for _ in range(20):
+        sim.step(np.zeros((3, 4)), 0.05)
+    np.testing.assert_array_equal(sim.state.vel_ned_m_s, 0.0)
+    m = sim.measured()
+    np.testing.assert_array_equal(m.pos_ned_m, sim.state.pos_ned_m)
+    assert m.pos_ned_m is not sim.state.pos_ned_m
+
+
+def test_gust_process_has_the_configured_statistics():
+    cfg = DisturbanceConfig(wind_gust_std_m_s=0.4, wind_gust_tau_s=2.0)
+    rng = np.random.default_rng(0)
+    g0 = initial_gusts(4000, cfg, rng)
+    g = g0
+    for _ in range(10):
+        g = next_gusts(g, 0.2, cfg, rng)  # 2 s = one correlation time
+    assert np.std(g) == pytest.approx(0.4, rel=0.05)
+    corr = np.mean(g * g0) / np.mean(g0 * g0)
+    assert corr == pytest.approx(math.exp(-1.0), abs=0.04)
+
+
+# ---------------------------------------------------------------- collisions
+
+
+def thin_wall_room(angle_deg: float = 0.0, thickness_m: float = 0.02) -> Geometry:
+    wall = Box(15.0, 15.0, thickness_m, 8.0, math.radians(angle_deg))
+    return Geometry(30.0, 30.0, boxes=(wall,))
+
+
+def test_fast_vehicle_stops_before_thin_wall_at_large_dt():
+    geom = thin_wall_room()
+    r = 0.3
+    state = hovering(1, 0.0, pos_ne=(5.0, 15.0))
+    state.vel_ned_m_s[0, 0] = 12.0
+    sp = np.array([[12.0, 0.0, 0.0, 0.0]])
+    out, res = step_with_collisions(state, sp, 1.0, DynamicsConfig(), geom, r)
+    assert res.collided[0]
+    face_n = 15.0 - 0.01
+    assert face_n - r - 1e-3 < out.pos_ned_m[0, 0] < face_n - r + 1e-9
+    np.testing.assert_array_equal(out.vel_ned_m_s[0], 0.0)
+    assert r - 1e-3 < res.clearance_m[0] < r
+    assert res.num_substeps >= math.ceil(12.0 / (0.5 * r))
+
+
+@HOLD
+@given(
+    speed=st.floats(0.5, 12.0),
+    dt=st.floats(0.05, 1.0),
+    angle=st.floats(-60.0, 60.0),
+    thickness=st.floats(0.0, 0.2),
+    offset_e=st.floats(-2.0, 2.0),
+)
+def test_no_tunnelling_through_thin_walls(speed, dt, angle, thickness, offset_e):
+    geom = thin_wall_room(angle, thickness)
+    sim = BatchedMulticopter(1, geom, rng=np.random.default_rng(0))
+    sim.reset(0, np.array([10.0, 15.0 + offset_e, ALT_M]), 0.0)
+    sim.state.vel_ned_m_s[0, 0] = speed
+    sp = np.array([[speed, 0.0, 0.0, 0.0]])
+    wall_center = np.array([15.0, 15.0])
+    normal = np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+    for _ in range(int(math.ceil(12.0 / dt))):
+        res = sim.step(sp, dt)
+        side = float((sim.state.pos_ned_m[0, :2] - wall_center) @ normal)
+        assert side < 0.0, "vehicle ended up on the far side of the wall"
+        if res.collided[0]:
+            break
+    assert res.collided[0]
+
+
+def test_collision_iff_clearance_below_radius_at_rest():
+    geom = Geometry(
+        10.0, 10.0, boxes=(Box(5.0, 5.0, 2.0, 1.0, 0.4),), cylinders=(Cylinder(2.0, 7.0, 0.5),)
+    )
+    rng = np.random.default_rng(11)
+    n, r = 400, 0.3
+    pos = np.column_stack([rng.uniform(-0.5, 10.5, n), rng.uniform(-0.5, 10.5, n)])
+    sim = BatchedMulticopter(n, geom, vehicle_radius_m=r, rng=rng)
+    sim.reset(np.ones(n, dtype=bool), np.column_stack([pos, np.full(n, ALT_M)]), 0.0)
+    res = sim.step(np.zeros((n, 4)), 0.05)
+    expected = geom.clearance(pos) < r
+    assert expected.any() and (~expected).any()
+    np.testing.assert_array_equal(res.collided, expected)
+    np.testing.assert_allclose(res.clearance_m, geom.clearance(pos), atol=1e-12)
+
+
+@HOLD
+@given(seed=st.integers(0, 10_000), dt=st.sampled_from([0.05, 0.1, 0.5]))
+def test_result_invariant_collided_iff_clearance_below_radius(seed, dt):
+    geom = Geometry(
+        12.0, 12.0, boxes=(Box(6.0, 6.0, 3.0, 0.5, 0.7),), cylinders=(Cylinder(3.0, 9.0, 0.8),)
+    )
+    n, r = 32, 0.25
+    state, sp = mixed_batch(n, seed)
+    state.pos_ned_m[:, :2] = np.random.default_rng(seed).uniform(1.0, 11.0, (n, 2))
+    sp[:, 0] *= 3.0
+    for _ in range(10):
+        state, res = step_with_collisions(state, sp, dt, DynamicsConfig(), geom, r)
+        np.testing.assert_array_equal(res.collided, res.clearance_m < r)
+        np.testing.assert_array_equal(state.vel_ned_m_s[res.collided], 0.0)
+        np.testing.assert_allclose(
+            res.clearance_m, geom.clearance(state.pos_ned_m[:, :2]), atol=1e-12
+        )
+
+
+def test_without_geometry_nothing_collides():
+    sim = BatchedMulticopter(2, None, rng=np.random.default_rng(0))
+    sim.reset([0, 1], np.array([[-50.0, -50.0, ALT_M], [1.0, 1.0, ALT_M]]), [0.0, 1.0])
+    res = sim.step(np.tile([5.0, 0.0, 0.0, 0.0], (2, 1)), 1.0)
+    assert not res.collided.any()
+    assert np.all(np.isinf(res.clearance_m))
+
+
+def test_reset_zeroes_motion_of_selected_vehicles_only():
+    sim = BatchedMulticopter(3, rng=np.random.default_rng(0))
+    sim.reset(slice(None), np.array([5.0, 5.0, ALT_M]), 0.0)
+    for _ in range(20):
+        sim.step(np.tile([1.0, 0.0, 0.0, 0.1], (3, 1)), 0.05)
+    sim.reset(np.array([True, False, True]), np.array([[1.0, 2.0, -3.0], [4.0, 5.0, -6.0]]), 4.0)
+    s = sim.state
+    np.testing.assert_array_equal(s.pos_ned_m[[0, 2]], [[1.0, 2.0, -3.0], [4.0, 5.0, -6.0]])
+    np.testing.assert_array_equal(s.vel_ned_m_s[[0, 2]], 0.0)
+    np.testing.assert_array_equal(s.vel_int_ne_m_s2[[0, 2]], 0.0)
+    assert s.yaw_rad[0] == pytest.approx(4.0 - 2 * math.pi)
+    assert s.vel_ned_m_s[1, 0] > 0.1
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda sim: sim.step(np.zeros((2, 3)), 0.05), "shape"),
+        (lambda sim: sim.step(np.full((2, 4), np.nan), 0.05), "finite"),
+        (lambda sim: sim.step(np.zeros((2, 4)), 0.0), "dt_s"),
+        (lambda sim: sim.reset(0, np.array([1.0, 1.0, 0.5]), 0.0), "z must be <= 0"),
+        (lambda sim: sim.reset([0, 1], np.zeros((3, 3)), 0.0), "pos_ned_m"),
+    ],
+)
+def test_bad_input_is_refused_with_a_clear_message(call, message):
+    sim = BatchedMulticopter(2, rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=message):
+        call(sim)
+
+
+def test_bad_configs_are_refused():
+    with pytest.raises(ValueError, match="tau_xy_s"):
+        DynamicsConfig(tau_xy_s=-1.0)
+    with pytest.raises(ValueError, match="max_substep_s"):
+        DynamicsConfig(max_substep_s=0.2)
+    with pytest.raises(ValueError, match="wind_gust_std_m_s"):
+        DisturbanceConfig(wind_gust_std_m_s=-0.1)
+    with pytest.raises(ValueError, match="2 vehicles"):
+        BatchedMulticopter(3, config=DynamicsParams.from_configs([LAG, LAG]))
+
+
+# ---------------------------------------------------------------- fit to PX4
+
+
+def test_defaults_replay_px4_recording_within_bounds():
+    """Bounds: the fitted defaults give 0.065 m/s (speed) and 0.026 rad/s (yaw rate);
+    the recording's own noise and drift when hovering are 0.02-0.07 m/s and 0.017 rad/s.
+    A plain first-order lag fitted to the same data reaches only 0.094 m/s, PX4-default
+    gains with a 0.2 s yaw lag 0.042 rad/s: the bounds fail for either."""
+    if not RECORDING.is_file():
+        pytest.skip(f"shared PX4 recording not present ({RECORDING.name}); nothing to compare")
+    from simvehicle.physics.recording import load_recording, replay, replay_errors
+
+    rec = load_recording(RECORDING)
+    errs = replay_errors(rec, replay(rec, DynamicsConfig()))
+    assert errs["speed_m_s"][0] < 0.075
+    assert errs["yaw_rate_rad_s"][0] < 0.030
+    plain = DynamicsConfig(
+        tau_xy_s=0.993, ki_xy_1_s2=0.0, drag_xy_1_s=0.0, acc_max_xy_m_s2=3.02,
+        jerk_max_xy_m_s3=4.01,
+    )
+    assert replay_errors(rec, replay(rec, plain))["speed_m_s"][0] > 0.075
