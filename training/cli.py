@@ -156,6 +156,19 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.set_defaults(handler=_eval)
 
 
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser("demo", help="fly the bundled policy through a tour of goals")
+    d.add_argument("--bundle", help="policy bundle (default: the bundled policy)")
+    d.add_argument("--out", default="runs/demo", help="where to write the PNG and flight log")
+
+    def handler(args: argparse.Namespace) -> int:
+        from training.demo import main_demo
+
+        return main_demo(args)
+
+    d.set_defaults(handler=handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavnav",
@@ -166,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sim(sub)
     _add_train(sub)
     _add_eval(sub)
+    _add_demo(sub)
     return parser
 
 

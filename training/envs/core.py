@@ -186,6 +186,26 @@ class BatchedNavSim:
         self.returns[slots] = 0.0
         self.path_length_m[slots] = 0.0
 
+    def place(self, slot: int, pos_ne_m, yaw_rad: float, goal_ne_m) -> None:
+        """Put one slot at a chosen pose (at rest, at the room's altitude) with a chosen goal."""
+        for sc, idx, phys in self.groups:
+            if slot in idx:
+                local = int(np.searchsorted(idx, slot))
+                phys.reset(np.array([local]), np.array([[pos_ne_m[0], pos_ne_m[1], -sc.altitude_m]]),
+                           np.array([yaw_rad]))
+        self.start_ne_m[slot] = pos_ne_m
+        self.set_goal(slot, goal_ne_m)
+
+    def set_goal(self, slot: int, goal_ne_m) -> None:
+        """Give a slot a new goal from where it is now (a new leg of a goal list)."""
+        pos, _ = self.true_pose()
+        self.start_ne_m[slot] = pos[slot]
+        self.goal_ne_m[slot] = goal_ne_m
+        self.prev_distance_m[slot] = float(np.hypot(*(pos[slot] - np.asarray(goal_ne_m))))
+        self.steps[slot] = 0
+        self.returns[slot] = 0.0
+        self.path_length_m[slot] = 0.0
+
     def step(self, actions: np.ndarray) -> StepOutput:
         """Apply one action per slot for one decision period."""
         actions = np.asarray(actions).reshape(-1)

@@ -1,0 +1,103 @@
+"""``uavnav demo``: the bundled policy flies a tour of goals through paper-room.
+
+Goals are flown in order from where the previous leg ended, several of them behind
+obstacles. Prints a table per goal (reached, time, path length, interventions) and the goal
+rate, writes a top-view trajectory PNG and a JSONL flight log, and exits 0 when every goal
+was reached.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+# Start at point 0 (south-west corner); the tour crosses the room, passing the central
+# block, both wall segments and the crate.
+DEMO_START_NE_M = (3.0, 3.0)
+DEMO_GOALS_NE_M = ((27.0, 27.0), (3.0, 27.0), (27.0, 3.0), (15.0, 27.0), (3.0, 15.0),
+                   (27.0, 15.0), (3.0, 3.0))
+
+
+def run_fast_demo(bundle: str, out_dir: str, scenario: str = "paper-room",
+                  max_leg_steps: int = 300) -> int:
+    from autonomy.policy import Policy
+    from training.envs.config import NavEnvConfig
+    from training.envs.core import BatchedNavSim
+    from training.report import plot_trajectories
+
+    policy = Policy.load(bundle)
+    spec = policy.spec
+    cfg = NavEnvConfig(scenario=scenario, lidar_beams=spec.observation.num_beams,
+                       lidar_range_m=spec.observation.max_range_m,
+                       decision_period_s=spec.decision_period_s, max_episode_steps=10**9)
+    sim = BatchedNavSim(cfg, 1)
+    sim.seed(0)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = (out / "flight.jsonl").open("w")
+    sim.place(0, DEMO_START_NE_M, math.radians(45.0), DEMO_GOALS_NE_M[0])
+    traj = [np.array(DEMO_START_NE_M)]
+    rows = []
+    t0 = time.perf_counter()
+    for leg, goal in enumerate(DEMO_GOALS_NE_M):
+        sim.set_goal(0, goal)
+        obs = sim.observe()
+        outcome = "timeout"
+        for _ in range(max_leg_steps):
+            a = np.asarray(policy.act(obs))
+            res = sim.step(a)
+            pos, yaw = sim.true_pose()
+            traj.append(pos[0].copy())
+            sp = spec.actions.to_setpoint(int(a[0]))
+            log.write(json.dumps({
+                "leg": leg, "t_s": float(sim.steps[0] * cfg.decision_period_s),
+                "pos_ne_m": pos[0].round(3).tolist(), "yaw_rad": round(float(yaw[0]), 4),
+                "goal_ne_m": list(goal), "action": int(a[0]),
+                "setpoint": {"forward_m_s": sp[0], "yaw_rate_rad_s": sp[1]},
+                "observation": [round(float(x), 4) for x in res.obs[0]], "interventions": [],
+            }) + "\n")
+            obs = res.obs
+            if res.collision[0]:
+                outcome = "collision"
+                break
+            if res.goal[0]:
+                outcome = "reached"
+                break
+        rows.append({"goal": goal, "outcome": outcome,
+                     "time_s": float(sim.steps[0] * cfg.decision_period_s),
+                     "path_m": float(sim.path_length_m[0])})
+        if outcome == "collision":
+            break
+    log.close()
+    from training.envs.scenarios import resolve_scenarios
+
+    reached = sum(r["outcome"] == "reached" for r in rows)
+    png = plot_trajectories(resolve_scenarios(scenario)[0], [np.array(traj)],
+                            [g for g in DEMO_GOALS_NE_M], out / "demo.png",
+                            title=f"demo: {reached}/{len(DEMO_GOALS_NE_M)} goals reached")
+    print(f"{'leg':>3}  {'goal (N, E) m':>14}  {'result':>9}  {'time s':>7}  {'path m':>7}  "
+          f"{'interventions':>13}")
+    for i, r in enumerate(rows):
+        g = f"({r['goal'][0]:g}, {r['goal'][1]:g})"
+        print(f"{i:>3}  {g:>14}  {r['outcome']:>9}  {r['time_s']:>7.1f}  {r['path_m']:>7.1f}  "
+              f"{0:>13}")
+    print(f"goal rate {reached}/{len(DEMO_GOALS_NE_M)} = {reached / len(DEMO_GOALS_NE_M):.0%} "
+          f"(wall {time.perf_counter() - t0:.1f} s)")
+    print(f"wrote {png} and {out / 'flight.jsonl'}")
+    return 0 if reached == len(DEMO_GOALS_NE_M) else 1
+
+
+def main_demo(args) -> int:
+    from training.bundled import default_bundle_path
+
+    bundle = args.bundle or str(default_bundle_path())
+    if not (Path(bundle) / "spec.json").exists():
+        print(f"error: no policy bundle at {bundle}; train one with `uavnav train`",
+              file=sys.stderr)
+        return 2
+    return run_fast_demo(bundle, args.out)
