@@ -144,3 +144,16 @@ def test_kl_coefficient_adapts_like_rllib(tmp_path):
     small_coeff, small_kl = coeff_after(1e-7)  # tiny steps: KL far below target
     assert big_kl > 0.02 and big_coeff == pytest.approx(0.3)
     assert small_kl < 0.005 and small_coeff == pytest.approx(0.1)
+
+
+def test_same_seed_same_training(tmp_path):
+    cur = Curriculum((Stage("a", "paper-room", iterations=3),))
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"r{k}"
+        Trainer(TrainConfig(preset="fast", seed=3, out_dir=str(out), curriculum=cur,
+                            progress=False, tensorboard=False)).run()
+        runs.append([(r["episodes"], r["goal_rate"], r["mean_return"])
+                     for r in _rows(out / "metrics.csv")])
+        runs[-1].append(np.load(out / "bundle" / "weights.npz")["pi.0.weight"].sum())
+    assert runs[0] == runs[1]
