@@ -26,10 +26,18 @@ import numpy as np
 from simvehicle.world.geometry import Geometry
 
 from .config import DynamicsConfig, DynamicsParams, as_params
-from .dynamics import SubstepIntegrator, check_dt, check_setpoints, substep_count
+from .dynamics import (
+    SubstepIntegrator,
+    check_dt,
+    check_setpoints,
+    horizontal_speed_bound,
+    substep_count,
+)
 from .state import VehicleState, wrap_angle
 
 BISECTION_ITERATIONS = 10
+# From this many sub-steps on, only vehicles that could reach a surface are checked.
+WATCH_MIN_SUBSTEPS = 4
 
 
 @dataclass
@@ -107,30 +115,47 @@ def step_with_collisions(
     nsub = substep_count(state, dt, params, travel, wind_ne_m_s)
     integ = SubstepIntegrator(sp, params, dt / nsub, wind_ne_m_s)
     out = state.copy()
-    pos = out.pos_ned_m
     collided = np.zeros(n, dtype=bool)
-    clearance = np.full(n, np.inf)
+    if geometry is None:
+        for _ in range(nsub):
+            integ.advance(out)
+        out.yaw_rad = wrap_angle(out.yaw_rad)
+        return out, StepResult(collided, np.full(n, np.inf), nsub)
+    pos = out.pos_ned_m
+    watch = None  # None: check every vehicle after every sub-step
+    if nsub >= WATCH_MIN_SUBSTEPS:
+        # Clearance is 1-Lipschitz, so a vehicle farther from every surface than it can
+        # travel in this step cannot touch one: check only the others per sub-step.
+        reach = horizontal_speed_bound(state, dt, params, wind_ne_m_s) * dt
+        watch = np.flatnonzero(geometry.clearance(pos[:, :2]) - radius <= reach + 1e-9)
+    clearance = None
     frozen_pos = None
     for _ in range(nsub):
-        prev = pos.copy() if geometry is not None else None
+        prev = pos.copy() if watch is None else pos[watch]
         integ.advance(out)
-        if geometry is None:
-            continue
         if frozen_pos is not None:
             pos[collided] = frozen_pos[collided]
             _stop(out, collided)
-        clearance = geometry.clearance(pos[:, :2])
-        hit = clearance < radius
-        hit &= ~collided
-        if hit.any():
-            idx = np.flatnonzero(hit)
-            points, c_hit = contact_point(geometry, prev[idx], pos[idx], radius)
-            pos[idx] = points
-            _stop(out, idx)
-            clearance[idx] = c_hit
-            collided[idx] = True
+        if watch is None:
+            clearance = geometry.clearance(pos[:, :2])
+            hit = np.flatnonzero((clearance < radius) & ~collided)
+            start = prev[hit]
+        else:
+            if watch.size == 0:
+                continue
+            c_watch = geometry.clearance(pos[watch, :2])
+            sel = (c_watch < radius) & ~collided[watch]
+            hit = watch[sel]
+            start = prev[sel]
+        if hit.size:
+            points, _ = contact_point(geometry, start, pos[hit], radius)
+            pos[hit] = points
+            _stop(out, hit)
+            collided[hit] = True
             if frozen_pos is None:
                 frozen_pos = np.zeros_like(pos)
-            frozen_pos[idx] = points
+            frozen_pos[hit] = points
+    if watch is not None or clearance is None or collided.any():
+        clearance = geometry.clearance(pos[:, :2])
     out.yaw_rad = wrap_angle(out.yaw_rad)
     return out, StepResult(collided=collided, clearance_m=clearance, num_substeps=nsub)

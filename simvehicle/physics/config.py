@@ -5,8 +5,9 @@ defaults of the response parameters were fitted to a PX4 SITL recording (SIH qua
 default parameters) by ``bench/fit_px4_response.py``; see ``docs/simulation.md``.
 
 ``DynamicsParams`` is the array form the step functions use. Built from one config it holds
-scalars; built from a sequence of configs it holds one value per vehicle (shape ``(N, 1)``),
-so a batch can fly N different vehicles in one call (domain randomisation, batched fits).
+arrays of shape ``(1,)`` shared by any batch; built from a sequence of configs, one value per
+vehicle (shape ``(N,)``), so a batch can fly N different vehicles in one call (domain
+randomisation, batched fits).
 """
 
 from __future__ import annotations
@@ -28,9 +29,9 @@ class DynamicsConfig:
     (with PX4's tracking anti-windup); the command is limited in norm to
     ``acc_max_xy_m_s2`` (the tilt limit) and the thrust acceleration the vehicle actually
     produces follows it at a rate of at most ``jerk_max_xy_m_s3`` (attitude response);
-    drag ``drag_xy_1_s`` acts on the velocity relative to the air. With ``ki_xy_1_s2`` and
-    ``drag_xy_1_s`` zero and loose limits this is a first-order lag of time constant
-    ``tau_xy_s``.
+    drag ``drag_xy_1_s`` acts on the velocity relative to the air, so the top speed is
+    ``acc_max_xy_m_s2 / drag_xy_1_s``. With ``ki_xy_1_s2`` and ``drag_xy_1_s`` zero and loose
+    limits this is a first-order lag of time constant ``tau_xy_s``.
     Vertical (NED down): first-order lag ``tau_z_s``, acceleration limit ``acc_max_z_m_s2``.
     Yaw: the yaw rate follows its setpoint through a first-order lag ``tau_yaw_s`` with the
     yaw acceleration limited to ``yaw_acc_max_rad_s2``.
@@ -48,11 +49,11 @@ class DynamicsConfig:
     ``max_substep_travel_radius_frac`` of its radius per sub-step (no tunnelling).
     """
 
-    tau_xy_s: float = 0.656
-    ki_xy_1_s2: float = 0.399
-    drag_xy_1_s: float = 0.937
+    tau_xy_s: float = 0.638
+    ki_xy_1_s2: float = 0.431
+    drag_xy_1_s: float = 1.0
     acc_max_xy_m_s2: float = 9.81
-    jerk_max_xy_m_s3: float = 3.21
+    jerk_max_xy_m_s3: float = 3.37
     vel_max_xy_m_s: float = 12.0
     tau_z_s: float = 0.25
     acc_max_z_m_s2: float = 4.0
@@ -148,8 +149,7 @@ class DynamicsParams:
     def from_config(cls, config: DynamicsConfig) -> DynamicsParams:
         """One config shared by every vehicle of any batch size."""
         per_vehicle = {
-            name: np.array([getattr(config, name)], dtype=np.float64)
-            for name in PER_VEHICLE_FIELDS
+            name: np.array([getattr(config, name)], dtype=np.float64) for name in PER_VEHICLE_FIELDS
         }
         return cls(
             **per_vehicle,
@@ -169,9 +169,7 @@ class DynamicsParams:
         return cls(
             **per_vehicle,
             max_substep_s=min(c.max_substep_s for c in configs),
-            max_substep_travel_radius_frac=min(
-                c.max_substep_travel_radius_frac for c in configs
-            ),
+            max_substep_travel_radius_frac=min(c.max_substep_travel_radius_frac for c in configs),
         )
 
 
@@ -180,9 +178,7 @@ def as_params(config: DynamicsConfig | DynamicsParams, num_vehicles: int) -> Dyn
     if isinstance(config, DynamicsConfig):
         return DynamicsParams.from_config(config)
     if not isinstance(config, DynamicsParams):
-        raise TypeError(
-            f"expected DynamicsConfig or DynamicsParams, got {type(config).__name__}"
-        )
+        raise TypeError(f"expected DynamicsConfig or DynamicsParams, got {type(config).__name__}")
     n = config.batch_size
     if n is not None and n != num_vehicles:
         raise ValueError(

@@ -57,6 +57,32 @@ def check_dt(dt_s: float) -> float:
     return dt
 
 
+def horizontal_speed_bound(
+    state: VehicleState,
+    dt_s: float,
+    params: DynamicsParams,
+    wind_ne_m_s: np.ndarray | None = None,
+) -> np.ndarray:
+    """Upper bound (N,) on each vehicle's horizontal speed during the next ``dt_s``.
+
+    Rigorous: the thrust acceleration stays within min(max(|a0|, acc_max_xy),
+    |a0| + jerk_max_xy t), and drag only slows the vehicle down except for the push
+    drag_xy |w| of a gust, so the speed stays below
+    |v0| + min(A dt, |a0| dt + jerk_max_xy dt^2 / 2) + drag_xy |w| dt.
+    """
+    v, a = state.vel_ned_m_s, state.thrust_acc_ne_m_s2
+    speed0 = np.hypot(v[:, 0], v[:, 1])
+    acc0 = np.hypot(a[:, 0], a[:, 1])
+    gain = np.minimum(
+        np.maximum(acc0, params.acc_max_xy_m_s2) * dt_s,
+        acc0 * dt_s + 0.5 * params.jerk_max_xy_m_s3 * dt_s * dt_s,
+    )
+    if wind_ne_m_s is not None:
+        wind_speed = np.hypot(wind_ne_m_s[:, 0], wind_ne_m_s[:, 1])
+        gain = gain + params.drag_xy_1_s * wind_speed * dt_s
+    return speed0 + gain
+
+
 def substep_count(
     state: VehicleState,
     dt_s: float,
@@ -65,26 +91,11 @@ def substep_count(
     wind_ne_m_s: np.ndarray | None = None,
 ) -> int:
     """Sub-steps needed for ``dt_s``: each at most ``max_substep_s`` long and, when
-    ``max_travel_m`` is given, short enough that no vehicle moves farther than it.
-
-    The travel bound is rigorous: the thrust acceleration stays within
-    min(max(|a0|, acc_max_xy), |a0| + jerk_max_xy t), and drag only slows the vehicle down
-    except for the push drag_xy |w| of a gust, so the horizontal speed stays below
-    |v0| + min(A dt, |a0| dt + jerk_max_xy dt^2 / 2) + drag_xy |w| dt.
-    """
+    ``max_travel_m`` is given, short enough that no vehicle moves farther than it
+    (by ``horizontal_speed_bound``)."""
     n = max(1, math.ceil(dt_s / params.max_substep_s - 1e-9))
     if max_travel_m is not None and state.num_vehicles:
-        v, a = state.vel_ned_m_s, state.thrust_acc_ne_m_s2
-        speed0 = np.hypot(v[:, 0], v[:, 1])
-        acc0 = np.hypot(a[:, 0], a[:, 1])
-        gain = np.minimum(
-            np.maximum(acc0, params.acc_max_xy_m_s2) * dt_s,
-            acc0 * dt_s + 0.5 * params.jerk_max_xy_m_s3 * dt_s * dt_s,
-        )
-        if wind_ne_m_s is not None:
-            wind_speed = np.hypot(wind_ne_m_s[:, 0], wind_ne_m_s[:, 1])
-            gain = gain + params.drag_xy_1_s * wind_speed * dt_s
-        vmax = float(np.max(speed0 + gain))
+        vmax = float(np.max(horizontal_speed_bound(state, dt_s, params, wind_ne_m_s)))
         n = max(n, math.ceil(vmax * dt_s / max_travel_m - 1e-9))
     if n > MAX_SUBSTEPS:
         raise ValueError(
@@ -176,9 +187,7 @@ class SubstepIntegrator:
             fe += self.drag_wind[:, 1]
         acc[:, 0] = (vel[:, 0] * self.drag_decay_m1 + fn * self.drag_phi) * self.inv_h
         acc[:, 1] = (vel[:, 1] * self.drag_decay_m1 + fe * self.drag_phi) * self.inv_h
-        acc[:, 2] = np.clip(
-            (self.vz_sp - vel[:, 2]) * self.k_z, -self.acc_max_z, self.acc_max_z
-        )
+        acc[:, 2] = np.clip((self.vz_sp - vel[:, 2]) * self.k_z, -self.acc_max_z, self.acc_max_z)
         pos += vel * self.half_h
         vel += acc * self.h
         pos += vel * self.half_h
@@ -206,7 +215,8 @@ def step_dynamics(
 
     ``setpoints`` (N, 4) in ``SETPOINT_FIELDS`` order (body FRD velocity, yaw rate);
     ``wind_ne_m_s`` (N, 2) an optional air (gust) velocity [north, east], held over the
-    step; drag acts on the velocity relative to it. Returns a new state; ``state`` is not modified.
+    step; drag acts on the velocity relative to it. Returns a new state; ``state`` is not
+    modified.
     """
     n = state.num_vehicles
     params = as_params(config, n)

@@ -70,9 +70,7 @@ def load_recording(path: str | Path, skip_phases: tuple[str, ...] = SKIPPED_PHAS
         rows = list(csv.DictReader(fh))
     needed = {"kind", "t_ms", "phase", "cmd_vx", "cmd_yaw_rate", "vx", "vy", "yaw_rate"}
     if not rows or not needed <= set(rows[0]):
-        raise ValueError(
-            f"{path} is not a PX4 response recording: need columns {sorted(needed)}"
-        )
+        raise ValueError(f"{path} is not a PX4 response recording: need columns {sorted(needed)}")
     keep = [r["phase"] not in skip_phases for r in rows]
     first = keep.index(True)
     last = len(keep) - 1 - keep[::-1].index(True)
@@ -118,8 +116,9 @@ class Replay:
     pos_ned_m: np.ndarray
 
 
-def replay(recording: Recording, config: DynamicsConfig | DynamicsParams,
-           num_vehicles: int = 1) -> Replay:
+def replay(
+    recording: Recording, config: DynamicsConfig | DynamicsParams, num_vehicles: int = 1
+) -> Replay:
     """Feed the recorded setpoints through ``step_dynamics`` from the recorded start.
 
     Over each interval between two samples the setpoint in force at its start is held;

@@ -294,13 +294,15 @@ def thin_wall_room(angle_deg: float = 0.0, thickness_m: float = 0.02) -> Geometr
 def test_fast_vehicle_stops_before_thin_wall_at_large_dt():
     geom = thin_wall_room()
     r = 0.3
-    state = hovering(1, 0.0, pos_ne=(5.0, 15.0))
+    state = hovering(1, 0.0, pos_ne=(4.0, 15.0))  # 11 m short of the wall
     state.vel_ned_m_s[0, 0] = 12.0
+    state.thrust_acc_ne_m_s2[0, 0] = DynamicsConfig().acc_max_xy_m_s2  # full tilt north
     sp = np.array([[12.0, 0.0, 0.0, 0.0]])
     out, res = step_with_collisions(state, sp, 1.0, DynamicsConfig(), geom, r)
     assert res.collided[0]
     face_n = 15.0 - 0.01
-    assert face_n - r - 1e-3 < out.pos_ned_m[0, 0] < face_n - r + 1e-9
+    # Stopped at the first point of contact: at most 1 mm into the radius band.
+    assert face_n - r <= out.pos_ned_m[0, 0] < face_n - r + 1e-3
     np.testing.assert_array_equal(out.vel_ned_m_s[0], 0.0)
     assert r - 1e-3 < res.clearance_m[0] < r
     assert res.num_substeps >= math.ceil(12.0 / (0.5 * r))
@@ -308,17 +310,20 @@ def test_fast_vehicle_stops_before_thin_wall_at_large_dt():
 
 @HOLD
 @given(
-    speed=st.floats(0.5, 12.0),
-    dt=st.floats(0.05, 1.0),
+    speed=st.floats(4.0, 12.0),
+    dt=st.floats(0.2, 1.0),
     angle=st.floats(-60.0, 60.0),
     thickness=st.floats(0.0, 0.2),
     offset_e=st.floats(-2.0, 2.0),
 )
 def test_no_tunnelling_through_thin_walls(speed, dt, angle, thickness, offset_e):
     geom = thin_wall_room(angle, thickness)
-    sim = BatchedMulticopter(1, geom, rng=np.random.default_rng(0))
+    # Long time sub-steps, so that only the travel limit keeps the vehicle from skipping.
+    coarse = DynamicsConfig(max_substep_s=0.12, tau_z_s=1.0, tau_yaw_s=1.0)
+    sim = BatchedMulticopter(1, geom, config=coarse, rng=np.random.default_rng(0))
     sim.reset(0, np.array([10.0, 15.0 + offset_e, ALT_M]), 0.0)
     sim.state.vel_ned_m_s[0, 0] = speed
+    sim.state.thrust_acc_ne_m_s2[0, 0] = min(speed, coarse.acc_max_xy_m_s2)
     sp = np.array([[speed, 0.0, 0.0, 0.0]])
     wall_center = np.array([15.0, 15.0])
     normal = np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
@@ -364,6 +369,27 @@ def test_result_invariant_collided_iff_clearance_below_radius(seed, dt):
         np.testing.assert_allclose(
             res.clearance_m, geom.clearance(state.pos_ned_m[:, :2]), atol=1e-12
         )
+
+
+def test_watch_list_shortcut_gives_identical_results(monkeypatch):
+    from simvehicle.physics import collision
+
+    geom = Geometry(
+        30.0,
+        30.0,
+        boxes=(Box(10.0, 10.0, 6.0, 0.3, 0.2), Box(20.0, 18.0, 0.5, 7.0)),
+        cylinders=(Cylinder(14.0, 22.0, 2.0), Cylinder(17.0, 8.0, 1.5)),
+    )
+    state, sp = mixed_batch(96, seed=5)
+    sp[:, 0] *= 4.0
+    fast_state, fast = step_with_collisions(state, sp, 0.5, DynamicsConfig(), geom, 0.3)
+    assert fast.num_substeps >= collision.WATCH_MIN_SUBSTEPS
+    monkeypatch.setattr(collision, "WATCH_MIN_SUBSTEPS", 10**9)
+    full_state, full = step_with_collisions(state, sp, 0.5, DynamicsConfig(), geom, 0.3)
+    assert fast.collided.any() and not fast.collided.all()
+    np.testing.assert_array_equal(fast.collided, full.collided)
+    np.testing.assert_array_equal(fast.clearance_m, full.clearance_m)
+    np.testing.assert_array_equal(fast_state.pos_ned_m, full_state.pos_ned_m)
 
 
 def test_without_geometry_nothing_collides():
@@ -435,7 +461,10 @@ def test_defaults_replay_px4_recording_within_bounds():
     assert errs["speed_m_s"][0] < 0.075
     assert errs["yaw_rate_rad_s"][0] < 0.030
     plain = DynamicsConfig(
-        tau_xy_s=0.993, ki_xy_1_s2=0.0, drag_xy_1_s=0.0, acc_max_xy_m_s2=3.02,
-        jerk_max_xy_m_s3=4.01,
+        tau_xy_s=0.995,
+        ki_xy_1_s2=0.0,
+        drag_xy_1_s=0.0,
+        acc_max_xy_m_s2=2.60,
+        jerk_max_xy_m_s3=4.28,
     )
     assert replay_errors(rec, replay(rec, plain))["speed_m_s"][0] > 0.075
