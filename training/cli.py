@@ -160,6 +160,10 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="fly the bundled policy through a tour of goals")
     d.add_argument("--bundle", help="policy bundle (default: the bundled policy)")
     d.add_argument("--out", default="runs/demo", help="where to write the PNG and flight log")
+    d.add_argument("--fast", action="store_true",
+                   help="fly the tour in the batched training simulation, not over MAVLink")
+    d.add_argument("--speed-factor", type=float, default=10.0,
+                   help="simulated seconds per wall second of the background simulator")
 
     def handler(args: argparse.Namespace) -> int:
         from training.demo import main_demo
@@ -167,6 +171,14 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         return main_demo(args)
 
     d.set_defaults(handler=handler)
+
+
+def _add_fly(sub: argparse._SubParsersAction) -> None:
+    from autonomy import fly_cli
+
+    f = sub.add_parser("fly", help="fly a policy bundle over MAVLink (simulator, SITL, real)")
+    fly_cli.add_arguments(f)
+    f.set_defaults(handler=fly_cli.run)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -180,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_eval(sub)
     _add_demo(sub)
+    _add_fly(sub)
     return parser
 
 

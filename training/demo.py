@@ -1,5 +1,9 @@
 """``uavnav demo``: the bundled policy flies a tour of goals through paper-room.
 
+By default the simulated vehicle runs as `uavnav sim` in the background and the policy
+runtime flies it over real UDP, exactly as it would fly PX4 SITL; ``--fast`` flies the same
+tour in the batched training simulation instead.
+
 Goals are flown in order from where the previous leg ended, several of them behind
 obstacles. Prints a table per goal (reached, time, path length, interventions) and the goal
 rate, writes a top-view trajectory PNG and a JSONL flight log, and exits 0 when every goal
@@ -92,6 +96,79 @@ def run_fast_demo(bundle: str, out_dir: str, scenario: str = "paper-room",
     return 0 if reached == len(DEMO_GOALS_NE_M) else 1
 
 
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
+                     scenario: str = "paper-room") -> int:
+    """Start `uavnav sim` in the background and fly the tour with the runtime over UDP."""
+    import argparse
+    import subprocess
+
+    from autonomy import fly_cli
+    from training.envs.scenarios import resolve_scenarios
+    from training.report import plot_trajectories
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    api = _free_udp_port()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", scenario,
+         "--speed-factor", str(speed_factor), "--port-api-remote", str(api),
+         "--port-api-local", str(_free_udp_port()), "--no-gcs"],
+        stdout=(out / "sim.log").open("w"), stderr=subprocess.STDOUT)
+    t0 = time.perf_counter()
+    try:
+        parser = argparse.ArgumentParser()
+        fly_cli.add_arguments(parser)
+        argv = [bundle, "--connect", f"udpin://127.0.0.1:{api}", "--takeoff",
+                "--log", str(out), "--connect-timeout", "20"]
+        for n, e in DEMO_GOALS_NE_M:
+            argv += ["--goal", f"{n:g},{e:g}"]
+        rc = fly_cli.run(parser.parse_args(argv))
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
+    decisions = [r for r in records if "event" not in r and r.get("estimate")]
+    reached_events = {r.get("goal_index") for r in records
+                      if "event" in r and "reached" in str(r["event"])}
+    traj = np.array([[r["estimate"]["north_m"], r["estimate"]["east_m"]] for r in decisions])
+    print(f"{'leg':>3}  {'goal (N, E) m':>14}  {'result':>9}  {'time s':>7}  {'path m':>7}  "
+          f"{'interventions':>13}")
+    reached = 0
+    for leg, goal in enumerate(DEMO_GOALS_NE_M):
+        recs = [r for r in decisions if r["goal_index"] == leg]
+        ok = leg in reached_events or any(
+            "goal %d reached" % leg in str(r.get("event")) for r in records)
+        reached += ok
+        if recs:
+            p = np.array([[r["estimate"]["north_m"], r["estimate"]["east_m"]] for r in recs])
+            length = float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+            dt = recs[-1]["t_s"] - recs[0]["t_s"]
+            inter = sum(bool(r.get("interventions")) for r in recs)
+        else:
+            length, dt, inter = 0.0, 0.0, 0
+        g = f"({goal[0]:g}, {goal[1]:g})"
+        print(f"{leg:>3}  {g:>14}  {'reached' if ok else 'missed':>9}  {dt:>7.1f}  "
+              f"{length:>7.1f}  {inter:>13}")
+    png = plot_trajectories(resolve_scenarios(scenario)[0], [traj] if len(traj) else [],
+                            list(DEMO_GOALS_NE_M), out / "demo.png",
+                            title=f"demo over MAVLink: {reached}/{len(DEMO_GOALS_NE_M)} goals")
+    print(f"goal rate {reached}/{len(DEMO_GOALS_NE_M)} = {reached / len(DEMO_GOALS_NE_M):.0%} "
+          f"(wall {time.perf_counter() - t0:.1f} s at {speed_factor:g}x)")
+    print(f"wrote {png}, {out / 'flight.jsonl'} and {out / 'telemetry.tlog'}")
+    return 0 if rc == 0 and reached == len(DEMO_GOALS_NE_M) else 1
+
+
 def main_demo(args) -> int:
     from training.bundled import default_bundle_path
 
@@ -100,4 +177,6 @@ def main_demo(args) -> int:
         print(f"error: no policy bundle at {bundle}; train one with `uavnav train`",
               file=sys.stderr)
         return 2
-    return run_fast_demo(bundle, args.out)
+    if args.fast:
+        return run_fast_demo(bundle, args.out)
+    return run_mavlink_demo(bundle, args.out, speed_factor=args.speed_factor)

@@ -1,0 +1,173 @@
+"""``uavnav fly BUNDLE``: fly a policy bundle through the goals over MAVLink.
+
+``add_arguments(parser)`` fills an argparse parser, ``run(args) -> int`` executes it (exit
+code 0 = all goals reached, 1 = flight ended otherwise, 2 = bad input / refused bundle,
+3 = link problem, 130 = interrupted). ``default`` as BUNDLE means the bundle shipped in the
+repository's ``training/bundled/default``.
+
+Ctrl-C: the setpoint goes to zero, the vehicle is switched to Hold, then commanded to land,
+then the program exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from autonomy.actions import PAPER_ACTIONS
+from autonomy.link import BACKENDS, LinkError, open_link
+from autonomy.observation import ObservationSpec
+from autonomy.policy import Policy, PolicyBundleError
+from autonomy.runtime import TLOG, PolicyRuntime, RuntimeConfig
+from autonomy.safety import SafetyConfig, SafetyShield
+
+DEFAULT_BUNDLE = Path(__file__).resolve().parents[1] / "training" / "bundled" / "default"
+
+
+def _goal(text: str) -> tuple[float, float]:
+    try:
+        n, e = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--goal expects N,E in metres (local NED), got {text!r}") from None
+    if not (math.isfinite(n) and math.isfinite(e)):
+        raise argparse.ArgumentTypeError(f"--goal {text!r} must be finite")
+    return n, e
+
+
+def _fence(text: str) -> tuple[float, float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 4:
+        raise argparse.ArgumentTypeError(
+            f"--geofence expects N_MIN,N_MAX,E_MIN,E_MAX in metres, got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bundle", help="policy bundle directory, or 'default'")
+    parser.add_argument("--connect", default="udpin://0.0.0.0:14540",
+                        help="udpin://HOST:PORT, udpout://HOST:PORT or serial://DEVICE:BAUD "
+                             "(default udpin://0.0.0.0:14540, PX4 SITL's offboard port)")
+    parser.add_argument("--goal", type=_goal, action="append", default=[], metavar="N,E",
+                        help="goal in the local NED frame (m); repeat for several, flown in order")
+    parser.add_argument("--mission", type=Path, metavar="FILE",
+                        help="TOML or JSON file with goals = [[N, E], ...] (after any --goal)")
+    parser.add_argument("--takeoff", action="store_true", help="arm and take off first")
+    parser.add_argument("--land-at-end", action="store_true", help="land after the last goal")
+    parser.add_argument("--log", type=Path, metavar="DIR",
+                        help="write flight.jsonl and telemetry.tlog here")
+    parser.add_argument("--backend", choices=BACKENDS, default="pymavlink")
+    parser.add_argument("--goal-radius", type=float, default=0.5, metavar="M")
+    parser.add_argument("--stop-distance", type=float, default=0.7, metavar="M",
+                        help="shield: stop forward motion below this range ahead (default 0.7)")
+    parser.add_argument("--geofence", type=_fence, metavar="N_MIN,N_MAX,E_MIN,E_MAX",
+                        help="room bounds in metres (local NED)")
+    parser.add_argument("--link-loss-action", choices=("hold", "land"), default="hold")
+    parser.add_argument("--max-flight", type=float, default=600.0, metavar="S",
+                        help="give up after this many vehicle seconds (default 600)")
+    parser.add_argument("--decision-period", type=float, metavar="S",
+                        help="refuse the bundle unless it was trained with this period")
+    parser.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
+    parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S")
+
+
+def load_goals(args: argparse.Namespace) -> list[tuple[float, float]]:
+    goals = list(args.goal)
+    if args.mission is not None:
+        try:
+            text = args.mission.read_text()
+            data = json.loads(text) if args.mission.suffix == ".json" else tomllib.loads(text)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--mission {args.mission}: cannot read: {exc}") from None
+        raw = data.get("goals") if isinstance(data, dict) else None
+        if not isinstance(raw, list):
+            raise ValueError(f"--mission {args.mission}: needs goals = [[N, E], ...]")
+        for g in raw:
+            if not (isinstance(g, list | tuple) and len(g) == 2):
+                raise ValueError(f"--mission {args.mission}: goal {g!r} is not [N, E]")
+            goals.append((float(g[0]), float(g[1])))
+    if not goals:
+        raise ValueError("no goals: pass --goal N,E (repeatable) or --mission FILE")
+    return goals
+
+
+def resolve_bundle(name: str) -> Path:
+    if name == "default":
+        if not DEFAULT_BUNDLE.is_dir():
+            raise PolicyBundleError(
+                "no default bundle is installed; train one with `uavnav train` and pass its "
+                "bundle directory")
+        return DEFAULT_BUNDLE
+    return Path(name)
+
+
+async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float, float]]) -> int:
+    key = bytes.fromhex(args.signing_key) if args.signing_key else None
+    tlog = args.log / TLOG if args.log is not None else None
+    link = open_link(args.connect, args.backend, signing_key=key, tlog_path=tlog)
+    fence: dict[str, Any] = {}
+    if args.geofence is not None:
+        fence = dict(zip(("north_min_m", "north_max_m", "east_min_m", "east_max_m"),
+                         args.geofence, strict=True))
+    shield = SafetyShield(SafetyConfig(stop_distance_m=args.stop_distance,
+                                       link_loss_action=args.link_loss_action, **fence))
+    config = RuntimeConfig(goal_radius_m=args.goal_radius, max_flight_s=args.max_flight)
+    await link.connect(args.connect_timeout)
+    runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log)
+    try:
+        result = await runtime.run(takeoff=args.takeoff, land_at_end=args.land_at_end)
+        print(f"uavnav fly: {result.status}: {result.goals_reached}/{len(goals)} goals, "
+              f"{result.decisions} decisions, interventions {result.interventions}")
+        return 0 if result.status == "goals_reached" else 1
+    except asyncio.CancelledError:
+        print("uavnav fly: interrupted: hold, then land", file=sys.stderr)
+        link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+        for step in (link.hold, link.land):
+            try:
+                await step()
+            except LinkError as exc:
+                print(f"uavnav fly: {step.__name__} failed: {exc}", file=sys.stderr)
+        return 130
+    finally:
+        await link.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    try:
+        goals = load_goals(args)
+        if args.signing_key is not None and len(bytes.fromhex(args.signing_key)) != 32:
+            raise ValueError("--signing-key must be 64 hex digits (32 bytes)")
+        policy = Policy.load(resolve_bundle(args.bundle), expect_observation=ObservationSpec(),
+                             expect_actions=PAPER_ACTIONS,
+                             expect_decision_period_s=args.decision_period)
+    except (ValueError, PolicyBundleError) as exc:
+        print(f"uavnav fly: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(fly(args, policy, goals))
+    except KeyboardInterrupt:
+        return 130
+    except (LinkError, ValueError) as exc:
+        print(f"uavnav fly: {exc}", file=sys.stderr)
+        return 3
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="uavnav fly", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

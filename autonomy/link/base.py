@@ -1,0 +1,199 @@
+"""The capability-shaped vehicle link interface the runtime flies through.
+
+A :class:`VehicleLink` hides the MAVLink library behind four capabilities, named like
+MAVSDK's plugins so a second backend can sit behind the same interface:
+
+* telemetry — the latest decoded LOCAL_POSITION_NED / ATTITUDE / OBSTACLE_DISTANCE /
+  HEARTBEAT / EXTENDED_SYS_STATE (``latest(name)``), the vehicle clock (``vehicle_time_s``,
+  from ``time_boot_ms``), the wall age of the newest telemetry (``telemetry_age_s``), and
+  every received message as an asyncio queue (``subscribe``) or a callback (``add_listener``);
+* action — ``arm``, ``disarm``, ``takeoff``, ``land``, ``hold``;
+* offboard — ``start_offboard`` (setpoint stream first, then the switch to OFFBOARD, as PX4
+  requires), ``set_velocity_body`` (body forward/right/down m/s, yaw rate rad/s, positive =
+  clockwise seen from above), ``stop_offboard``;
+* params — ``get_param``, ``set_param``.
+
+Failures raise :class:`LinkError` subclasses; a command the vehicle refuses raises
+:class:`CommandError` carrying the MAVLink ``MAV_RESULT`` (``None`` = no answer at all).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+    5: "IN_PROGRESS", 6: "CANCELLED",
+}
+
+# PX4 custom modes (main, sub): custom_mode = main << 16 | sub << 24.
+PX4_MODE_POSCTL = (3, 0)
+PX4_MODE_OFFBOARD = (6, 0)
+PX4_MODE_TAKEOFF = (4, 2)
+PX4_MODE_HOLD = (4, 3)
+PX4_MODE_LAND = (4, 6)
+
+
+def px4_mode(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 HEARTBEAT ``custom_mode``."""
+    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+
+
+class LinkError(RuntimeError):
+    """The link cannot do what was asked; the message says why and what to do."""
+
+
+class LinkClosedError(LinkError):
+    """The link was closed (or never opened)."""
+
+
+class ConnectionTimeoutError(LinkError):
+    """No autopilot heartbeat arrived in time."""
+
+
+class CommandError(LinkError):
+    """A MAVLink command was refused or not answered.
+
+    result: the final ``MAV_RESULT`` (0 ACCEPTED ... 6 CANCELLED) or None when no
+    COMMAND_ACK arrived after all retries. command: the MAV_CMD id.
+    """
+
+    def __init__(self, command: int, result: int | None, what: str = "") -> None:
+        self.command = int(command)
+        self.result = result
+        name = "no answer (timeout)" if result is None else MAV_RESULT_NAMES.get(result, str(result))
+        label = what or f"command {command}"
+        super().__init__(f"{label} failed: {name}")
+
+
+class ParamError(LinkError):
+    """A parameter could not be read or written."""
+
+
+@dataclass(frozen=True)
+class VelocityBodySetpoint:
+    """What the offboard stream sends: body-frame velocity (m/s, FRD) and yaw rate (rad/s,
+    positive = clockwise seen from above)."""
+
+    forward_m_s: float = 0.0
+    right_m_s: float = 0.0
+    down_m_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("forward_m_s", "right_m_s", "down_m_s", "yaw_rate_rad_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v)):
+                raise ValueError(f"setpoint {name} must be a finite number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+
+Listener = Callable[[Any], None]
+
+
+class VehicleLink(ABC):
+    """One connection to one autopilot. Use as ``async with`` or call connect/close."""
+
+    # ---------------------------------------------------------------- lifecycle
+    @abstractmethod
+    async def connect(self, timeout_s: float = 10.0) -> None:
+        """Open the transport and wait for the autopilot's heartbeat (ConnectionTimeoutError)."""
+
+    @abstractmethod
+    async def close(self) -> None:
+        """Stop every background task and close the transport. Idempotent."""
+
+    async def __aenter__(self) -> VehicleLink:
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # ---------------------------------------------------------------- telemetry
+    @abstractmethod
+    def latest(self, name: str) -> Any | None:
+        """Newest decoded message of type ``name`` (e.g. "ATTITUDE") from the autopilot."""
+
+    @abstractmethod
+    def subscribe(self, maxsize: int = 1000) -> asyncio.Queue:
+        """A queue receiving every message from the autopilot (oldest dropped when full)."""
+
+    @abstractmethod
+    def unsubscribe(self, queue: asyncio.Queue) -> None:
+        """Stop feeding ``queue``."""
+
+    @abstractmethod
+    def add_listener(self, callback: Listener) -> None:
+        """Call ``callback(msg)`` for every message from the autopilot (in the event loop)."""
+
+    @property
+    @abstractmethod
+    def telemetry_age_s(self) -> float:
+        """Wall seconds since the last message from the autopilot (inf before any)."""
+
+    @property
+    @abstractmethod
+    def vehicle_time_s(self) -> float | None:
+        """Vehicle clock: newest ``time_boot_ms / 1000`` seen (None before any)."""
+
+    @property
+    def armed(self) -> bool:
+        hb = self.latest("HEARTBEAT")
+        return bool(hb is not None and hb.base_mode & 128)
+
+    @property
+    def flight_mode(self) -> tuple[int, int]:
+        """PX4 (main, sub) mode from the last heartbeat, (0, 0) before any."""
+        hb = self.latest("HEARTBEAT")
+        return px4_mode(hb.custom_mode) if hb is not None else (0, 0)
+
+    # ---------------------------------------------------------------- action
+    @abstractmethod
+    async def arm(self) -> None: ...
+
+    @abstractmethod
+    async def disarm(self) -> None: ...
+
+    @abstractmethod
+    async def takeoff(self) -> None:
+        """MAV_CMD_NAV_TAKEOFF to the autopilot's takeoff altitude (MIS_TAKEOFF_ALT)."""
+
+    @abstractmethod
+    async def land(self) -> None: ...
+
+    @abstractmethod
+    async def hold(self) -> None:
+        """Switch to Hold (PX4 AUTO.LOITER)."""
+
+    # ---------------------------------------------------------------- offboard
+    @abstractmethod
+    async def start_offboard(self) -> None:
+        """Start the setpoint stream (current setpoint, zero if none), then switch to OFFBOARD."""
+
+    @abstractmethod
+    def set_velocity_body(self, forward_m_s: float, right_m_s: float, down_m_s: float,
+                          yaw_rate_rad_s: float) -> None:
+        """Replace the streamed setpoint (takes effect on the next stream tick, no await)."""
+
+    @abstractmethod
+    async def stop_offboard(self) -> None:
+        """Switch to Hold, then stop the setpoint stream."""
+
+    @property
+    @abstractmethod
+    def setpoints_sent(self) -> int:
+        """Setpoint messages sent by the stream so far."""
+
+    # ---------------------------------------------------------------- params
+    @abstractmethod
+    async def get_param(self, name: str) -> float: ...
+
+    @abstractmethod
+    async def set_param(self, name: str, value: float) -> float:
+        """Write a parameter; returns the value the autopilot reports back."""

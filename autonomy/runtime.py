@@ -1,0 +1,354 @@
+"""The policy runtime loop: telemetry -> estimator -> observation -> policy -> safety -> setpoint.
+
+Timing. Decisions follow the VEHICLE clock (``time_boot_ms`` of telemetry), one per bundle
+decision period (``policy.spec.decision_period_s``); the loop never sleeps on wall time to
+pace decisions, so a simulator running faster than real time gets decisions at its own pace.
+Between decisions the link's independent setpoint task keeps streaming the last setpoint at
+>= 20 Hz (wall), so a slow policy never starves PX4's offboard watchdog.
+
+Goals (local NED [north, east] m) are flown in order; a goal counts as reached when the
+estimated horizontal distance falls below ``RuntimeConfig.goal_radius_m``.
+
+Safety (``autonomy.safety``). Obstacle shield and geofence only slow the setpoint; an
+unhealthy estimator zeroes it (the vehicle hovers in offboard, which is a hold); link loss
+(no telemetry for ``SafetyConfig.link_loss_timeout_s`` wall seconds) zeroes it, commands
+Hold (or Land) and ends the flight with status "link_lost".
+
+Logs (``log_dir``): ``flight.jsonl``, one JSON object per decision (vehicle time, estimate,
+observation, action, policy setpoint, flown setpoint, safety action and interventions) plus
+event records (``"event"`` key); the link records ``telemetry.tlog`` (all received MAVLink).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from autonomy.estimator import VehicleEstimator
+from autonomy.link.base import CommandError, LinkError, VehicleLink
+from autonomy.observation import build_observation, distance_to_goal_m
+from autonomy.policy import Policy
+from autonomy.safety import RangeScan, SafetyInput, SafetyShield
+
+log = logging.getLogger("uavnav.runtime")
+
+FLIGHT_LOG = "flight.jsonl"
+TLOG = "telemetry.tlog"
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """goal_radius_m: reach distance. max_flight_s: give up after this much vehicle time
+    in offboard (status "timeout"). ready_timeout_s: wall seconds to wait for a healthy
+    estimate before offboard. takeoff_timeout_s: wall seconds to reach takeoff altitude.
+    loop_poll_s: wall seconds the loop waits for telemetry before re-checking link loss."""
+
+    goal_radius_m: float = 0.5
+    max_flight_s: float = 600.0
+    ready_timeout_s: float = 10.0
+    takeoff_timeout_s: float = 60.0
+    loop_poll_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("goal_radius_m", "max_flight_s", "ready_timeout_s", "takeoff_timeout_s",
+                     "loop_poll_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"RuntimeConfig.{name} must be a positive number, got {v!r}")
+
+
+@dataclass
+class FlightResult:
+    """status: "goals_reached", "link_lost", "timeout" or "interrupted"."""
+
+    status: str
+    goals_reached: int
+    decisions: int
+    interventions: dict[str, int]
+    final_ne_m: tuple[float, float] | None
+    setpoints_sent: int
+    log_dir: Path | None = None
+    events: list[str] = field(default_factory=list)
+
+
+def _parse_goals(goals: Any) -> list[tuple[float, float]]:
+    out = []
+    for g in goals:
+        try:
+            n, e = (float(v) for v in g)
+        except (TypeError, ValueError):
+            raise ValueError(f"goal {g!r} is not a [north, east] pair of numbers (metres)") from None
+        if not (math.isfinite(n) and math.isfinite(e)):
+            raise ValueError(f"goal {g!r} must be finite")
+        out.append((n, e))
+    if not out:
+        raise ValueError("no goals given: pass at least one [north, east] goal")
+    return out
+
+
+class PolicyRuntime:
+    """Flies ``goals`` with ``policy`` through ``link``. Build, then ``await run()``."""
+
+    def __init__(self, link: VehicleLink, policy: Policy, goals: Any, *,
+                 shield: SafetyShield | None = None, config: RuntimeConfig | None = None,
+                 estimator: VehicleEstimator | None = None,
+                 log_dir: str | Path | None = None) -> None:
+        self.link = link
+        self.policy = policy
+        self.goals = _parse_goals(goals)
+        self.shield = shield if shield is not None else SafetyShield()
+        self.config = config if config is not None else RuntimeConfig()
+        self.estimator = estimator if estimator is not None else VehicleEstimator()
+        self.period_s = float(policy.spec.decision_period_s)
+        if not (math.isfinite(self.period_s) and self.period_s > 0):
+            raise ValueError(f"bundle decision period {self.period_s} s must be positive")
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        self._log: TextIO | None = None
+        self._scan: RangeScan | None = None
+        self._goal_index = 0
+        self.decisions = 0
+        self.events: list[str] = []
+        self._queue: asyncio.Queue | None = None
+
+    # ---------------------------------------------------------------- logging
+    def _open_log(self) -> None:
+        if self.log_dir is not None and self._log is None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            self._log = (self.log_dir / FLIGHT_LOG).open("w")
+
+    def _write(self, record: dict[str, Any]) -> None:
+        if self._log is not None:
+            self._log.write(json.dumps(record, default=_json_default) + "\n")
+
+    def event(self, text: str, **fields: Any) -> None:
+        log.info("%s", text)
+        self.events.append(text)
+        self._write({"event": text, "t_s": self.link.vehicle_time_s,
+                     "wall_s": time.time(), **fields})
+
+    def close(self) -> None:
+        if self._queue is not None:
+            self.link.unsubscribe(self._queue)
+            self._queue = None
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    # ---------------------------------------------------------------- telemetry
+    def _ensure_queue(self) -> asyncio.Queue:
+        if self._queue is None:
+            self._queue = self.link.subscribe()
+        return self._queue
+
+    def feed(self, msg: Any) -> None:
+        """Pass one decoded message to the estimator / range store."""
+        name = msg.get_type()
+        if name == "LOCAL_POSITION_NED":
+            self.estimator.update_local_position(msg.time_boot_ms / 1000.0, msg.x, msg.y,
+                                                 msg.vx, msg.vy)
+        elif name == "ATTITUDE":
+            self.estimator.update_attitude(msg.time_boot_ms / 1000.0, msg.yaw, msg.yawspeed)
+        elif name == "OBSTACLE_DISTANCE":
+            t = self.link.vehicle_time_s
+            if t is not None:
+                self._scan = RangeScan.from_obstacle_distance(msg, t)
+
+    async def _drain(self, timeout_s: float) -> None:
+        q = self._ensure_queue()
+        try:
+            msg = await asyncio.wait_for(q.get(), timeout_s)
+        except TimeoutError:
+            return
+        self.feed(msg)
+        while not q.empty():
+            self.feed(q.get_nowait())
+
+    # ---------------------------------------------------------------- phases
+    async def wait_ready(self) -> None:
+        """Wait (wall ``ready_timeout_s``) for a healthy estimate and a range scan."""
+        deadline = time.monotonic() + self.config.ready_timeout_s
+        while time.monotonic() < deadline:
+            await self._drain(0.05)
+            t = self.link.vehicle_time_s
+            if t is not None and self.estimator.initialised and self._scan is not None:
+                if self.estimator.health(t).healthy:
+                    return
+        t = self.link.vehicle_time_s
+        reason = self.estimator.health(t).reason if t is not None else "no telemetry"
+        raise LinkError(f"vehicle not ready after {self.config.ready_timeout_s} s: {reason}"
+                        + ("" if self._scan is not None else "; no OBSTACLE_DISTANCE received"))
+
+    async def takeoff(self) -> None:
+        """Arm, take off to MIS_TAKEOFF_ALT and wait until 90 % of it is reached."""
+        try:
+            alt = await self.link.get_param("MIS_TAKEOFF_ALT")
+        except LinkError:
+            alt = 2.5
+        await self.link.arm()
+        self.event("armed")
+        await self.link.takeoff()
+        self.event("takeoff commanded", altitude_m=alt)
+        deadline = time.monotonic() + self.config.takeoff_timeout_s
+        while time.monotonic() < deadline:
+            await self._drain(0.05)
+            lp = self.link.latest("LOCAL_POSITION_NED")
+            if lp is not None and -lp.z >= 0.9 * alt:
+                self.event("takeoff altitude reached", altitude_m=-lp.z)
+                return
+        raise LinkError(f"takeoff did not reach {0.9 * alt:.2f} m within "
+                        f"{self.config.takeoff_timeout_s} s")
+
+    async def run(self, *, takeoff: bool = False, land_at_end: bool = False) -> FlightResult:
+        """The whole flight: (arm + takeoff), offboard, goals, then hold (or land)."""
+        self._open_log()
+        self._ensure_queue()
+        try:
+            if takeoff:
+                await self.takeoff()
+            await self.wait_ready()
+            self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+            await self.link.start_offboard()
+            self.event("offboard started")
+            status = await self.fly()
+            if status == "link_lost":
+                await self._failsafe()
+            else:
+                await self._finish(land_at_end)
+            return self._result(status)
+        except asyncio.CancelledError:
+            self.event("interrupted")
+            raise
+        finally:
+            self.close()
+
+    async def _finish(self, land: bool) -> None:
+        self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+        try:
+            await self.link.stop_offboard()
+            self.event("hold")
+            if land:
+                await self.link.land()
+                self.event("land")
+        except CommandError as exc:
+            self.event(f"end of flight command failed: {exc}")
+
+    async def _failsafe(self) -> None:
+        """Link lost: zero setpoint, then Hold/Land, retried until answered or 10 s pass."""
+        self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+        action = self.shield.config.link_loss_action
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            try:
+                await (self.link.land() if action == "land" else self.link.hold())
+                self.event(f"link-loss failsafe: {action} accepted")
+                return
+            except CommandError as exc:
+                self.event(f"link-loss failsafe: {action} not confirmed yet ({exc})")
+        self.event(f"link-loss failsafe: {action} never confirmed; the autopilot's own "
+                   "offboard-loss failsafe applies")
+
+    async def fly(self) -> str:
+        """Decision loop on the vehicle clock until goals done, link lost or timeout."""
+        start_t = self.link.vehicle_time_s
+        next_t: float | None = None
+        while True:
+            await self._drain(self.config.loop_poll_s)
+            t = self.link.vehicle_time_s
+            age = self.link.telemetry_age_s
+            if age > self.shield.config.link_loss_timeout_s:
+                self.decide(t if t is not None else 0.0)
+                return "link_lost"
+            if t is None:
+                continue
+            if start_t is None:
+                start_t = t
+            if t - start_t > self.config.max_flight_s:
+                self.event("flight time limit reached")
+                return "timeout"
+            if next_t is None or t >= next_t - 1e-9:
+                next_t = t + self.period_s if next_t is None or t - next_t > self.period_s \
+                    else next_t + self.period_s
+                if self.decide(t):
+                    return "goals_reached"
+
+    def decide(self, t: float) -> bool:
+        """One decision at vehicle time ``t``; True when the last goal has been reached."""
+        est_ok = self.estimator.initialised
+        health = self.estimator.health(t) if est_ok else None
+        healthy = bool(health and health.healthy)
+        pos = yaw = None
+        record: dict[str, Any] = {"t_s": t, "wall_s": time.time(), "goal_index": self._goal_index}
+        obs = None
+        action = None
+        fwd = rate = 0.0
+        if est_ok:
+            est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
+            pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
+            record["estimate"] = {
+                "north_m": pos[0], "east_m": pos[1], "v_north_m_s": float(est.x[2]),
+                "v_east_m_s": float(est.x[3]), "yaw_rad": yaw,
+                "yaw_rate_rad_s": est.yaw_rate_rad_s, "sigma_position_m": est.sigma_position_m,
+            }
+            goal = self.goals[self._goal_index]
+            dist = float(distance_to_goal_m(np.array(pos), np.array(goal))[0])
+            record["goal_distance_m"] = dist
+            if healthy and dist < self.config.goal_radius_m:
+                self.event(f"goal {self._goal_index} reached", goal_ne_m=list(goal),
+                           distance_m=dist)
+                self._goal_index += 1
+                if self._goal_index >= len(self.goals):
+                    self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
+                    return True
+                goal = self.goals[self._goal_index]
+            if healthy and self._scan is not None:
+                sc = self._scan
+                spec = self.policy.spec
+                msg = self.link.latest("OBSTACLE_DISTANCE")
+                min_cm = float(getattr(msg, "min_distance", 0)) if msg is not None else 0.0
+                obs = build_observation(spec.observation, np.array(pos), yaw, np.array(goal),
+                                        sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
+                                        min_cm, sc.max_distance_cm)[0]
+                action = int(self.policy.act(obs))
+                fwd, rate = spec.actions.to_setpoint(action)
+        decision = self.shield.filter(fwd, rate, SafetyInput(
+            t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
+            pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
+            estimator_reason=health.reason if health is not None else "not initialised"))
+        self.link.set_velocity_body(decision.forward_m_s, 0.0, 0.0, decision.yaw_rate_rad_s)
+        self.decisions += 1
+        record.update({
+            "observation": None if obs is None else [float(v) for v in obs],
+            "action": action, "policy_setpoint": [fwd, rate],
+            "setpoint": [decision.forward_m_s, decision.yaw_rate_rad_s],
+            "safety_action": decision.action, "interventions": list(decision.interventions),
+            "reasons": list(decision.reasons),
+        })
+        self._write(record)
+        return False
+
+    def _result(self, status: str) -> FlightResult:
+        final = None
+        if self.estimator.initialised:
+            x = self.estimator.state.x
+            final = (float(x[0]), float(x[1]))
+        return FlightResult(status, self._goal_index, self.decisions, dict(self.shield.counts),
+                            final, self.link.setpoints_sent, self.log_dir, list(self.events))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+

@@ -1,0 +1,217 @@
+"""Safety layer between the policy and the setpoint stream.
+
+``SafetyShield.filter`` takes the policy's setpoint (body forward velocity m/s, yaw rate
+rad/s, positive = clockwise seen from above) and the situation, and returns what may be
+flown. It may only slow down or stop, never add motion:
+
+* **link loss** — no telemetry for ``link_loss_timeout_s`` wall seconds: action
+  ``link_loss_action`` ("hold" default, or "land"), zero setpoint;
+* **estimator unhealthy** — action "hold", zero setpoint;
+* **shield** — forward speed -> 0 when the nearest reading in the forward sector
+  (``±forward_half_angle_deg`` around body forward) is below ``stop_distance_m``, when that
+  sector has no data, or when the range data is older than ``range_timeout_s`` (vehicle
+  clock); the yaw rate is kept (turning in place moves nothing);
+* **geofence** — forward speed -> 0 when flying ``geofence_lookahead_s`` ahead would leave
+  the room rectangle ``[north_min_m + margin, north_max_m - margin] x [east_min_m + margin,
+  east_max_m - margin]`` (local NED, metres) and the move does not bring the vehicle back
+  inside.
+
+Every intervention is returned by name, logged (``logging`` at WARNING on its first
+occurrence in a row) and counted in ``counts``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from autonomy.observation import UINT16_UNKNOWN
+
+log = logging.getLogger("uavnav.safety")
+
+INTERVENTIONS = ("link_loss", "estimator_unhealthy", "obstacle_stop", "no_range_data",
+                 "stale_range_data", "geofence")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits of the safety layer; distances in metres, times in seconds.
+
+    north_min_m .. east_max_m: geofence rectangle in the local NED frame (None = no fence).
+    geofence_margin_m: keep this far inside the fence. geofence_lookahead_s: look ahead this
+    long at the commanded forward speed. link_loss_timeout_s: wall seconds without telemetry.
+    link_loss_action: "hold" or "land". range_timeout_s: vehicle seconds a range reading
+    stays valid.
+    """
+
+    stop_distance_m: float = 0.7
+    forward_half_angle_deg: float = 30.0
+    range_timeout_s: float = 0.5
+    north_min_m: float | None = None
+    north_max_m: float | None = None
+    east_min_m: float | None = None
+    east_max_m: float | None = None
+    geofence_margin_m: float = 0.3
+    geofence_lookahead_s: float = 1.0
+    link_loss_timeout_s: float = 0.5
+    link_loss_action: str = "hold"
+
+    def __post_init__(self) -> None:
+        for name in ("stop_distance_m", "forward_half_angle_deg", "range_timeout_s",
+                     "geofence_lookahead_s", "link_loss_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SafetyConfig.{name} must be a positive number, got {v!r}")
+        if not 0 < self.forward_half_angle_deg <= 180:
+            raise ValueError("SafetyConfig.forward_half_angle_deg must be in (0, 180]")
+        if not (math.isfinite(self.geofence_margin_m) and self.geofence_margin_m >= 0):
+            raise ValueError("SafetyConfig.geofence_margin_m must be >= 0")
+        if self.link_loss_action not in ("hold", "land"):
+            raise ValueError(
+                f"SafetyConfig.link_loss_action must be 'hold' or 'land', got {self.link_loss_action!r}")
+        bounds = (self.north_min_m, self.north_max_m, self.east_min_m, self.east_max_m)
+        if any(b is not None for b in bounds):
+            if any(b is None for b in bounds):
+                raise ValueError("SafetyConfig geofence needs all of north/east min/max, or none")
+            if not (self.north_min_m + 2 * self.geofence_margin_m < self.north_max_m
+                    and self.east_min_m + 2 * self.geofence_margin_m < self.east_max_m):
+                raise ValueError(
+                    f"SafetyConfig geofence {bounds} is empty once the margin "
+                    f"{self.geofence_margin_m} m is taken off; check min < max")
+
+    @property
+    def has_geofence(self) -> bool:
+        return self.north_min_m is not None
+
+    @classmethod
+    def for_room(cls, size_n_m: float, size_e_m: float, **kw: Any) -> SafetyConfig:
+        """Geofence at the room rectangle [0, size_n_m] x [0, size_e_m]."""
+        return cls(north_min_m=0.0, north_max_m=float(size_n_m), east_min_m=0.0,
+                   east_max_m=float(size_e_m), **kw)
+
+
+@dataclass(frozen=True)
+class RangeScan:
+    """One OBSTACLE_DISTANCE reading in body FRD: ``distances_cm`` (S,) uint16 semantics,
+    element i centred at ``angle_offset_deg + i * increment_deg`` (clockwise from forward),
+    ``t_s`` its vehicle time."""
+
+    distances_cm: np.ndarray
+    increment_deg: float
+    angle_offset_deg: float
+    max_distance_cm: float
+    t_s: float
+
+    @classmethod
+    def from_obstacle_distance(cls, msg: Any, t_s: float) -> RangeScan:
+        inc = float(getattr(msg, "increment_f", 0.0) or msg.increment)
+        return cls(np.asarray(msg.distances, dtype=np.uint16), inc,
+                   float(getattr(msg, "angle_offset", 0.0)), float(msg.max_distance), float(t_s))
+
+    def sector_min_m(self, half_angle_deg: float) -> float:
+        """Nearest known reading (m) within ±half_angle of forward; inf if all free, NaN if
+        no known reading lies there."""
+        d = np.asarray(self.distances_cm)
+        centres = np.mod(self.angle_offset_deg + self.increment_deg * np.arange(d.size), 360.0)
+        diff = np.abs(np.mod(centres + 180.0, 360.0) - 180.0)
+        sel = d[diff <= half_angle_deg + 1e-9]
+        known = sel[sel < UINT16_UNKNOWN]
+        if known.size == 0:
+            return math.nan
+        hits = known[known <= self.max_distance_cm]
+        return float(hits.min()) / 100.0 if hits.size else math.inf
+
+
+@dataclass(frozen=True)
+class SafetyInput:
+    """The situation at one decision: wall seconds since telemetry, estimator verdict,
+    estimate (north, east m; yaw rad), newest range scan (or None), vehicle time t_s."""
+
+    t_s: float
+    telemetry_age_s: float
+    estimator_healthy: bool
+    pos_ne_m: tuple[float, float] | None = None
+    yaw_rad: float | None = None
+    scan: RangeScan | None = None
+    estimator_reason: str = "ok"
+
+
+@dataclass(frozen=True)
+class SafetyDecision:
+    """What may be flown: ``action`` "fly" (send the setpoint), "hold" or "land"."""
+
+    action: str
+    forward_m_s: float
+    yaw_rate_rad_s: float
+    interventions: tuple[str, ...] = ()
+    reasons: tuple[str, ...] = ()
+
+
+@dataclass
+class SafetyShield:
+    """Stateful only in its counters and log de-duplication; see the module docstring."""
+
+    config: SafetyConfig = field(default_factory=SafetyConfig)
+    counts: Counter = field(default_factory=Counter)
+    _active: frozenset = field(default_factory=frozenset)
+
+    def filter(self, forward_m_s: float, yaw_rate_rad_s: float, s: SafetyInput) -> SafetyDecision:
+        cfg = self.config
+        found: list[tuple[str, str]] = []
+        action = "fly"
+        fwd, rate = float(forward_m_s), float(yaw_rate_rad_s)
+        if s.telemetry_age_s > cfg.link_loss_timeout_s:
+            found.append(("link_loss", f"no telemetry for {s.telemetry_age_s:.2f} s"))
+            action = cfg.link_loss_action
+        elif not s.estimator_healthy:
+            found.append(("estimator_unhealthy", s.estimator_reason))
+            action = "hold"
+        if action != "fly":
+            fwd, rate = 0.0, 0.0
+        elif fwd > 0.0:
+            scan = s.scan
+            if scan is None or s.t_s - scan.t_s > cfg.range_timeout_s:
+                age = "none yet" if scan is None else f"{s.t_s - scan.t_s:.2f} s old"
+                found.append(("stale_range_data", f"range data {age}"))
+            else:
+                nearest = scan.sector_min_m(cfg.forward_half_angle_deg)
+                if math.isnan(nearest):
+                    found.append(("no_range_data", "no range reading in the forward sector"))
+                elif nearest < cfg.stop_distance_m:
+                    found.append(("obstacle_stop",
+                                  f"obstacle {nearest:.2f} m ahead < {cfg.stop_distance_m} m"))
+            if cfg.has_geofence and s.pos_ne_m is not None and s.yaw_rad is not None:
+                why = self._geofence(fwd, s.pos_ne_m, s.yaw_rad)
+                if why:
+                    found.append(("geofence", why))
+            if found:
+                fwd = 0.0
+        names = tuple(n for n, _ in found)
+        for name, reason in found:
+            self.counts[name] += 1
+            if name not in self._active:
+                log.warning("safety intervention %s at t=%.2f s: %s", name, s.t_s, reason)
+        self._active = frozenset(names)
+        return SafetyDecision(action, fwd, rate, names, tuple(r for _, r in found))
+
+    def _geofence(self, fwd: float, pos: tuple[float, float], yaw: float) -> str | None:
+        cfg = self.config
+        m = cfg.geofence_margin_m
+        lo = np.array([cfg.north_min_m + m, cfg.east_min_m + m])
+        hi = np.array([cfg.north_max_m - m, cfg.east_max_m - m])
+        p = np.asarray(pos, dtype=np.float64)
+        nxt = p + fwd * cfg.geofence_lookahead_s * np.array([math.cos(yaw), math.sin(yaw)])
+
+        def outside(q: np.ndarray) -> float:
+            return float(np.maximum(np.maximum(lo - q, q - hi), 0.0).max())
+
+        now, then = outside(p), outside(nxt)
+        if then > 0.0 and then >= now:
+            return (f"moving to ({nxt[0]:.2f}, {nxt[1]:.2f}) m leaves the geofence "
+                    f"[{lo[0]:.2f}, {hi[0]:.2f}] x [{lo[1]:.2f}, {hi[1]:.2f}] m")
+        return None

@@ -1,0 +1,742 @@
+"""The sans-I/O autopilot: decoded MAVLink messages in, messages to send out, explicit time.
+
+No sockets and no clock inside (h11/aioquic style): the transport calls
+``handle(msg, now_s, link)`` for every decoded message, ``poll(now_s)`` to collect what is
+due, and wakes up again at ``next_timer_s()``. Time is simulated seconds since boot; it
+never goes backwards (an earlier ``now_s`` is treated as the latest one seen).
+
+Links are names ("api", "gcs" by default). Replies (acks, parameter values, pings,
+timesync, requested messages) go to the link the request came from; STATUSTEXTs and
+PARAM_VALUEs of changed parameters go to every link (link None); telemetry streams run per
+link at that link's rates (see :mod:`simvehicle.autopilot.streams`).
+
+Messages targeted at another system or component are ignored and counted; so are messages
+that carry our own system and component id (an echo). Odd content never raises: bad
+setpoints are rejected and counted, unknown commands are answered UNSUPPORTED, unknown
+messages are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from simvehicle import lidar as lidar_mod
+from simvehicle.autopilot.commander import Commander, Sink
+from simvehicle.autopilot.commands import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    UNSUPPORTED,
+    Command,
+    Outcome,
+    RetryFilter,
+    ack_message,
+    command_from_message,
+)
+from simvehicle.autopilot.flight import Flight
+from simvehicle.autopilot.modes import FlightMode, LandedState, mode_from_set_mode
+from simvehicle.autopilot.offboard import decode_setpoint
+from simvehicle.autopilot.params import ParamProtocol, ParamStore, default_specs
+from simvehicle.autopilot.simcontrol import SIM_COMMANDS, handle_sim_command
+from simvehicle.autopilot.streams import (
+    NORMAL_RATES_HZ,
+    ONBOARD_RATES_HZ,
+    STREAM_IDS,
+    STREAM_NAMES,
+    StreamScheduler,
+    check_rates,
+)
+from simvehicle.autopilot.telemetry import Telemetry, VehicleView
+from simvehicle.disturbance import DisturbanceConfig
+from simvehicle.lidar import LidarConfig
+from simvehicle.physics import DynamicsConfig
+from simvehicle.world.scenario import Scenario, load_scenario
+
+LINK_API = "api"
+LINK_GCS = "gcs"
+FORCE_ARM_MAGIC = 21196
+SEV_WARNING = mavlink2.MAV_SEVERITY_WARNING
+SEV_CRITICAL = mavlink2.MAV_SEVERITY_CRITICAL
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """Settings of one simulated autopilot (typed, frozen; parsed at the edge).
+
+    home_lat_deg / home_lon_deg / home_alt_m: geodetic position (WGS84 deg, m AMSL) of the
+    local NED origin (the room corner on the floor); GLOBAL_POSITION_INT and HOME_POSITION
+    are derived from it with a flat earth.
+    sim_control: accept MAV_CMD_USER_1..5 (else they are answered UNSUPPORTED).
+    lidar: the planar lidar behind OBSTACLE_DISTANCE and DISTANCE_SENSOR.
+    distance_sensor_orientations: one DISTANCE_SENSOR per MAV_SENSOR_ROTATION value 0..7
+      (0 forward, 2 right, 4 back, 6 left).
+    physics_rate_hz: rate of the fixed simulation step (controllers, timers, physics
+      call). 25 Hz (40 ms; the physics sub-steps it at <= 25 ms) keeps one vehicle cheap
+      enough for > 50x real time while setpoints arrive at 20 Hz; a new setpoint acts
+      from the next step (<= 40 ms later). Pose messages between steps are extrapolated
+      from the last step with its velocity and yaw rate.
+    stream_rates_hz / gcs_stream_rates_hz: {message name: Hz} overrides of PX4's onboard
+      (api link) / normal (gcs link) default rates; 0 disables a stream.
+    links: the link names the transport serves; telemetry streams run on each.
+    dynamics / disturbance: the physics' response model and its gusts / sensor noise.
+    command_retry_window_s: how long (simulated s) an identical command copy counts as a
+      retry (see :mod:`simvehicle.autopilot.commands`); a transport running F x real time
+      against MAVSDK's 0.5 s wall-clock retries may want about 2 F.
+    unix_time_at_boot_s: SYSTEM_TIME.time_unix_usec origin (None: report 0 = unknown).
+    params: initial parameter values by PX4 name (validated like PARAM_SET).
+    """
+
+    system_id: int = 1
+    component_id: int = 1
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    sim_control: bool = False
+    lidar: LidarConfig = LidarConfig()
+    distance_sensor_orientations: tuple[int, ...] = (0, 2, 4, 6)
+    physics_rate_hz: float = 25.0
+    stream_rates_hz: Mapping[str, float] | None = None
+    gcs_stream_rates_hz: Mapping[str, float] | None = None
+    links: tuple[str, ...] = (LINK_API, LINK_GCS)
+    dynamics: DynamicsConfig = DynamicsConfig()
+    disturbance: DisturbanceConfig = DisturbanceConfig()
+    command_retry_window_s: float = 3.0
+    unix_time_at_boot_s: float | None = None
+    params: Mapping[str, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 255):
+            raise ValueError(f"system_id must be an int in 1..255, got {self.system_id!r}")
+        if not (isinstance(self.component_id, int) and 1 <= self.component_id <= 255):
+            raise ValueError(f"component_id must be an int in 1..255, got {self.component_id!r}")
+        if not (-90.0 <= self.home_lat_deg <= 90.0 and -180.0 <= self.home_lon_deg <= 180.0):
+            raise ValueError(
+                f"home latitude/longitude ({self.home_lat_deg}, {self.home_lon_deg}) must be "
+                "in [-90, 90] x [-180, 180] degrees"
+            )
+        if not math.isfinite(self.home_alt_m):
+            raise ValueError(f"home_alt_m must be finite, got {self.home_alt_m!r}")
+        if not (math.isfinite(self.physics_rate_hz) and 10.0 <= self.physics_rate_hz <= 1000.0):
+            raise ValueError(
+                f"physics_rate_hz must be in 10..1000 Hz, got {self.physics_rate_hz!r}"
+            )
+        orient = self.distance_sensor_orientations
+        if not all(isinstance(o, int) and 0 <= o <= 7 for o in orient):
+            raise ValueError(
+                "distance_sensor_orientations must be MAV_SENSOR_ROTATION values 0..7 "
+                f"(0 forward, 2 right, 4 back, 6 left), got {orient!r}"
+            )
+        if not self.links or len(set(self.links)) != len(self.links):
+            raise ValueError(f"links must be distinct names, got {self.links!r}")
+        for rates, what in ((self.stream_rates_hz, "stream_rates_hz"),
+                            (self.gcs_stream_rates_hz, "gcs_stream_rates_hz")):
+            if rates is not None:
+                check_rates(rates, what)
+        if not (math.isfinite(self.command_retry_window_s) and self.command_retry_window_s >= 0):
+            raise ValueError(
+                f"command_retry_window_s must be >= 0 s, got {self.command_retry_window_s!r}"
+            )
+
+
+@dataclass
+class Counters:
+    """Message accounting (signing and malformed-frame counts are the transport's)."""
+
+    messages: int = 0
+    foreign_target_ignored: int = 0
+    echo_ignored: int = 0
+    unhandled: int = 0
+    commands: int = 0
+    command_retries: int = 0
+    commands_unsupported: int = 0
+    setpoints_accepted: int = 0
+    setpoints_rejected: int = 0
+    handler_errors: int = 0
+    statustexts: int = 0
+    by_type: dict = field(default_factory=dict)
+
+
+# Commands whose target_component may be anything (PX4 evaluate_target_ok).
+_ANY_COMPONENT_COMMANDS = frozenset({mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+
+
+class Autopilot:
+    """A PX4-like autopilot flying one simulated multicopter (see module doc).
+
+    Boots at time 0 landed and disarmed in Hold, at ``start_pos_ne_m`` (default: the
+    scenario's first candidate point) facing ``start_yaw_rad``. ``seed`` fixes every random
+    draw (gusts, sensor and lidar noise).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario | str,
+        config: AutopilotConfig = AutopilotConfig(),
+        *,
+        seed: int = 0,
+        start_pos_ne_m: tuple[float, float] | None = None,
+        start_yaw_rad: float = 0.0,
+    ) -> None:
+        if not isinstance(config, AutopilotConfig):
+            raise TypeError(f"config must be an AutopilotConfig, got {type(config).__name__}")
+        scenario = load_scenario(scenario)
+        self.config = config
+        seeds = np.random.SeedSequence(int(seed)).spawn(2)
+        self._lidar_rng = np.random.default_rng(seeds[1])
+        self._codec = mavlink2.MAVLink(None, srcSystem=config.system_id,
+                                       srcComponent=config.component_id)
+        lid = config.lidar
+        self.params = ParamStore(default_specs(lid.noise_std_m, lid.dropout_prob))
+        for name, value in (config.params or {}).items():
+            try:
+                self.params.set(name, value)
+            except (KeyError, ValueError) as exc:
+                raise ValueError(f"AutopilotConfig.params: {exc}") from None
+        self._param_protocol = ParamProtocol(self.params, self._codec)
+        self._sink = Sink()
+        self.commander = Commander(self._sink)
+        if start_pos_ne_m is None:
+            start_pos_ne_m = tuple(float(v) for v in scenario.points_ne_m[0])
+        self.flight = Flight(
+            scenario, self.params, self.commander,
+            dynamics=config.dynamics, disturbance=config.disturbance,
+            rng=np.random.default_rng(seeds[0]),
+            start_ne_m=(float(start_pos_ne_m[0]), float(start_pos_ne_m[1])),
+            start_yaw_rad=float(start_yaw_rad),
+        )
+        self._telemetry = Telemetry(
+            self._codec, system_id=config.system_id, home_lat_deg=config.home_lat_deg,
+            home_lon_deg=config.home_lon_deg, home_alt_m=config.home_alt_m,
+            unix_time_at_boot_s=config.unix_time_at_boot_s,
+        )
+        self._streams: dict[str, StreamScheduler] = {}
+        for link in config.links:
+            if link == LINK_GCS:
+                rates = dict(NORMAL_RATES_HZ, **dict(config.gcs_stream_rates_hz or {}))
+            else:
+                rates = dict(ONBOARD_RATES_HZ, **dict(config.stream_rates_hz or {}))
+            self._streams[link] = StreamScheduler(rates)
+        self._retry = RetryFilter(config.command_retry_window_s)
+        self._dt = 1.0 / config.physics_rate_hz
+        self._step_index = 0
+        self._now = 0.0
+        self._pending: list[tuple[str | None, Any]] = []
+        self._events: list[str] = []
+        self._text_last_s: dict[str, float] = {}
+        self._view_cache: tuple[float, VehicleView] | None = None
+        self._scan_cache: tuple[float, LidarConfig, np.ndarray] | None = None
+        self.goal_ne_m: tuple[float, float] | None = None
+        self.counters = Counters()
+
+    # ================================================================== public API
+    def handle(self, msg: Any, now_s: float, link: str = LINK_API) -> None:
+        """Take one decoded message from ``link`` (advances the simulation to now_s)."""
+        if link not in self._streams:
+            raise ValueError(f"unknown link {link!r}; this autopilot serves {self.config.links}")
+        self._advance(now_s)
+        self.counters.messages += 1
+        try:
+            self._dispatch(msg, link)
+        except (AttributeError, TypeError, ValueError, OverflowError, KeyError, IndexError):
+            self.counters.handler_errors += 1
+        self._flush_sink()
+
+    def poll(self, now_s: float) -> list[tuple[str | None, Any]]:
+        """Advance to ``now_s`` and return the messages due: (link or None = every link, msg)."""
+        self._advance(now_s)
+        self._flush_sink()
+        out = self._pending
+        self._pending = []
+        for link, sched in self._streams.items():
+            due = sched.due(self._now)
+            if due:
+                for name in due:
+                    for m in self._stream_messages(name):
+                        out.append((link, m))
+        return out
+
+    def next_timer_s(self) -> float:
+        """Simulated time at which poll() next has something to do."""
+        if self._pending or self._sink.texts or self._sink.events:
+            return self._now
+        t = min(s.next_due_s() for s in self._streams.values())
+        if not self.flight.idle and not self.flight.frozen:
+            t = min(t, (self._step_index + 1) * self._dt)
+        return max(t, self._now)
+
+    def events(self) -> list[str]:
+        """State-change log lines since the last call (armed, mode, takeoff, landed, crash,
+        failsafe, placement)."""
+        self._flush_sink()
+        out, self._events = self._events, []
+        return out
+
+    # read-only state for logs and tests
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def mode(self) -> FlightMode:
+        return self.commander.mode
+
+    @property
+    def landed_state(self) -> LandedState:
+        return self.commander.landed_state(self.flight.descending)
+
+    @property
+    def in_air(self) -> bool:
+        return not self.commander.landed
+
+    @property
+    def failsafe(self) -> bool:
+        return self.commander.failsafe is not None
+
+    @property
+    def crash_count(self) -> int:
+        return self.commander.crash_count
+
+    @property
+    def time_s(self) -> float:
+        return self._now
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(self._now * 1000.0 + 1e-6)
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        """True NED position (m) at the last simulation step."""
+        return self.flight.pos
+
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        return self.flight.vel
+
+    @property
+    def yaw_rad(self) -> float:
+        return self.flight.yaw
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.flight.scenario
+
+    @property
+    def frozen(self) -> bool:
+        return self.flight.frozen
+
+    @frozen.setter
+    def frozen(self, value: bool) -> None:
+        self.flight.frozen = bool(value)
+
+    def stream_rate_hz(self, name: str, link: str = LINK_API) -> float:
+        return self._streams[link].rate_hz(name)
+
+    # ================================================================== time
+    def _advance(self, now_s: float) -> None:
+        now = float(now_s)
+        if math.isnan(now):
+            raise ValueError("now_s must be a number of simulated seconds, got NaN")
+        if now <= self._now:
+            return
+        target = int(math.floor(now / self._dt + 1e-9))
+        if self.flight.idle and not self.flight.frozen:
+            # Nothing moves on the floor while disarmed: jump (timers only run armed).
+            if target > self._step_index:
+                self.flight.battery_frac = 1.0
+                self._step_index = target
+        while self._step_index < target:
+            self._step_index += 1
+            self.flight.step(self._step_index * self._dt, self._dt)
+            if self.flight.idle:
+                self._step_index = max(self._step_index, target)
+        self._now = now
+        self._view_cache = None
+
+    # ================================================================== dispatch
+    def _dispatch(self, msg: Any, link: str) -> None:
+        kind = msg.get_type()
+        by = self.counters.by_type
+        by[kind] = by.get(kind, 0) + 1
+        cfg = self.config
+        if msg.get_srcSystem() == cfg.system_id and msg.get_srcComponent() == cfg.component_id:
+            self.counters.echo_ignored += 1
+            return
+        if not self._for_us(msg):
+            self.counters.foreign_target_ignored += 1
+            return
+        handler = _HANDLERS.get(kind)
+        if handler is None:
+            self.counters.unhandled += 1
+            return
+        handler(self, msg, link)
+
+    def _for_us(self, msg: Any) -> bool:
+        cfg = self.config
+        ts = getattr(msg, "target_system", None)
+        if ts is not None and ts not in (0, cfg.system_id):
+            return False
+        tc = getattr(msg, "target_component", None)
+        if tc is None or tc in (0, cfg.component_id):
+            return True
+        return msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and \
+            int(msg.command) in _ANY_COMPONENT_COMMANDS
+
+    def _reply(self, link: str, msg: Any) -> None:
+        self._pending.append((link, msg))
+
+    def _text(self, severity: int, text: str, *, rate_limit_s: float = 0.0) -> None:
+        if rate_limit_s > 0.0:
+            last = self._text_last_s.get(text)
+            if last is not None and self._now - last < rate_limit_s:
+                return
+            if len(self._text_last_s) > 256:  # texts with values in them: keep it bounded
+                self._text_last_s.clear()
+            self._text_last_s[text] = self._now
+        self._sink.text(severity, text)
+
+    def _flush_sink(self) -> None:
+        sink = self._sink
+        if sink.texts:
+            for severity, text in sink.texts:
+                self.counters.statustexts += 1
+                for m in self._telemetry.statustexts(severity, text):
+                    self._pending.append((None, m))
+            sink.texts.clear()
+        if sink.events:
+            self._events.extend(sink.events)
+            sink.events.clear()
+
+    # ------------------------------------------------------------------ messages
+    def _on_heartbeat(self, msg: Any, link: str) -> None:
+        pass  # clients' heartbeats: no data-link-loss failsafe (NAV_DLL_ACT 0)
+
+    def _on_command(self, msg: Any, link: str) -> None:
+        self._run_command(command_from_message(msg, link))
+
+    def _on_set_mode(self, msg: Any, link: str) -> None:
+        custom = int(msg.custom_mode)
+        nan = math.nan
+        params = (float(msg.base_mode), float((custom >> 16) & 0xFF),
+                  float((custom >> 24) & 0xFF), nan, nan, nan, nan)
+        src = (link, int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        self._run_command(Command(mavlink2.MAV_CMD_DO_SET_MODE, params, 0, False, 0, src))
+
+    def _run_command(self, cmd: Command) -> None:
+        self.counters.commands += 1
+        epoch = self.commander.epoch
+        cached = self._retry.lookup(cmd, self._now, epoch)
+        if cached is not None:
+            self.counters.command_retries += 1
+            self._reply(cmd.source[0], ack_message(self._codec, cmd, cached))
+            return
+        try:
+            outcome = self._execute(cmd)
+        except (ArithmeticError, TypeError, ValueError, KeyError, IndexError):
+            # Never leave a command unanswered: an internal problem is a FAILED ack.
+            self.counters.handler_errors += 1
+            outcome = Outcome(FAILED)
+        if outcome.result == UNSUPPORTED:
+            self.counters.commands_unsupported += 1
+        self._flush_sink()  # STATUSTEXTs explaining the result go out before the ack
+        self._retry.remember(cmd, self._now, self.commander.epoch, outcome)
+        for m in outcome.replies:
+            self._reply(cmd.source[0], m)
+        self._reply(cmd.source[0], ack_message(self._codec, cmd, outcome))
+
+    def _on_setpoint(self, msg: Any, link: str) -> None:
+        decoded = decode_setpoint(msg, self.flight.yaw, self._now)
+        if isinstance(decoded, str):
+            self.counters.setpoints_rejected += 1
+            self._text(SEV_CRITICAL, decoded, rate_limit_s=1.0)
+            return
+        self.counters.setpoints_accepted += 1
+        self.flight.accept_setpoint(decoded, self._now)
+
+    def _on_param_request_list(self, msg: Any, link: str) -> None:
+        self._param_reply(self._param_protocol.request_list(), link)
+
+    def _on_param_request_read(self, msg: Any, link: str) -> None:
+        self._param_reply(self._param_protocol.request_read(msg), link)
+
+    def _on_param_set(self, msg: Any, link: str) -> None:
+        self._param_reply(self._param_protocol.set(msg), link)
+
+    def _param_reply(self, reply, link: str) -> None:
+        if reply.problem:
+            self._text(SEV_WARNING, reply.problem, rate_limit_s=1.0)
+            self._flush_sink()
+        for m in reply.to_sender:
+            self._reply(link, m)
+        for m in reply.to_all:
+            self._pending.append((None, m))
+        if reply.changed:
+            self.flight.invalidate_params()
+            self._sink.event(f"param {reply.changed} = {self.params.get(reply.changed):g}")
+
+    def _on_ping(self, msg: Any, link: str) -> None:
+        if int(msg.target_system) == 0 and int(msg.target_component) == 0:
+            self._reply(link, self._codec.ping_encode(
+                int(msg.time_usec), int(msg.seq), int(msg.get_srcSystem()),
+                int(msg.get_srcComponent())))
+
+    def _on_timesync(self, msg: Any, link: str) -> None:
+        if int(msg.tc1) == 0:  # a request: answer with our clock, echo theirs
+            self._reply(link, self._telemetry.timesync_reply(self._now, int(msg.ts1)))
+
+    def _on_mission_request_list(self, msg: Any, link: str) -> None:
+        self._reply(link, self._codec.mission_count_encode(
+            int(msg.get_srcSystem()), int(msg.get_srcComponent()), 0,
+            int(getattr(msg, "mission_type", 0))))
+
+    def _on_mission_upload(self, msg: Any, link: str) -> None:
+        result = (mavlink2.MAV_MISSION_ACCEPTED if msg.get_type() == "MISSION_CLEAR_ALL"
+                  else mavlink2.MAV_MISSION_UNSUPPORTED)
+        self._reply(link, self._codec.mission_ack_encode(
+            int(msg.get_srcSystem()), int(msg.get_srcComponent()), result,
+            int(getattr(msg, "mission_type", 0))))
+
+    # ================================================================== commands
+    def _execute(self, cmd: Command) -> Outcome:
+        c = cmd.command
+        now = self._now
+        com = self.commander
+        if c == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm_disarm(cmd)
+        if c == mavlink2.MAV_CMD_DO_SET_MODE:
+            mode, label = mode_from_set_mode(cmd.p_int(1), cmd.p_int(2), cmd.p_int(3))
+            if mode is None:
+                what = label or f"base mode {cmd.p_int(1)}"
+                self._text(SEV_CRITICAL, f"Switching to {what} is not supported by the simulator")
+                return Outcome(UNSUPPORTED)
+            return Outcome(com.set_mode(mode, now, self.flight.offboard_fresh(now)))
+        if c == mavlink2.MAV_CMD_NAV_TAKEOFF:
+            amsl = cmd.p(7)
+            if math.isfinite(amsl):  # PX4 takes param7 as AMSL altitude; NaN: MIS_TAKEOFF_ALT
+                above_home = amsl - self.config.home_alt_m
+                limit = self.params.spec("MIS_TAKEOFF_ALT").maximum
+                if 0.0 < above_home <= limit:
+                    self.flight.takeoff_alt_override_m = above_home
+                else:
+                    self._text(SEV_WARNING, f"Takeoff altitude {amsl:g} m AMSL is not 0..{limit:g} "
+                               "m above home: using MIS_TAKEOFF_ALT")
+            return Outcome(com.set_mode(FlightMode.AUTO_TAKEOFF, now, False))
+        if c == mavlink2.MAV_CMD_NAV_LAND:
+            result = com.set_mode(FlightMode.AUTO_LAND, now, False)
+            if result == ACCEPTED:
+                self._text(mavlink2.MAV_SEVERITY_INFO, "Landing at current position")
+            return Outcome(result)
+        if c == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            result = com.set_mode(FlightMode.AUTO_RTL, now, False)
+            if result == ACCEPTED:
+                self._text(mavlink2.MAV_SEVERITY_INFO, "Returning to launch")
+            return Outcome(result)
+        if c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ok = self._streams[cmd.source[0]].set_interval_us(cmd.p_int(1), cmd.p(2), now)
+            return Outcome(ACCEPTED if ok else FAILED)
+        if c == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = cmd.p_int(1, -1)
+            if not 0 <= msg_id <= 0xFFFF:
+                return Outcome(DENIED)
+            interval = self._streams[cmd.source[0]].interval_us(msg_id)
+            reply = self._codec.message_interval_encode(msg_id, 0 if interval is None else interval)
+            return Outcome(ACCEPTED, replies=(reply,))
+        if c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
+            msgs = self._requested(cmd.p_int(1))
+            return Outcome(DENIED) if msgs is None else Outcome(ACCEPTED, replies=tuple(msgs))
+        if c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return Outcome(ACCEPTED, replies=(self._telemetry.autopilot_version(),))
+        if c == mavlink2.MAV_CMD_GET_HOME_POSITION:
+            return Outcome(ACCEPTED, replies=(self._telemetry.home_position(self._view()),))
+        if c in SIM_COMMANDS:
+            return handle_sim_command(cmd, self, self.config.sim_control, now)
+        return Outcome(UNSUPPORTED)
+
+    def _arm_disarm(self, cmd: Command) -> Outcome:
+        p1 = cmd.p(1)
+        # lroundf as PX4: halves round away from zero (0.5 arms).
+        action = int(math.copysign(math.floor(abs(p1) + 0.5), p1)) if math.isfinite(p1) else -1
+        if action not in (0, 1):
+            self._text(SEV_CRITICAL, f"Unsupported ARM_DISARM param: {p1:.3f}")
+            return Outcome(UNSUPPORTED)
+        forced = cmd.p_int(2) == FORCE_ARM_MAGIC
+        com = self.commander
+        now = self._now
+        if action == 1:
+            was_armed = com.armed
+            result = com.arm(now, forced, self.flight.prearm_failures(now), "external command")
+            if result == ACCEPTED and not was_armed:
+                n, e, d = self.flight.pos
+                self.flight.home_ned = (n, e, d)  # PX4 sets home when arming
+            return Outcome(result)
+        return Outcome(com.disarm(now, forced, "external command"))
+
+    def _requested(self, msg_id: int) -> list | None:
+        """Messages a MAV_CMD_REQUEST_MESSAGE asks for (None: not available -> DENIED)."""
+        if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return [self._telemetry.autopilot_version()]
+        name = STREAM_NAMES.get(msg_id)
+        if name is None:
+            return None
+        return self._stream_messages(name)
+
+    # ================================================================== telemetry
+    def _view(self) -> VehicleView:
+        """Snapshot at the current time: the last step's state moved on by its velocity."""
+        cached = self._view_cache
+        if cached is not None:
+            return cached[1]
+        f = self.flight
+        phys = f.physics
+        state = phys.measured() if self.config.disturbance.has_sensor_noise else phys.state
+        pos = state.pos_ned_m[0]
+        vel = state.vel_ned_m_s[0]
+        acc = state.acc_ned_m_s2[0]
+        lag = self._now - self._step_index * self._dt
+        if f.frozen or f.idle:
+            lag = 0.0
+        n = float(pos[0] + vel[0] * lag)
+        e = float(pos[1] + vel[1] * lag)
+        d = min(float(pos[2] + vel[2] * lag), 0.0)
+        rate = float(state.yaw_rate_rad_s[0])
+        yaw = (float(state.yaw_rad[0]) + rate * lag + math.pi) % (2 * math.pi) - math.pi
+        com = self.commander
+        view = VehicleView(
+            time_s=self._now,
+            pos=(n, e, d),
+            vel=(float(vel[0]), float(vel[1]), float(vel[2])),
+            acc=(float(acc[0]), float(acc[1]), float(acc[2])),
+            yaw=yaw,
+            yaw_rate=rate,
+            armed=com.armed,
+            mode=com.mode,
+            landed_state=com.landed_state(f.descending),
+            failsafe=com.failsafe is not None,
+            offboard_known=f.setpoint is not None,
+            prearm_ok=None,
+            battery_frac=f.battery_frac,
+            home_ned=f.home_ned,
+            command=f.command_ned,
+            setpoint=f.setpoint,
+        )
+        self._view_cache = (self._now, view)
+        return view
+
+    def _scan(self, view: VehicleView) -> np.ndarray:
+        """Lidar ranges (1, B) at the view's pose, cast once per instant."""
+        p = self.params
+        cfg = self.config.lidar
+        noise, drop = p.get("SIM_LIDAR_NOISE"), p.get("SIM_LIDAR_DROP")
+        if noise != cfg.noise_std_m or drop != cfg.dropout_prob:
+            cfg = LidarConfig(cfg.num_beams, cfg.max_range_m, cfg.min_range_m, noise, drop)
+        cached = self._scan_cache
+        if cached is not None and cached[0] == self._now and cached[1] == cfg:
+            return cached[2]
+        ranges = lidar_mod.cast(self.flight.scenario.geometry, np.array([view.pos[:2]]),
+                                np.array([view.yaw]), cfg, self._lidar_rng)
+        self._scan_cache = (self._now, cfg, ranges)
+        return ranges
+
+    def _stream_messages(self, name: str) -> list:
+        t = self._telemetry
+        if name == "TIMESYNC":
+            return [t.timesync_request(self._now)]
+        v = self._view()
+        if name == "HEARTBEAT":
+            return [t.heartbeat(v)]
+        if name == "ATTITUDE":
+            return [t.attitude(v)]
+        if name == "ATTITUDE_QUATERNION":
+            return [t.attitude_quaternion(v)]
+        if name == "LOCAL_POSITION_NED":
+            return [t.local_position_ned(v)]
+        if name == "GLOBAL_POSITION_INT":
+            return [t.global_position_int(v)]
+        if name == "ODOMETRY":
+            return [t.odometry(v)]
+        if name == "SYS_STATUS":
+            if v.prearm_ok is None:
+                v.prearm_ok = not self.flight.prearm_failures(self._now)
+            return [t.sys_status(v)]
+        if name == "EXTENDED_SYS_STATE":
+            return [t.extended_sys_state(v)]
+        if name == "HOME_POSITION":
+            return [t.home_position(v)]
+        if name == "BATTERY_STATUS":
+            return [t.battery_status(v)]
+        if name == "SYSTEM_TIME":
+            return [t.system_time(v, self._now)]
+        if name == "POSITION_TARGET_LOCAL_NED":
+            return [t.position_target_local_ned(v)]
+        if name == "GPS_GLOBAL_ORIGIN":
+            return [t.gps_global_origin(v)]
+        scan = self._scan(v)
+        cfg = self._scan_cache[1]
+        if name == "OBSTACLE_DISTANCE":
+            od = lidar_mod.to_obstacle_distance(scan, cfg)
+            return [t.obstacle_distance(self._now, od.message_fields(0))]
+        if name == "DISTANCE_SENSOR":
+            orient = self.config.distance_sensor_orientations
+            cm = lidar_mod.to_distance_sensors(scan, cfg, orient)[0]
+            if cfg.dropout_prob > 0.0:
+                quality = lidar_mod.distance_sensor_signal_quality(scan, cfg, orient)[0]
+            else:  # no dropouts: every cone has returns
+                quality = (lidar_mod.SIGNAL_QUALITY_GOOD,) * len(orient)
+            return t.distance_sensors(
+                self._now, cm, quality, orient, cfg.min_distance_cm, cfg.max_distance_cm,
+                cfg.noise_std_m, math.radians(lidar_mod.DISTANCE_SENSOR_FOV_DEG),
+            )
+        raise KeyError(name)
+
+    # ================================================================== sim control hooks
+    def place(self, north_m: float, east_m: float, yaw_rad: float | None, hovering: bool,
+              altitude_m: float | None, now_s: float) -> str:
+        problem = self.flight.place(north_m, east_m, yaw_rad, hovering, altitude_m, self._now)
+        self._view_cache = None
+        return problem
+
+    def set_scenario(self, scenario: Scenario, now_s: float) -> None:
+        self.flight.set_scenario(scenario)
+        self._scan_cache = None
+        self._view_cache = None
+        self._sink.event(f"scenario {scenario.name}")
+
+    def reset_crash_count(self) -> None:
+        self.commander.crash_count = 0
+
+    def sim_text(self, text: str) -> None:
+        self._text(SEV_WARNING, text)
+
+    def report_messages(self, now_s: float) -> list:
+        t = self._telemetry
+        goal = self.goal_ne_m or (math.nan, math.nan)
+        return [
+            t.named_value_int(self._now, "crash_cnt", self.crash_count),
+            t.named_value_float(self._now, "goal_n", goal[0]),
+            t.named_value_float(self._now, "goal_e", goal[1]),
+        ]
+
+
+_HANDLERS = {
+    "HEARTBEAT": Autopilot._on_heartbeat,
+    "COMMAND_LONG": Autopilot._on_command,
+    "COMMAND_INT": Autopilot._on_command,
+    "SET_MODE": Autopilot._on_set_mode,
+    "SET_POSITION_TARGET_LOCAL_NED": Autopilot._on_setpoint,
+    "PARAM_REQUEST_LIST": Autopilot._on_param_request_list,
+    "PARAM_REQUEST_READ": Autopilot._on_param_request_read,
+    "PARAM_SET": Autopilot._on_param_set,
+    "PING": Autopilot._on_ping,
+    "TIMESYNC": Autopilot._on_timesync,
+    "MISSION_REQUEST_LIST": Autopilot._on_mission_request_list,
+    "MISSION_COUNT": Autopilot._on_mission_upload,
+    "MISSION_CLEAR_ALL": Autopilot._on_mission_upload,
+}
+
+__all__ = ["LINK_API", "LINK_GCS", "Autopilot", "AutopilotConfig", "Counters", "STREAM_IDS"]

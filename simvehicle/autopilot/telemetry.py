@@ -1,0 +1,333 @@
+"""Building each outgoing MAVLink message from a snapshot of the vehicle.
+
+Messages are built with a pymavlink codec used only for encoding (``xxx_encode`` does not
+touch sequence numbers; the transport packs each message with its own per-link codec).
+
+Conventions: local NED, origin at the room corner on the floor; yaw clockwise from north.
+Roll and pitch are not simulated as states: they are derived from the horizontal
+acceleration the velocity controller commands (a multicopter tilts into its acceleration:
+pitch = -atan(a_forward / g), roll = atan(a_right / g)).
+Geodetic positions use a flat earth around the local origin, whose latitude, longitude and
+altitude (AMSL) are the configuration's ``home_*`` values (PX4's GPS_GLOBAL_ORIGIN).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from simvehicle.autopilot.control import ned_to_body
+from simvehicle.autopilot.modes import (
+    FlightMode,
+    LandedState,
+    base_mode_flags,
+    system_status,
+)
+from simvehicle.autopilot.offboard import (
+    IGNORE_AX,
+    IGNORE_AY,
+    IGNORE_AZ,
+    IGNORE_VX,
+    IGNORE_VY,
+    IGNORE_VZ,
+    IGNORE_X,
+    IGNORE_Y,
+    IGNORE_YAW,
+    IGNORE_YAW_RATE,
+    IGNORE_Z,
+    MASK_VELOCITY_YAW_RATE,
+    Setpoint,
+)
+
+EARTH_RADIUS_M = 6371000.0
+GRAVITY_M_S2 = 9.80665
+STATUSTEXT_LEN = 50
+
+SENSORS = (
+    mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink2.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink2.MAV_SYS_STATUS_AHRS
+    | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
+    | mavlink2.MAV_SYS_STATUS_SENSOR_PROXIMITY
+)
+"""SYS_STATUS sensors reported present, enabled and healthy (gyro, accel, mag and GPS are
+what MAVSDK's health checks read)."""
+PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+
+CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+"""AUTOPILOT_VERSION.capabilities (what the simulator implements of PX4's set)."""
+FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
+"""Reported as PX4 v1.15.0 release (major, minor, patch, FIRMWARE_VERSION_TYPE_OFFICIAL)."""
+
+BATTERY_CELLS = 4
+CELL_EMPTY_V = 3.5
+CELL_FULL_V = 4.05
+UINT16_MAX = 65535
+
+
+@dataclass(slots=True)
+class VehicleView:
+    """What the messages report at one instant. Frames as the module doc says.
+
+    time_s: sample time (simulated s since boot). command: the NED velocity (m/s) and yaw
+    rate (rad/s) in force. setpoint: the offboard setpoint in force (Offboard only).
+    """
+
+    time_s: float
+    pos: tuple[float, float, float]
+    vel: tuple[float, float, float]
+    acc: tuple[float, float, float]
+    yaw: float
+    yaw_rate: float
+    armed: bool
+    mode: FlightMode
+    landed_state: LandedState
+    failsafe: bool
+    offboard_known: bool
+    prearm_ok: bool | None  # None until SYS_STATUS needs it (the check costs a little)
+    battery_frac: float
+    home_ned: tuple[float, float, float]
+    command: tuple[float, float, float, float]
+    setpoint: Setpoint | None
+
+    @property
+    def roll_pitch(self) -> tuple[float, float]:
+        fwd, right = ned_to_body(self.yaw, self.acc[0], self.acc[1])
+        return math.atan2(right, GRAVITY_M_S2), -math.atan2(fwd, GRAVITY_M_S2)
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the ZYX (yaw, pitch, roll) rotation body -> NED."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+class Telemetry:
+    """Message builders of one vehicle. ``codec``: pymavlink MAVLink used for encoding."""
+
+    def __init__(self, codec, *, system_id: int, home_lat_deg: float, home_lon_deg: float,
+                 home_alt_m: float, unix_time_at_boot_s: float | None) -> None:
+        self.codec = codec
+        self.system_id = system_id
+        self.lat0 = home_lat_deg
+        self.lon0 = home_lon_deg
+        self.alt0 = home_alt_m
+        self.unix_time_at_boot_s = unix_time_at_boot_s
+        self._m_per_deg_lat = math.radians(1.0) * EARTH_RADIUS_M
+        self._m_per_deg_lon = self._m_per_deg_lat * math.cos(math.radians(home_lat_deg))
+        self._statustext_id = 0
+
+    # ------------------------------------------------------------------ geodesy
+    def to_global(self, n: float, e: float, d: float) -> tuple[int, int, int]:
+        """(lat 1e7 deg, lon 1e7 deg, alt mm AMSL) of a local NED point (flat earth)."""
+        lat = self.lat0 + n / self._m_per_deg_lat
+        lon = self.lon0 + e / self._m_per_deg_lon
+        return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt0 - d) * 1e3)))
+
+    # ------------------------------------------------------------------ state
+    def heartbeat(self, v: VehicleView):
+        return self.codec.heartbeat_encode(
+            mavlink2.MAV_TYPE_QUADROTOR,
+            mavlink2.MAV_AUTOPILOT_PX4,
+            base_mode_flags(v.mode, v.armed, v.offboard_known),
+            v.mode.custom_mode,
+            system_status(v.armed, v.failsafe, v.mode),
+            3,
+        )
+
+    def sys_status(self, v: VehicleView):
+        present = SENSORS | PREARM
+        health = SENSORS | (PREARM if v.prearm_ok else 0)
+        return self.codec.sys_status_encode(
+            present, present, health, 0, self.battery_mv(v.battery_frac), -1,
+            int(round(100 * v.battery_frac)), 0, 0, 0, 0, 0, 0,
+        )
+
+    def extended_sys_state(self, v: VehicleView):
+        return self.codec.extended_sys_state_encode(
+            mavlink2.MAV_VTOL_STATE_UNDEFINED, int(v.landed_state)
+        )
+
+    def attitude(self, v: VehicleView):
+        roll, pitch = v.roll_pitch
+        return self.codec.attitude_encode(
+            _ms(v.time_s), roll, pitch, v.yaw, 0.0, 0.0, v.yaw_rate
+        )
+
+    def attitude_quaternion(self, v: VehicleView):
+        roll, pitch = v.roll_pitch
+        q = euler_to_quaternion(roll, pitch, v.yaw)
+        return self.codec.attitude_quaternion_encode(
+            _ms(v.time_s), q[0], q[1], q[2], q[3], 0.0, 0.0, v.yaw_rate
+        )
+
+    def local_position_ned(self, v: VehicleView):
+        return self.codec.local_position_ned_encode(_ms(v.time_s), *v.pos, *v.vel)
+
+    def odometry(self, v: VehicleView):
+        roll, pitch = v.roll_pitch
+        fwd, right = ned_to_body(v.yaw, v.vel[0], v.vel[1])
+        unknown = [math.nan] + [0.0] * 20
+        return self.codec.odometry_encode(
+            _us(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+            *v.pos, list(euler_to_quaternion(roll, pitch, v.yaw)), fwd, right, v.vel[2],
+            0.0, 0.0, v.yaw_rate, unknown, unknown, 0,
+            mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+        )
+
+    def global_position_int(self, v: VehicleView):
+        lat, lon, alt = self.to_global(*v.pos)
+        rel = int(round((v.home_ned[2] - v.pos[2]) * 1e3))
+        hdg = int(round(math.degrees(v.yaw) * 100)) % 36000
+        return self.codec.global_position_int_encode(
+            _ms(v.time_s), lat, lon, alt, rel,
+            int(round(v.vel[0] * 100)), int(round(v.vel[1] * 100)),
+            int(round(v.vel[2] * 100)), hdg,
+        )
+
+    def home_position(self, v: VehicleView):
+        lat, lon, alt = self.to_global(*v.home_ned)
+        return self.codec.home_position_encode(
+            lat, lon, alt, *v.home_ned, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, _us(v.time_s)
+        )
+
+    def gps_global_origin(self, v: VehicleView):
+        lat, lon, alt = self.to_global(0.0, 0.0, 0.0)
+        return self.codec.gps_global_origin_encode(lat, lon, alt, _us(v.time_s))
+
+    @staticmethod
+    def battery_mv(frac: float) -> int:
+        return int(round(BATTERY_CELLS * (CELL_EMPTY_V + frac * (CELL_FULL_V - CELL_EMPTY_V))
+                         * 1000))
+
+    def battery_status(self, v: VehicleView):
+        voltages = [min(self.battery_mv(v.battery_frac), UINT16_MAX - 1)] + [UINT16_MAX] * 9
+        charge = (mavlink2.MAV_BATTERY_CHARGE_STATE_OK if v.battery_frac > 0.15
+                  else mavlink2.MAV_BATTERY_CHARGE_STATE_LOW)
+        return self.codec.battery_status_encode(
+            0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO,
+            32767, voltages, -1, -1, -1, int(round(100 * v.battery_frac)), 0, charge,
+        )
+
+    def system_time(self, v: VehicleView, now_s: float):
+        unix_us = 0
+        if self.unix_time_at_boot_s is not None:
+            unix_us = int((self.unix_time_at_boot_s + now_s) * 1e6)
+        return self.codec.system_time_encode(unix_us, _ms(now_s))
+
+    def timesync_request(self, now_s: float):
+        return self.codec.timesync_encode(0, _ns(now_s))
+
+    def timesync_reply(self, now_s: float, ts1: int):
+        return self.codec.timesync_encode(_ns(now_s), int(ts1))
+
+    def position_target_local_ned(self, v: VehicleView):
+        sp = v.setpoint
+        if v.mode is FlightMode.OFFBOARD and sp is not None:
+            mask = IGNORE_AX | IGNORE_AY | IGNORE_AZ
+            for value, bit in zip(sp.pos_ned_m + sp.vel_ned_m_s,
+                                  (IGNORE_X, IGNORE_Y, IGNORE_Z, IGNORE_VX, IGNORE_VY,
+                                   IGNORE_VZ), strict=True):
+                if math.isnan(value):
+                    mask |= bit
+            if math.isnan(sp.yaw_rad):
+                mask |= IGNORE_YAW
+            if math.isnan(sp.yaw_rate_rad_s):
+                mask |= IGNORE_YAW_RATE
+            return self.codec.position_target_local_ned_encode(
+                _ms(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mask,
+                *sp.pos_ned_m, *sp.vel_ned_m_s, math.nan, math.nan, math.nan,
+                sp.yaw_rad, sp.yaw_rate_rad_s,
+            )
+        vn, ve, vd, rate = v.command
+        return self.codec.position_target_local_ned_encode(
+            _ms(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, MASK_VELOCITY_YAW_RATE,
+            math.nan, math.nan, math.nan, vn, ve, vd, math.nan, math.nan, math.nan,
+            math.nan, rate,
+        )
+
+    # ------------------------------------------------------------------ ranges
+    def obstacle_distance(self, time_s: float, fields: dict):
+        return self.codec.obstacle_distance_encode(_us(time_s), **fields)
+
+    def distance_sensors(
+        self, time_s: float, current_cm: np.ndarray, quality: np.ndarray,
+        orientations: tuple[int, ...], min_cm: int, max_cm: int, noise_std_m: float,
+        fov_rad: float,
+    ) -> list:
+        cov = min(254, int(round((noise_std_m * 100.0) ** 2)))
+        t = _ms(time_s)
+        return [
+            self.codec.distance_sensor_encode(
+                t, min_cm, max_cm, int(current_cm[i]), mavlink2.MAV_DISTANCE_SENSOR_LASER,
+                i, int(orientation), cov, fov_rad, 0.0, [0.0, 0.0, 0.0, 0.0],
+                int(quality[i]),
+            )
+            for i, orientation in enumerate(orientations)
+        ]
+
+    # ------------------------------------------------------------------ on request
+    def autopilot_version(self):
+        uid = 0x7561760000000000 | self.system_id
+        return self.codec.autopilot_version_encode(
+            CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, 0, 0,
+            [0] * 8, [0] * 8, [0] * 8, 0, 0, uid,
+        )
+
+    def statustexts(self, severity: int, text: str) -> list:
+        """STATUSTEXT(s) for ``text``: one message up to 50 bytes, else 50-byte chunks with
+        a shared non-zero id and increasing chunk_seq (MAVLink 2 statustext chunking)."""
+        raw = text.encode("ascii", errors="replace")
+        if len(raw) <= STATUSTEXT_LEN:
+            return [self.codec.statustext_encode(severity, raw, 0, 0)]
+        self._statustext_id = self._statustext_id % 65535 + 1
+        chunks = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
+        if len(chunks[-1]) == STATUSTEXT_LEN:
+            chunks.append(b"")  # the last chunk must carry the terminating NUL
+        return [self.codec.statustext_encode(severity, c, self._statustext_id, k)
+                for k, c in enumerate(chunks)]
+
+    def named_value_int(self, now_s: float, name: str, value: int):
+        return self.codec.named_value_int_encode(_ms(now_s), name.encode("ascii")[:10],
+                                                 int(value))
+
+    def named_value_float(self, now_s: float, name: str, value: float):
+        return self.codec.named_value_float_encode(_ms(now_s), name.encode("ascii")[:10],
+                                                   float(value))
+
+
+def _ms(t_s: float) -> int:
+    return int(t_s * 1000.0 + 1e-6) & 0xFFFFFFFF
+
+
+def _us(t_s: float) -> int:
+    return int(t_s * 1e6 + 1e-3)
+
+
+def _ns(t_s: float) -> int:
+    return int(t_s * 1e9 + 0.5)

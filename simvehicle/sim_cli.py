@@ -1,0 +1,470 @@
+"""``uavnav sim``: simulated PX4-like vehicles on MAVLink/UDP, or a bridge to another autopilot.
+
+Parses the command line into a frozen :class:`SimSettings`, opens one
+:class:`~simvehicle.endpoint.VehicleEndpoint` per instance in one asyncio event loop, prints
+one line per state change (instance number and simulated time) to stdout, and exits cleanly
+on Ctrl-C / SIGTERM (or after ``--duration`` wall seconds), closing every socket.
+
+``python -m simvehicle.sim_cli --help`` works without the ``uavnav`` console script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from simvehicle.endpoint import (
+    LINK_API,
+    LINK_GCS,
+    EndpointConfig,
+    PortPlan,
+    SigningConfig,
+    VehicleEndpoint,
+    parse_signing_key,
+)
+from simvehicle.faults import LinkFaults
+
+PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (latitude deg, longitude deg, altitude m AMSL)."""
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Everything ``uavnav sim`` needs, parsed and validated.
+
+    scenario: built-in name, TOML path or ``procedural:SEED``. instances: vehicles, instance
+    ``i`` on PX4 SITL's ports + i with system id ``system_id_base + i`` (PX4 SITL uses
+    ``MAV_SYS_ID = instance + 1``). seed: instance ``i`` uses ``seed + i``.
+    home: (lat deg, lon deg, alt m AMSL) reported as the global position of the local origin.
+    endpoint: ports, speed factor, clock slip, signing and link faults of every instance.
+    duration_s: stop after this many wall seconds (None: run until a signal).
+    bridge_url: follow another autopilot instead of simulating vehicles (see
+    :mod:`simvehicle.bridge`).
+    """
+
+    scenario: str = "paper-room"
+    instances: int = 1
+    seed: int = 0
+    lidar_beams: int = 36
+    system_id_base: int = 1
+    sim_control: bool = False
+    home: tuple[float, float, float] = PX4_SITL_HOME
+    endpoint: EndpointConfig = field(default_factory=EndpointConfig)
+    duration_s: float | None = None
+    bridge_url: str | None = None
+    bridge_publish_url: str | None = None
+    bridge_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    bridge_proxy: bool = False
+    bridge_relay: bool = True
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.instances, int) and 1 <= self.instances <= 64):
+            raise ValueError(f"instances must be an int in 1..64, got {self.instances!r}")
+        if not (isinstance(self.lidar_beams, int) and self.lidar_beams >= 1):
+            raise ValueError(f"lidar beams must be an int >= 1, got {self.lidar_beams!r}")
+        top = self.system_id_base + self.instances - 1
+        if not (1 <= self.system_id_base and top <= 254):
+            raise ValueError(
+                f"system ids {self.system_id_base}..{top} must lie in 1..254: lower "
+                "--sysid-base or run fewer instances"
+            )
+        lat, lon, alt = self.home
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+            raise ValueError(
+                f"home {self.home} is not a valid LAT,LON,ALT (lat in [-90, 90] deg, lon in "
+                "[-180, 180] deg, alt in m)"
+            )
+        if self.duration_s is not None and not (self.duration_s > 0):
+            raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
+        if self.bridge_url is not None and self.instances != 1:
+            raise ValueError("bridge mode follows one autopilot: use --instances 1 with --bridge")
+        self.endpoint.ports.check_instances(self.instances)
+
+
+# --------------------------------------------------------------------------- arguments
+
+
+def _floats(text: str, count: tuple[int, ...], what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) not in count or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{what}: expected {text!r} to be {_shape(count)}")
+    return values
+
+
+def _shape(count: tuple[int, ...]) -> str:
+    return " or ".join(f"{n} comma-separated numbers" for n in count)
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    lat, lon, alt = _floats(text, (3,), "--home LAT,LON,ALT")
+    return (lat, lon, alt)
+
+
+def _origin(text: str) -> tuple[float, float, float]:
+    v = _floats(text, (2, 3), "--bridge-origin N,E[,YAW_DEG]")
+    return (v[0], v[1], math.radians(v[2]) if len(v) == 3 else 0.0)
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _pct(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a percentage, got {text!r}") from None
+    if not (0.0 <= v <= 100.0):
+        raise argparse.ArgumentTypeError(f"expected a percentage in [0, 100], got {text!r}")
+    return v
+
+
+def _ms(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected milliseconds, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected milliseconds >= 0, got {text!r}")
+    return v / 1000.0
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a UDP port number, got {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a UDP port in 1..65535, got {text!r}")
+    return v
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``uavnav sim`` options to ``parser``."""
+    p = parser
+    p.add_argument("--scenario", default="paper-room", metavar="NAME|FILE",
+                   help="built-in room (empty-room, paper-room), a scenario TOML file, or "
+                        "procedural:SEED (default: paper-room)")
+    p.add_argument("--instances", type=int, default=1, metavar="K",
+                   help="number of vehicles; instance i uses PX4 SITL's ports + i (default 1)")
+    p.add_argument("--speed-factor", type=_positive, default=1.0, metavar="F",
+                   help="simulated seconds per wall second (default 1 = real time)")
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="random seed; instance i uses S + i (default 0)")
+    p.add_argument("--lidar-beams", type=int, default=36, metavar="B",
+                   help="lidar beams over 360 deg (default 36)")
+    p.add_argument("--signing-key", metavar="HEX",
+                   help="MAVLink 2 signing secret (64 hex digits): outgoing frames are "
+                        "signed, unsigned or badly signed incoming ones are ignored")
+    p.add_argument("--sim-control", action="store_true",
+                   help="accept the simulation-control commands (MAV_CMD_USER_1..5, see "
+                        "docs/mavlink.md); refused otherwise")
+    p.add_argument("--home", type=_home, default=PX4_SITL_HOME, metavar="LAT,LON,ALT",
+                   help="global position of the local origin (default: PX4 SITL's "
+                        f"{PX4_SITL_HOME[0]},{PX4_SITL_HOME[1]},{PX4_SITL_HOME[2]:g})")
+    p.add_argument("--sysid-base", type=int, default=1, metavar="ID",
+                   help="system id of instance 0; instance i gets ID + i (default 1, as PX4 "
+                        "SITL)")
+    p.add_argument("--duration", type=_positive, default=None, metavar="SECONDS",
+                   help="exit after this many wall seconds (default: run until Ctrl-C)")
+    p.add_argument("--max-lag", type=_positive, default=0.1, metavar="SECONDS",
+                   help="wall seconds the simulation may fall behind before its clock slips "
+                        "(runs slower than asked instead of skipping time; default 0.1)")
+    ports = p.add_argument_group("ports (PX4 SITL layout by default)")
+    ports.add_argument("--port-api-local", type=_port, default=14580, metavar="PORT",
+                       help="local API port of instance 0 (default 14580)")
+    ports.add_argument("--port-api-remote", type=_port, default=14540, metavar="PORT",
+                       help="API client port of instance 0 (default 14540)")
+    ports.add_argument("--port-gcs-local", type=_port, default=18570, metavar="PORT",
+                       help="local ground-station port of instance 0 (default 18570)")
+    ports.add_argument("--port-gcs-remote", type=_port, default=14550, metavar="PORT",
+                       help="ground-station port, same for all instances (default 14550)")
+    ports.add_argument("--no-gcs", action="store_true", help="open no ground-station link")
+    ports.add_argument("--remote-host", default="127.0.0.1", metavar="HOST",
+                       help="where the links send before a peer has spoken (default 127.0.0.1)")
+    ports.add_argument("--bind-host", default="0.0.0.0", metavar="HOST",
+                       help="address the links bind (default 0.0.0.0, as PX4)")
+    ports.add_argument("--follow-peer", action="store_true",
+                       help="send to the latest sender instead of latching on to the first "
+                            "one (PX4 latches)")
+    faults = p.add_argument_group("link fault injection (both directions, every link)")
+    faults.add_argument("--fault-loss", type=_pct, default=0.0, metavar="PCT",
+                        help="drop this percentage of datagrams")
+    faults.add_argument("--fault-delay-ms", type=_ms, default=0.0, metavar="MS",
+                        help="delay every datagram (wall milliseconds)")
+    faults.add_argument("--fault-jitter-ms", type=_ms, default=0.0, metavar="MS",
+                        help="add a uniform random delay up to this (reorders too)")
+    faults.add_argument("--fault-dup", type=_pct, default=0.0, metavar="PCT",
+                        help="duplicate this percentage of datagrams")
+    faults.add_argument("--fault-reorder", type=_pct, default=0.0, metavar="PCT",
+                        help="hold back this percentage of datagrams so later ones overtake")
+    faults.add_argument("--fault-seed", type=int, default=0, metavar="S",
+                        help="seed of the fault draws (default 0)")
+    bridge = p.add_argument_group("bridge mode (virtual room around another autopilot)")
+    bridge.add_argument("--bridge", metavar="URL",
+                        help="follow the autopilot at udpin://HOST:PORT or udpout://HOST:PORT "
+                             "and publish the virtual room's range messages instead of "
+                             "simulating a vehicle")
+    bridge.add_argument("--bridge-publish", metavar="URL",
+                        help="where the runtime listens (default udpout://127.0.0.1:"
+                             "<--port-api-remote>)")
+    bridge.add_argument("--bridge-origin", type=_origin, default=(0.0, 0.0, 0.0),
+                        metavar="N,E[,YAW_DEG]",
+                        help="room position (m) and heading of the followed autopilot's local "
+                             "origin (default 0,0,0)")
+    bridge.add_argument("--bridge-proxy", action="store_true",
+                        help="forward all traffic between runtime and autopilot (the runtime "
+                             "talks only to the bridge)")
+    bridge.add_argument("--bridge-no-relay", action="store_true",
+                        help="do not pass datagrams the runtime sends to the bridge on to the "
+                             "autopilot")
+
+
+def settings_from_args(args: argparse.Namespace) -> SimSettings:
+    """Build validated settings from parsed arguments; raises ValueError with the reason."""
+    signing = None
+    if args.signing_key:
+        signing = SigningConfig(key=parse_signing_key(args.signing_key))
+    ports = PortPlan(
+        api_local_base=args.port_api_local,
+        api_remote_base=args.port_api_remote,
+        gcs_local_base=args.port_gcs_local,
+        gcs_remote_port=args.port_gcs_remote,
+        remote_host=args.remote_host,
+        bind_host=args.bind_host,
+        gcs_enabled=not args.no_gcs,
+        relatch_peer=args.follow_peer,
+    )
+    link_faults = LinkFaults(
+        loss_pct=args.fault_loss,
+        delay_s=args.fault_delay_ms,
+        jitter_s=args.fault_jitter_ms,
+        duplicate_pct=args.fault_dup,
+        reorder_pct=args.fault_reorder,
+    )
+    faults = None if link_faults.is_perfect else link_faults
+    endpoint = EndpointConfig(
+        ports=ports,
+        speed_factor=args.speed_factor,
+        max_lag_s=args.max_lag,
+        signing=signing,
+        faults_in=faults,
+        faults_out=faults,
+        fault_seed=args.fault_seed,
+    )
+    return SimSettings(
+        scenario=args.scenario,
+        instances=args.instances,
+        seed=args.seed,
+        lidar_beams=args.lidar_beams,
+        system_id_base=args.sysid_base,
+        sim_control=args.sim_control,
+        home=args.home,
+        endpoint=endpoint,
+        duration_s=args.duration,
+        bridge_url=args.bridge,
+        bridge_publish_url=args.bridge_publish,
+        bridge_origin=args.bridge_origin,
+        bridge_proxy=args.bridge_proxy,
+        bridge_relay=not args.bridge_no_relay,
+    )
+
+
+# ------------------------------------------------------------------------------ running
+
+
+def load_room(name_or_path: str) -> Any:
+    """A Scenario from a built-in name, a TOML path or ``procedural:SEED``."""
+    from simvehicle.world import ProceduralConfig, generate_room, load_scenario
+
+    if name_or_path.startswith("procedural:"):
+        text = name_or_path.split(":", 1)[1]
+        try:
+            seed = int(text)
+        except ValueError:
+            raise ValueError(
+                f"procedural scenario needs an integer seed, got {name_or_path!r} "
+                "(e.g. procedural:42)"
+            ) from None
+        return generate_room(ProceduralConfig(), seed=seed)
+    return load_scenario(name_or_path)
+
+
+def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
+    """The sans-I/O autopilot of one instance."""
+    from simvehicle.autopilot import Autopilot, AutopilotConfig
+    from simvehicle.lidar import LidarConfig
+
+    lat, lon, alt = settings.home
+    ep = settings.endpoint
+    config = AutopilotConfig(
+        system_id=settings.system_id_base + instance,
+        component_id=1,
+        home_lat_deg=lat,
+        home_lon_deg=lon,
+        home_alt_m=alt,
+        sim_control=settings.sim_control,
+        lidar=LidarConfig(num_beams=settings.lidar_beams),
+        links=(LINK_API, LINK_GCS) if ep.ports.gcs_enabled else (LINK_API,),
+        # MAVSDK retries after 0.5 wall seconds, i.e. 0.5 F simulated seconds apart.
+        command_retry_window_s=max(3.0, 2.0 * ep.speed_factor),
+        unix_time_at_boot_s=time.time(),
+    )
+    return Autopilot(scenario, config, seed=settings.seed + instance)
+
+
+EventSink = Callable[[int, float, str], None]
+
+
+def print_event(instance: int, sim_time_s: float, line: str) -> None:
+    """The default state-change log: ``[inst 0 t=12.345s] armed``."""
+    print(f"[inst {instance} t={sim_time_s:.3f}s] {line}", flush=True)
+
+
+def _describe(settings: SimSettings, scenario: Any) -> list[str]:
+    ports = settings.endpoint.ports
+    lines = [
+        f"uavnav sim: scenario {scenario.name}, {settings.instances} vehicle(s), speed x"
+        f"{settings.endpoint.speed_factor:g}, seed {settings.seed}"
+        + (", signing on" if settings.endpoint.signing else "")
+        + (", sim control on" if settings.sim_control else "")
+    ]
+    for i in range(settings.instances):
+        api_l, api_r = ports.api_local(i), ports.api_remote(i)
+        text = (
+            f"  instance {i}: sysid {settings.system_id_base + i}, api {api_l[0]}:{api_l[1]}"
+            f" -> {api_r[0]}:{api_r[1]}"
+        )
+        if ports.gcs_enabled:
+            g_l, g_r = ports.gcs_local(i), ports.gcs_remote(i)
+            text += f", gcs {g_l[0]}:{g_l[1]} -> {g_r[0]}:{g_r[1]}"
+        lines.append(text)
+    return lines
+
+
+async def open_vehicles(settings: SimSettings, on_event: EventSink | None = print_event,
+                        scenario: Any = None) -> list[VehicleEndpoint]:
+    """Build and start every instance; on failure closes what was opened and re-raises."""
+    if scenario is None:
+        scenario = load_room(settings.scenario)
+    endpoints: list[VehicleEndpoint] = []
+    try:
+        for i in range(settings.instances):
+            ep = VehicleEndpoint(
+                build_core(settings, scenario, i),
+                i,
+                settings.endpoint,
+                system_id=settings.system_id_base + i,
+                on_event=on_event,
+            )
+            endpoints.append(ep)
+            await ep.start()
+    except BaseException:
+        for ep in endpoints:
+            ep.close()
+        raise
+    return endpoints
+
+
+def _install_signal_handlers(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> list[int]:
+    if threading.current_thread() is not threading.main_thread():
+        return []
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+            installed.append(sig)
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass
+    return installed
+
+
+async def serve(
+    settings: SimSettings,
+    stop: asyncio.Event | None = None,
+    *,
+    on_event: EventSink | None = print_event,
+    on_ready: Callable[[list[Any]], None] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> int:
+    """Run until ``stop`` is set, a signal arrives or ``duration_s`` passes; returns 0.
+
+    ``on_ready`` receives the started endpoints (or the bridge, in a one-element list).
+    """
+    loop = asyncio.get_running_loop()
+    stop = stop if stop is not None else asyncio.Event()
+    log = log if log is not None else (lambda s: print(s, file=sys.stderr, flush=True))
+    handlers = _install_signal_handlers(loop, stop)
+    scenario = load_room(settings.scenario)
+    runners: list[Any]
+    if settings.bridge_url is not None:
+        from simvehicle.bridge import Bridge, bridge_config_from_settings
+
+        bridge = Bridge(scenario, bridge_config_from_settings(settings), on_event=on_event)
+        await bridge.start()
+        runners = [bridge]
+        log(bridge.describe())
+    else:
+        runners = await open_vehicles(settings, on_event, scenario)
+        for line in _describe(settings, scenario):
+            log(line)
+    try:
+        if on_ready is not None:
+            on_ready(runners)
+        if settings.duration_s is not None:
+            try:
+                await asyncio.wait_for(stop.wait(), timeout=settings.duration_s)
+            except TimeoutError:
+                pass
+        else:
+            await stop.wait()
+    finally:
+        for r in runners:
+            r.close()
+        for sig in handlers:
+            loop.remove_signal_handler(sig)
+    for i, r in enumerate(runners):
+        log(f"uavnav sim: instance {i} stopped: {r.summary()}")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of the ``uavnav sim`` subcommand; returns the exit status."""
+    try:
+        settings = settings_from_args(args)
+        return asyncio.run(serve(settings))
+    except (ValueError, OSError) as e:
+        print(f"uavnav sim: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:  # a second Ctrl-C while shutting down
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="uavnav sim",
+        description="Simulated PX4-like vehicles on MAVLink/UDP (ports as PX4 SITL).",
+    )
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

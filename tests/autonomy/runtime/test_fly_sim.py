@@ -1,0 +1,122 @@
+"""The runtime flies the simulated vehicle over real loopback UDP (subprocess simulator)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from autonomy import fly_cli
+from autonomy.link.base import PX4_MODE_HOLD
+from autonomy.link.pymavlink_link import PymavlinkLink
+from autonomy.observation import ObservationSpec
+from autonomy.policy import Policy
+from autonomy.runtime import FLIGHT_LOG, TLOG, PolicyRuntime, RuntimeConfig
+from autonomy.safety import SafetyConfig, SafetyShield
+from tests.autonomy.runtime.conftest import write_steer_bundle
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def _records(log_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (log_dir / FLIGHT_LOG).read_text().splitlines()]
+
+
+def test_flies_to_goal_over_udp(sim_vehicle, steer_bundle, tmp_path):
+    goal = (10.0, 5.0)
+    log_dir = tmp_path / "log"
+
+    async def main():
+        link = PymavlinkLink(sim_vehicle.url, tlog_path=log_dir / TLOG)
+        await link.connect(15.0)
+        try:
+            runtime = PolicyRuntime(
+                link, Policy.load(steer_bundle), [goal], log_dir=log_dir,
+                shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
+                config=RuntimeConfig(goal_radius_m=0.5, max_flight_s=60.0))
+            result = await runtime.run(takeoff=True)
+            await asyncio.sleep(0.5)  # let a heartbeat show the final mode
+            return result, link.flight_mode
+        finally:
+            await link.close()
+
+    result, mode = asyncio.run(main())
+    assert result.status == "goals_reached", result
+    assert result.goals_reached == 1
+    n, e = result.final_ne_m
+    assert abs(n - goal[0]) < 1.0 and abs(e - goal[1]) < 1.0
+    assert mode == PX4_MODE_HOLD
+    decisions = [r for r in _records(log_dir) if "event" not in r]
+    assert len(decisions) >= 5
+    # one decision per bundle period on the vehicle clock
+    times = [r["t_s"] for r in decisions]
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+    assert sorted(gaps)[len(gaps) // 2] == pytest.approx(0.5, abs=0.1)
+    flown = [r for r in decisions if r["action"] is not None]
+    assert flown and all(len(r["observation"]) == ObservationSpec().size() for r in flown)
+    assert any(r["setpoint"][0] == 1.0 for r in flown)
+    # the .tlog is readable by pymavlink and holds the autopilot's telemetry
+    tlog = mavutil.mavlink_connection(str(log_dir / TLOG), dialect="common")
+    types = set()
+    while (m := tlog.recv_match()) is not None:
+        types.add(m.get_type())
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "OBSTACLE_DISTANCE"} <= types
+
+
+def test_telemetry_cut_triggers_hold(sim_vehicle, steer_bundle, tmp_path):
+    log_dir = tmp_path / "log"
+
+    async def main():
+        link = PymavlinkLink(sim_vehicle.url)
+        await link.connect(15.0)
+        try:
+            runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
+                                    log_dir=log_dir, config=RuntimeConfig(max_flight_s=60.0))
+            task = asyncio.create_task(runtime.run(takeoff=True))
+            while runtime.decisions < 4:
+                assert not task.done(), task
+                await asyncio.sleep(0.02)
+            os.kill(sim_vehicle.proc.pid, signal.SIGSTOP)  # telemetry stops
+            await asyncio.sleep(1.5)
+            os.kill(sim_vehicle.proc.pid, signal.SIGCONT)
+            result = await task
+            for _ in range(100):
+                if link.flight_mode == PX4_MODE_HOLD:
+                    break
+                await asyncio.sleep(0.05)
+            return result, link.flight_mode
+        finally:
+            await link.close()
+
+    result, mode = asyncio.run(main())
+    assert result.status == "link_lost"
+    assert result.interventions.get("link_loss", 0) >= 1
+    assert mode == PX4_MODE_HOLD
+    records = _records(log_dir)
+    last = [r for r in records if "event" not in r][-1]
+    assert last["interventions"] == ["link_loss"] and last["setpoint"] == [0.0, 0.0]
+    assert any("hold accepted" in r.get("event", "") for r in records)
+
+
+def test_bundle_mismatch_is_refused(tmp_path, capsys):
+    bundle = write_steer_bundle(tmp_path / "b18", observation=ObservationSpec(num_beams=18))
+    parser = fly_cli.argparse.ArgumentParser()
+    fly_cli.add_arguments(parser)
+    args = parser.parse_args([str(bundle), "--connect", "udpin://127.0.0.1:9", "--goal", "5,5"])
+    assert fly_cli.run(args) == 2
+    err = capsys.readouterr().err
+    assert "num_beams" in err and "does not match" in err
+
+
+def test_bundle_period_mismatch_is_refused(tmp_path, capsys):
+    bundle = write_steer_bundle(tmp_path / "b", decision_period_s=0.25)
+    parser = fly_cli.argparse.ArgumentParser()
+    fly_cli.add_arguments(parser)
+    args = parser.parse_args([str(bundle), "--goal", "5,5", "--decision-period", "0.5"])
+    assert fly_cli.run(args) == 2
+    assert "decision period of 0.25 s" in capsys.readouterr().err

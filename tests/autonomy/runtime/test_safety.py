@@ -1,0 +1,119 @@
+"""Unit tests of the safety layer: shield, geofence, link loss, estimator health."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
+
+FREE_CM = 1001  # max_distance_cm + 1 = nothing in range
+
+
+def scan(t_s: float = 10.0, ahead_cm: int | None = None, fill: int = FREE_CM) -> RangeScan:
+    d = np.full(72, fill, dtype=np.uint16)
+    if ahead_cm is not None:
+        d[0] = ahead_cm  # sector 0 is centred on body forward
+    return RangeScan(d, 5.0, 0.0, 1000.0, t_s)
+
+
+def situation(**kw) -> SafetyInput:
+    base = dict(t_s=10.0, telemetry_age_s=0.05, estimator_healthy=True, pos_ne_m=(5.0, 5.0),
+                yaw_rad=0.0, scan=scan())
+    base.update(kw)
+    return SafetyInput(**base)
+
+
+def test_clear_path_passes_setpoint_unchanged():
+    d = SafetyShield().filter(1.0, 0.1, situation())
+    assert (d.action, d.forward_m_s, d.yaw_rate_rad_s, d.interventions) == ("fly", 1.0, 0.1, ())
+
+
+def test_obstacle_ahead_stops_forward_but_keeps_turning():
+    shield = SafetyShield(SafetyConfig(stop_distance_m=0.7))
+    d = shield.filter(1.0, -0.1, situation(scan=scan(ahead_cm=50)))
+    assert d.forward_m_s == 0.0 and d.yaw_rate_rad_s == -0.1
+    assert d.interventions == ("obstacle_stop",)
+    assert shield.counts["obstacle_stop"] == 1
+
+
+def test_obstacle_beyond_stop_distance_or_outside_sector_is_ignored():
+    shield = SafetyShield(SafetyConfig(stop_distance_m=0.7, forward_half_angle_deg=30.0))
+    assert shield.filter(1.0, 0.0, situation(scan=scan(ahead_cm=90))).forward_m_s == 1.0
+    d = np.full(72, FREE_CM, dtype=np.uint16)
+    d[18] = 30  # 90 deg to the right
+    side = RangeScan(d, 5.0, 0.0, 1000.0, 10.0)
+    assert shield.filter(1.0, 0.0, situation(scan=side)).forward_m_s == 1.0
+
+
+def test_unknown_or_stale_range_data_stops_forward():
+    shield = SafetyShield()
+    unknown = scan(fill=65535)
+    assert shield.filter(1.0, 0.0, situation(scan=unknown)).interventions == ("no_range_data",)
+    stale = scan(t_s=9.0)
+    assert shield.filter(1.0, 0.0, situation(scan=stale)).interventions == ("stale_range_data",)
+    assert shield.filter(1.0, 0.0, situation(scan=None)).forward_m_s == 0.0
+
+
+def test_geofence_stops_outward_motion_but_allows_coming_back():
+    shield = SafetyShield(SafetyConfig.for_room(30.0, 30.0, geofence_margin_m=0.5))
+    near_north_wall = situation(pos_ne_m=(29.0, 15.0), yaw_rad=0.0)
+    d = shield.filter(1.0, 0.0, near_north_wall)
+    assert d.forward_m_s == 0.0 and d.interventions == ("geofence",)
+    back = situation(pos_ne_m=(29.8, 15.0), yaw_rad=math.pi)  # outside margin, facing in
+    assert shield.filter(1.0, 0.0, back).forward_m_s == 1.0
+
+
+def test_link_loss_holds_or_lands_as_configured():
+    lost = situation(telemetry_age_s=0.6)
+    d = SafetyShield().filter(1.0, 0.1, lost)
+    assert (d.action, d.forward_m_s, d.yaw_rate_rad_s) == ("hold", 0.0, 0.0)
+    assert d.interventions == ("link_loss",)
+    d = SafetyShield(SafetyConfig(link_loss_action="land")).filter(1.0, 0.1, lost)
+    assert d.action == "land"
+
+
+def test_unhealthy_estimator_holds():
+    d = SafetyShield().filter(0.5, 0.1, situation(estimator_healthy=False,
+                                                 estimator_reason="stale position"))
+    assert (d.action, d.forward_m_s, d.yaw_rate_rad_s) == ("hold", 0.0, 0.0)
+    assert d.reasons == ("stale position",)
+
+
+def test_interventions_are_counted_and_logged_once_per_streak(caplog):
+    shield = SafetyShield()
+    caplog.set_level("WARNING", logger="uavnav.safety")
+    for _ in range(3):
+        shield.filter(1.0, 0.0, situation(scan=scan(ahead_cm=20)))
+    shield.filter(1.0, 0.0, situation())
+    shield.filter(1.0, 0.0, situation(scan=scan(ahead_cm=20)))
+    assert shield.counts["obstacle_stop"] == 4
+    assert sum("obstacle_stop" in r.message for r in caplog.records) == 2
+
+
+@settings(max_examples=200, deadline=None)
+@given(fwd=st.sampled_from([0.0, 0.5, 1.0]), rate=st.floats(-0.2, 0.2),
+       ahead=st.integers(0, 1200), n=st.floats(-2, 32), e=st.floats(-2, 32),
+       yaw=st.floats(-math.pi, math.pi), age=st.floats(0, 2), healthy=st.booleans())
+def test_shield_never_adds_motion(fwd, rate, ahead, n, e, yaw, age, healthy):
+    shield = SafetyShield(SafetyConfig.for_room(30.0, 30.0))
+    d = shield.filter(fwd, rate, situation(scan=scan(ahead_cm=ahead), pos_ne_m=(n, e),
+                                           yaw_rad=yaw, telemetry_age_s=age,
+                                           estimator_healthy=healthy))
+    assert 0.0 <= d.forward_m_s <= fwd
+    assert d.yaw_rate_rad_s in (rate, 0.0)
+
+
+@pytest.mark.parametrize("kw, word", [
+    (dict(stop_distance_m=-1.0), "stop_distance_m"),
+    (dict(link_loss_action="explode"), "link_loss_action"),
+    (dict(north_min_m=0.0), "all of north/east"),
+    (dict(north_min_m=5.0, north_max_m=1.0, east_min_m=0.0, east_max_m=5.0), "empty"),
+])
+def test_bad_config_is_refused_with_a_clear_message(kw, word):
+    with pytest.raises(ValueError, match=word):
+        SafetyConfig(**kw)

@@ -1,0 +1,118 @@
+"""Simulation control (MAV_CMD_USER_1..5): refused unless enabled; place, scenario, report."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from simvehicle.autopilot import FlightMode, LandedState
+from tests.simvehicle.autopilot.conftest import make_pair
+from tests.simvehicle.autopilot.harness import armed_hovering
+
+PLACE = mavlink2.MAV_CMD_USER_1
+SCENARIO = mavlink2.MAV_CMD_USER_2
+REPORT = mavlink2.MAV_CMD_USER_3
+GOAL = mavlink2.MAV_CMD_USER_4
+FREEZE = mavlink2.MAV_CMD_USER_5
+ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+DENIED = mavlink2.MAV_RESULT_DENIED
+
+
+@pytest.mark.parametrize("command", [PLACE, SCENARIO, REPORT, GOAL, FREEZE])
+def test_sim_control_is_unsupported_unless_enabled(command):
+    pair = make_pair()
+    pair.command(command, 5.0, 5.0, 0.0, 0.0)
+    assert pair.last_ack(command).result == mavlink2.MAV_RESULT_UNSUPPORTED
+    assert pair.ap.position == (15.0, 15.0, 0.0)
+
+
+def test_place_landed_and_hovering():
+    pair = make_pair(sim_control=True)
+    pair.command(PLACE, 5.0, 6.0, math.pi / 2, 0)
+    assert pair.last_ack(PLACE).result == ACCEPTED
+    assert pair.ap.position == (5.0, 6.0, 0.0) and not pair.ap.armed
+    assert pair.ap.yaw_rad == pytest.approx(math.pi / 2)
+    pair.command(PLACE, 20.0, 10.0, 0.0, 1)
+    assert pair.ap.armed and pair.ap.landed_state == LandedState.IN_AIR
+    assert pair.ap.mode is FlightMode.AUTO_LOITER
+    assert pair.ap.position == pytest.approx((20.0, 10.0, -1.5))  # scenario altitude
+    pair.advance(pair.t + 5.0)
+    assert pair.ap.position == pytest.approx((20.0, 10.0, -1.5), abs=0.01)  # holds there
+    pair.command(PLACE, 10.0, 10.0, 0.0, 1, 2.0)
+    assert pair.ap.position == pytest.approx((10.0, 10.0, -2.0))
+
+
+def test_place_into_an_obstacle_or_outside_the_room_is_denied():
+    pair = make_pair("paper-room", start=(3.0, 3.0), sim_control=True)
+    pair.command(PLACE, 15.0, 15.0, 0.0, 0)  # the central block
+    assert pair.last_ack(PLACE).result == DENIED
+    pair.command(PLACE, -1.0, 5.0, 0.0, 0)
+    assert pair.last_ack(PLACE).result == DENIED
+    assert pair.ap.position == (3.0, 3.0, 0.0)
+    assert any("place denied" in t for t in pair.texts())
+
+
+def test_place_resets_a_crash_so_the_vehicle_can_fly_again():
+    pair = make_pair(start=(27.0, 15.0), sim_control=True)
+    armed_hovering(pair, until=8.0)
+    pair.stream_body(0, 0, 0, 0, until_s=8.2)
+    pair.set_mode(6)
+    pair.stream_body(1.0, 0, 0, 0, until_s=16.0)
+    assert pair.ap.crash_count == 1
+    pair.command(PLACE, 15.0, 15.0, 0.0, 0)
+    pair.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert pair.ap.armed  # Offboard is the mode after disarm; setpoints are fresh
+    pair.command(REPORT)
+    ack = pair.last_ack(REPORT)
+    assert ack.result == ACCEPTED and ack.result_param2 == 1
+    values = {m.name: m.value for m in pair.of_type("NAMED_VALUE_INT")}
+    assert values == {"crash_cnt": 1}
+    pair.command(GOAL, 1, 25.0, 5.0)
+    assert pair.last_ack(GOAL).result_param2 == 0 and pair.ap.crash_count == 0
+
+
+def test_scenario_start_and_goal_by_index():
+    pair = make_pair(sim_control=True)
+    pair.command(SCENARIO, 1, math.nan, 2, 7, 1)  # paper-room, start point 2, goal point 7
+    ack = pair.last_ack(SCENARIO)
+    assert ack.result == ACCEPTED and ack.result_param2 == 16
+    assert pair.ap.scenario.name == "paper-room"
+    start, goal = pair.ap.scenario.points_ne_m[2], pair.ap.scenario.points_ne_m[7]
+    assert pair.ap.position[:2] == pytest.approx(tuple(start))
+    assert pair.ap.in_air
+    bearing = math.atan2(goal[1] - start[1], goal[0] - start[0])
+    assert pair.ap.yaw_rad == pytest.approx(bearing)
+    pair.command(REPORT)
+    floats = {m.name: m.value for m in pair.of_type("NAMED_VALUE_FLOAT")}
+    assert floats == pytest.approx({"goal_n": goal[0], "goal_e": goal[1]})
+    pair.command(SCENARIO, math.nan, math.nan, 99)
+    assert pair.last_ack(SCENARIO).result == DENIED
+
+
+def test_procedural_scenario_and_refusal_in_flight_without_a_start():
+    pair = make_pair(sim_control=True)
+    armed_hovering(pair, until=8.0)
+    pair.command(SCENARIO, -1, 3)
+    assert pair.last_ack(SCENARIO).result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    pair.command(SCENARIO, -1, 3, 0)
+    assert pair.last_ack(SCENARIO).result == ACCEPTED
+    assert pair.ap.scenario.boxes or pair.ap.scenario.cylinders
+
+
+def test_freeze_stops_the_vehicle_and_its_timers():
+    pair = make_pair(sim_control=True)
+    armed_hovering(pair, until=8.0)
+    pair.stream_body(0, 0, 0, 0, until_s=8.2)
+    pair.set_mode(6)
+    pair.stream_body(1.0, 0, 0, 0, until_s=10.0)
+    pair.command(FREEZE, 1)
+    assert pair.last_ack(FREEZE).result_param2 == 1
+    frozen_at = pair.ap.position
+    pair.advance(pair.t + 5.0)  # no setpoints, but the loss timer does not run
+    assert pair.ap.position == frozen_at and pair.ap.mode is FlightMode.OFFBOARD
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 0.2)
+    pair.command(FREEZE, 0)
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 1.0)
+    assert pair.ap.position[0] > frozen_at[0] + 0.5
