@@ -42,7 +42,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle import lidar as lidar_mod
-from simvehicle.endpoint import UdpLink
+from simvehicle.endpoint import SigningConfig, UdpLink
 
 MAV_COMP_ID_OBSTACLE_AVOIDANCE = 196
 
@@ -77,7 +77,8 @@ class BridgeConfig:
     """Bridge settings. ``system_id=None`` takes the followed autopilot's id once its
     heartbeat arrives (1 before that). ``range_period_s`` is in the followed autopilot's
     time. ``collision_hysteresis_m``: clearance above the vehicle radius needed before a
-    collision counts as over."""
+    collision counts as over. ``signing``: sign the bridge's own messages (relayed and
+    forwarded datagrams pass unchanged, signatures included)."""
 
     follow_url: str
     publish_url: str = "udpout://127.0.0.1:14540"
@@ -93,6 +94,7 @@ class BridgeConfig:
     request_rates_after_s: float = 1.0
     collision_hysteresis_m: float = 0.05
     seed: int = 0
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
         parse_udp_url(self.follow_url)
@@ -116,6 +118,7 @@ def bridge_config_from_settings(settings: Any) -> BridgeConfig:
         relay=settings.bridge_relay,
         proxy=settings.bridge_proxy,
         seed=settings.seed,
+        signing=settings.endpoint.signing,
     )
 
 
@@ -174,12 +177,14 @@ class Bridge:
             "follow", f_local, f_remote, system_id=sysid, component_id=cfg.component_id,
             on_messages=self._on_follow_messages,
             on_datagram=self._on_follow_datagram if cfg.proxy else None,
+            signing=cfg.signing,
         )
         self.publish = UdpLink(
             "publish", p_local, p_remote, system_id=sysid, component_id=cfg.component_id,
             on_messages=lambda _name, _msgs: None,
             on_datagram=self._on_runtime_datagram if (cfg.relay or cfg.proxy) else None,
             relatch_peer=p_remote is None,
+            signing=cfg.signing,
         )
         try:
             await self.follow.open(loop)

@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import math
 import re
+import socket
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -291,9 +292,10 @@ class MavlinkCodec:
 
 
 class _FaultGate:
-    """Runs datagrams through a FaultInjector on the event loop's clock."""
+    """Runs datagrams (or (datagram, address) pairs) through a FaultInjector on the event
+    loop's clock."""
 
-    def __init__(self, injector: FaultInjector, deliver: Callable[[bytes], None],
+    def __init__(self, injector: FaultInjector, deliver: Callable[[Any], None],
                  loop: asyncio.AbstractEventLoop) -> None:
         self.injector = injector
         self._deliver = deliver
@@ -301,8 +303,8 @@ class _FaultGate:
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf
 
-    def push(self, datagram: bytes) -> None:
-        self.injector.submit(datagram, self._loop.time())
+    def push(self, item: Any) -> None:
+        self.injector.submit(item, self._loop.time())
         self._release()
 
     def _on_timer(self) -> None:
@@ -364,19 +366,26 @@ class UdpLink(asyncio.DatagramProtocol):
         self._gate_in: _FaultGate | None = None
         self._gate_out: _FaultGate | None = None
         self.transport: asyncio.DatagramTransport | None = None
+        self._sock: socket.socket | None = None
+        self._via_transport = False  # the socket was full: queue in asyncio until drained
         self._closed = False
 
     async def open(self, loop: asyncio.AbstractEventLoop) -> None:
         """Bind the local socket. Raises OSError with the port in the message if taken."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            await loop.create_datagram_endpoint(lambda: self, local_addr=self.local_addr)
+            sock.bind(self.local_addr)
+            sock.setblocking(False)
+            await loop.create_datagram_endpoint(lambda: self, sock=sock)
         except OSError as e:
+            sock.close()
             raise OSError(
                 e.errno,
                 f"cannot bind the {self.name} link to UDP {self.local_addr[0]}:"
                 f"{self.local_addr[1]} ({e.strerror}); is another simulator or PX4 SITL "
                 "running on this port? choose other ports or instance numbers",
             ) from e
+        self._sock = sock
         if self._faults_in is not None:
             self._gate_in = _FaultGate(self._faults_in, self._receive, loop)
         if self._faults_out is not None:
@@ -389,13 +398,10 @@ class UdpLink(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self._closed:
             return
-        if not self.peer_latched or self.relatch_peer:
-            self.peer = (addr[0], addr[1])
-            self.peer_latched = True
         if self._gate_in is not None:
-            self._gate_in.push(bytes(data))
+            self._gate_in.push((bytes(data), addr))
         else:
-            self._receive(data)
+            self._receive((data, addr))
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable and similar: nobody listens yet; keep going.
@@ -405,7 +411,13 @@ class UdpLink(asyncio.DatagramProtocol):
         self._closed = True
 
     # receive / send
-    def _receive(self, data: bytes) -> None:
+    def _receive(self, item: tuple[bytes, tuple[str, int]]) -> None:
+        data, addr = item
+        if self._closed:
+            return
+        if not self.peer_latched or self.relatch_peer:
+            self.peer = (addr[0], addr[1])
+            self.peer_latched = True
         self.stats.datagrams_in += 1
         self.stats.bytes_in += len(data)
         if self._on_datagram is not None:
@@ -413,6 +425,17 @@ class UdpLink(asyncio.DatagramProtocol):
         msgs = self.codec.parse(data)
         if msgs:
             self._on_messages(self.name, msgs)
+
+    def send_one(self, msg: Any) -> None:
+        """Pack ``msg`` and send it as one datagram to the current peer."""
+        if self._closed or self.transport is None:
+            return
+        buf = self.codec.pack(msg)
+        if self._gate_out is not None:
+            self._gate_out.push(buf)
+        else:
+            self._sendto_peer(buf)
+        self.stats.messages_out += 1
 
     def send(self, msgs: Iterable[Any]) -> None:
         """Pack and send each message as one datagram to the current peer."""
@@ -439,12 +462,30 @@ class UdpLink(asyncio.DatagramProtocol):
         if self._closed or self.transport is None or self.peer is None:
             return
         try:
-            self.transport.sendto(datagram, self.peer)
+            # Straight to the socket (cheaper than the transport's checks); if it is full,
+            # let asyncio queue datagrams until its buffer has drained, to keep the order.
+            if self._via_transport and self.transport.get_write_buffer_size() == 0:
+                self._via_transport = False
+            if self._via_transport or self._sock is None:
+                self.transport.sendto(datagram, self.peer)
+            else:
+                try:
+                    self._sock.sendto(datagram, self.peer)
+                except (BlockingIOError, InterruptedError):
+                    self._via_transport = True
+                    self.transport.sendto(datagram, self.peer)
         except OSError:
             self.stats.send_errors += 1
             return
         self.stats.datagrams_out += 1
         self.stats.bytes_out += len(datagram)
+
+    def fault_stats(self) -> dict[str, dict[str, int] | None]:
+        """Counters of the incoming ("in") and outgoing ("out") fault models (None: off)."""
+        return {
+            d: (vars(g.injector.stats).copy() if g is not None else None)
+            for d, g in (("in", self._gate_in), ("out", self._gate_out))
+        }
 
     def close(self) -> None:
         self._closed = True
@@ -638,11 +679,11 @@ class VehicleEndpoint:
         for link_name, msg in out:
             if link_name is None:
                 for link in links.values():
-                    link.send((msg,))
+                    link.send_one(msg)
             else:
                 link = links.get(link_name)
                 if link is not None:
-                    link.send((msg,))
+                    link.send_one(msg)
 
     def _schedule(self, now: float, immediately: bool = False) -> None:
         if self._closed:

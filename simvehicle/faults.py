@@ -17,7 +17,9 @@ What each fault does to a datagram, in this order, with independent draws:
 * duplication: with probability ``duplicate_pct / 100`` a second, identical copy is released
   ``duplicate_gap_s`` after the first.
 
-Datagrams that fall due at the same time keep their arrival order.
+Datagrams that fall due at the same time keep their arrival order. A "datagram" may be any
+object (the endpoint passes ``(bytes, source address)`` pairs for incoming traffic); the
+injector never looks inside.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +84,7 @@ class FaultStats:
 class _Held:
     due_s: float
     order: int
-    datagram: bytes = field(compare=False)
+    datagram: Any = field(compare=False)
 
 
 class FaultInjector:
@@ -102,7 +105,7 @@ class FaultInjector:
         self._heap: list[_Held] = []
         self._order = 0
 
-    def submit(self, datagram: bytes, now_s: float) -> None:
+    def submit(self, datagram: Any, now_s: float) -> None:
         """A datagram arrives at ``now_s``: drop it or schedule its release(s)."""
         f = self.faults
         self.stats.submitted += 1
@@ -121,9 +124,9 @@ class FaultInjector:
             self.stats.duplicated += 1
             self._push(due + f.duplicate_gap_s, datagram)
 
-    def release(self, now_s: float) -> list[bytes]:
+    def release(self, now_s: float) -> list[Any]:
         """Datagrams due at or before ``now_s``, earliest first; removes them."""
-        out: list[bytes] = []
+        out: list[Any] = []
         while self._heap and self._heap[0].due_s <= now_s:
             out.append(heapq.heappop(self._heap).datagram)
         self.stats.released += len(out)
@@ -137,6 +140,6 @@ class FaultInjector:
         """Number of datagrams (copies included) held and not yet released."""
         return len(self._heap)
 
-    def _push(self, due_s: float, datagram: bytes) -> None:
+    def _push(self, due_s: float, datagram: Any) -> None:
         heapq.heappush(self._heap, _Held(due_s, self._order, datagram))
         self._order += 1

@@ -411,21 +411,21 @@ async def serve(
     loop = asyncio.get_running_loop()
     stop = stop if stop is not None else asyncio.Event()
     log = log if log is not None else (lambda s: print(s, file=sys.stderr, flush=True))
-    handlers = _install_signal_handlers(loop, stop)
     scenario = load_room(settings.scenario)
-    runners: list[Any]
-    if settings.bridge_url is not None:
-        from simvehicle.bridge import Bridge, bridge_config_from_settings
-
-        bridge = Bridge(scenario, bridge_config_from_settings(settings), on_event=on_event)
-        await bridge.start()
-        runners = [bridge]
-        log(bridge.describe())
-    else:
-        runners = await open_vehicles(settings, on_event, scenario)
-        for line in _describe(settings, scenario):
-            log(line)
+    handlers = _install_signal_handlers(loop, stop)
+    runners: list[Any] = []
     try:
+        if settings.bridge_url is not None:
+            from simvehicle.bridge import Bridge, bridge_config_from_settings
+
+            bridge = Bridge(scenario, bridge_config_from_settings(settings), on_event=on_event)
+            await bridge.start()
+            runners = [bridge]
+            log(bridge.describe())
+        else:
+            runners = await open_vehicles(settings, on_event, scenario)
+            for line in _describe(settings, scenario):
+                log(line)
         if on_ready is not None:
             on_ready(runners)
         if settings.duration_s is not None:

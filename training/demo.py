@@ -148,7 +148,7 @@ def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
     for leg, goal in enumerate(DEMO_GOALS_NE_M):
         recs = [r for r in decisions if r["goal_index"] == leg]
         ok = leg in reached_events or any(
-            "goal %d reached" % leg in str(r.get("event")) for r in records)
+            f"goal {leg} reached" in str(r.get("event")) for r in records)
         reached += ok
         if recs:
             p = np.array([[r["estimate"]["north_m"], r["estimate"]["east_m"]] for r in recs])

@@ -7,7 +7,8 @@ Modules: ``modes`` (PX4 mode encoding), ``params`` (parameter table and protocol
 ``commands`` (command normalisation, retries, acks), ``offboard`` (setpoints, proof of
 life), ``control`` / ``navigator`` (what each mode flies), ``commander`` (arming, modes,
 failsafes), ``flight`` (physics stepping, landing and crash detection), ``streams``
-(rates), ``telemetry`` (message builders), ``simcontrol`` (MAV_CMD_USER_1..5), ``core``.
+(rates), ``telemetry`` (message builders), ``reports`` (snapshots -> stream messages),
+``simcontrol`` (MAV_CMD_USER_1..5), ``config`` (AutopilotConfig), ``core`` (Autopilot).
 """
 
 from simvehicle.autopilot.core import LINK_API, LINK_GCS, Autopilot, AutopilotConfig, Counters

@@ -19,14 +19,12 @@ messages are counted and dropped.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from simvehicle import lidar as lidar_mod
 from simvehicle.autopilot.commander import Commander, Sink
 from simvehicle.autopilot.commands import (
     ACCEPTED,
@@ -39,109 +37,26 @@ from simvehicle.autopilot.commands import (
     ack_message,
     command_from_message,
 )
+from simvehicle.autopilot.config import LINK_API, LINK_GCS, AutopilotConfig
 from simvehicle.autopilot.flight import Flight
 from simvehicle.autopilot.modes import FlightMode, LandedState, mode_from_set_mode
 from simvehicle.autopilot.offboard import decode_setpoint
 from simvehicle.autopilot.params import ParamProtocol, ParamStore, default_specs
+from simvehicle.autopilot.reports import Reporter
 from simvehicle.autopilot.simcontrol import SIM_COMMANDS, handle_sim_command
 from simvehicle.autopilot.streams import (
     NORMAL_RATES_HZ,
     ONBOARD_RATES_HZ,
-    STREAM_IDS,
-    STREAM_NAMES,
     StreamScheduler,
-    check_rates,
 )
-from simvehicle.autopilot.telemetry import Telemetry, VehicleView
-from simvehicle.disturbance import DisturbanceConfig
-from simvehicle.lidar import LidarConfig
-from simvehicle.physics import DynamicsConfig
+from simvehicle.autopilot.telemetry import Telemetry
 from simvehicle.world.scenario import Scenario, load_scenario
 
-LINK_API = "api"
-LINK_GCS = "gcs"
 FORCE_ARM_MAGIC = 21196
+WAKE_TICK_S = 0.01
+"""Wake-up tick (s): timers are rounded up to it so streams share wake-ups."""
 SEV_WARNING = mavlink2.MAV_SEVERITY_WARNING
 SEV_CRITICAL = mavlink2.MAV_SEVERITY_CRITICAL
-
-
-@dataclass(frozen=True)
-class AutopilotConfig:
-    """Settings of one simulated autopilot (typed, frozen; parsed at the edge).
-
-    home_lat_deg / home_lon_deg / home_alt_m: geodetic position (WGS84 deg, m AMSL) of the
-    local NED origin (the room corner on the floor); GLOBAL_POSITION_INT and HOME_POSITION
-    are derived from it with a flat earth.
-    sim_control: accept MAV_CMD_USER_1..5 (else they are answered UNSUPPORTED).
-    lidar: the planar lidar behind OBSTACLE_DISTANCE and DISTANCE_SENSOR.
-    distance_sensor_orientations: one DISTANCE_SENSOR per MAV_SENSOR_ROTATION value 0..7
-      (0 forward, 2 right, 4 back, 6 left).
-    physics_rate_hz: rate of the fixed simulation step (controllers, timers, physics
-      call). 25 Hz (40 ms; the physics sub-steps it at <= 25 ms) keeps one vehicle cheap
-      enough for > 50x real time while setpoints arrive at 20 Hz; a new setpoint acts
-      from the next step (<= 40 ms later). Pose messages between steps are extrapolated
-      from the last step with its velocity and yaw rate.
-    stream_rates_hz / gcs_stream_rates_hz: {message name: Hz} overrides of PX4's onboard
-      (api link) / normal (gcs link) default rates; 0 disables a stream.
-    links: the link names the transport serves; telemetry streams run on each.
-    dynamics / disturbance: the physics' response model and its gusts / sensor noise.
-    command_retry_window_s: how long (simulated s) an identical command copy counts as a
-      retry (see :mod:`simvehicle.autopilot.commands`); a transport running F x real time
-      against MAVSDK's 0.5 s wall-clock retries may want about 2 F.
-    unix_time_at_boot_s: SYSTEM_TIME.time_unix_usec origin (None: report 0 = unknown).
-    params: initial parameter values by PX4 name (validated like PARAM_SET).
-    """
-
-    system_id: int = 1
-    component_id: int = 1
-    home_lat_deg: float = 47.397742
-    home_lon_deg: float = 8.545594
-    home_alt_m: float = 488.0
-    sim_control: bool = False
-    lidar: LidarConfig = LidarConfig()
-    distance_sensor_orientations: tuple[int, ...] = (0, 2, 4, 6)
-    physics_rate_hz: float = 25.0
-    stream_rates_hz: Mapping[str, float] | None = None
-    gcs_stream_rates_hz: Mapping[str, float] | None = None
-    links: tuple[str, ...] = (LINK_API, LINK_GCS)
-    dynamics: DynamicsConfig = DynamicsConfig()
-    disturbance: DisturbanceConfig = DisturbanceConfig()
-    command_retry_window_s: float = 3.0
-    unix_time_at_boot_s: float | None = None
-    params: Mapping[str, float] | None = None
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 255):
-            raise ValueError(f"system_id must be an int in 1..255, got {self.system_id!r}")
-        if not (isinstance(self.component_id, int) and 1 <= self.component_id <= 255):
-            raise ValueError(f"component_id must be an int in 1..255, got {self.component_id!r}")
-        if not (-90.0 <= self.home_lat_deg <= 90.0 and -180.0 <= self.home_lon_deg <= 180.0):
-            raise ValueError(
-                f"home latitude/longitude ({self.home_lat_deg}, {self.home_lon_deg}) must be "
-                "in [-90, 90] x [-180, 180] degrees"
-            )
-        if not math.isfinite(self.home_alt_m):
-            raise ValueError(f"home_alt_m must be finite, got {self.home_alt_m!r}")
-        if not (math.isfinite(self.physics_rate_hz) and 10.0 <= self.physics_rate_hz <= 1000.0):
-            raise ValueError(
-                f"physics_rate_hz must be in 10..1000 Hz, got {self.physics_rate_hz!r}"
-            )
-        orient = self.distance_sensor_orientations
-        if not all(isinstance(o, int) and 0 <= o <= 7 for o in orient):
-            raise ValueError(
-                "distance_sensor_orientations must be MAV_SENSOR_ROTATION values 0..7 "
-                f"(0 forward, 2 right, 4 back, 6 left), got {orient!r}"
-            )
-        if not self.links or len(set(self.links)) != len(self.links):
-            raise ValueError(f"links must be distinct names, got {self.links!r}")
-        for rates, what in ((self.stream_rates_hz, "stream_rates_hz"),
-                            (self.gcs_stream_rates_hz, "gcs_stream_rates_hz")):
-            if rates is not None:
-                check_rates(rates, what)
-        if not (math.isfinite(self.command_retry_window_s) and self.command_retry_window_s >= 0):
-            raise ValueError(
-                f"command_retry_window_s must be >= 0 s, got {self.command_retry_window_s!r}"
-            )
 
 
 @dataclass
@@ -188,7 +103,6 @@ class Autopilot:
         scenario = load_scenario(scenario)
         self.config = config
         seeds = np.random.SeedSequence(int(seed)).spawn(2)
-        self._lidar_rng = np.random.default_rng(seeds[1])
         self._codec = mavlink2.MAVLink(None, srcSystem=config.system_id,
                                        srcComponent=config.component_id)
         lid = config.lidar
@@ -215,6 +129,12 @@ class Autopilot:
             home_lon_deg=config.home_lon_deg, home_alt_m=config.home_alt_m,
             unix_time_at_boot_s=config.unix_time_at_boot_s,
         )
+        self._reporter = Reporter(
+            self.flight, self.commander, self.params, self._telemetry, lidar=config.lidar,
+            orientations=config.distance_sensor_orientations,
+            sensor_noise=config.disturbance.has_sensor_noise,
+            rng=np.random.default_rng(seeds[1]),
+        )
         self._streams: dict[str, StreamScheduler] = {}
         for link in config.links:
             if link == LINK_GCS:
@@ -229,8 +149,6 @@ class Autopilot:
         self._pending: list[tuple[str | None, Any]] = []
         self._events: list[str] = []
         self._text_last_s: dict[str, float] = {}
-        self._view_cache: tuple[float, VehicleView] | None = None
-        self._scan_cache: tuple[float, LidarConfig, np.ndarray] | None = None
         self.goal_ne_m: tuple[float, float] | None = None
         self.counters = Counters()
 
@@ -256,8 +174,9 @@ class Autopilot:
         for link, sched in self._streams.items():
             due = sched.due(self._now)
             if due:
+                sample = self._step_index * self._dt
                 for name in due:
-                    for m in self._stream_messages(name):
+                    for m in self._reporter.stream_messages(name, self._now, sample):
                         out.append((link, m))
         return out
 
@@ -268,6 +187,9 @@ class Autopilot:
         t = min(s.next_due_s() for s in self._streams.values())
         if not self.flight.idle and not self.flight.frozen:
             t = min(t, (self._step_index + 1) * self._dt)
+        tick = min(WAKE_TICK_S, *(s.min_interval_s() for s in self._streams.values()))
+        if math.isfinite(t) and tick > 0.0:
+            t = math.ceil(t / tick - 1e-7) * tick  # share wake-ups (see streams doc)
         return max(t, self._now)
 
     def events(self) -> list[str]:
@@ -341,8 +263,8 @@ class Autopilot:
     # ================================================================== time
     def _advance(self, now_s: float) -> None:
         now = float(now_s)
-        if math.isnan(now):
-            raise ValueError("now_s must be a number of simulated seconds, got NaN")
+        if not math.isfinite(now):
+            raise ValueError(f"now_s must be a finite number of simulated seconds, got {now_s!r}")
         if now <= self._now:
             return
         target = int(math.floor(now / self._dt + 1e-9))
@@ -357,7 +279,6 @@ class Autopilot:
             if self.flight.idle:
                 self._step_index = max(self._step_index, target)
         self._now = now
-        self._view_cache = None
 
     # ================================================================== dispatch
     def _dispatch(self, msg: Any, link: str) -> None:
@@ -548,12 +469,13 @@ class Autopilot:
             reply = self._codec.message_interval_encode(msg_id, 0 if interval is None else interval)
             return Outcome(ACCEPTED, replies=(reply,))
         if c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
-            msgs = self._requested(cmd.p_int(1))
+            msgs = self._reporter.requested(cmd.p_int(1), now, self._step_index * self._dt)
             return Outcome(DENIED) if msgs is None else Outcome(ACCEPTED, replies=tuple(msgs))
         if c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return Outcome(ACCEPTED, replies=(self._telemetry.autopilot_version(),))
         if c == mavlink2.MAV_CMD_GET_HOME_POSITION:
-            return Outcome(ACCEPTED, replies=(self._telemetry.home_position(self._view()),))
+            view = self._reporter.view(now, self._step_index * self._dt)
+            return Outcome(ACCEPTED, replies=(self._telemetry.home_position(view),))
         if c in SIM_COMMANDS:
             return handle_sim_command(cmd, self, self.config.sim_control, now)
         return Outcome(UNSUPPORTED)
@@ -577,134 +499,16 @@ class Autopilot:
             return Outcome(result)
         return Outcome(com.disarm(now, forced, "external command"))
 
-    def _requested(self, msg_id: int) -> list | None:
-        """Messages a MAV_CMD_REQUEST_MESSAGE asks for (None: not available -> DENIED)."""
-        if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return [self._telemetry.autopilot_version()]
-        name = STREAM_NAMES.get(msg_id)
-        if name is None:
-            return None
-        return self._stream_messages(name)
-
-    # ================================================================== telemetry
-    def _view(self) -> VehicleView:
-        """Snapshot at the current time: the last step's state moved on by its velocity."""
-        cached = self._view_cache
-        if cached is not None:
-            return cached[1]
-        f = self.flight
-        phys = f.physics
-        state = phys.measured() if self.config.disturbance.has_sensor_noise else phys.state
-        pos = state.pos_ned_m[0]
-        vel = state.vel_ned_m_s[0]
-        acc = state.acc_ned_m_s2[0]
-        lag = self._now - self._step_index * self._dt
-        if f.frozen or f.idle:
-            lag = 0.0
-        n = float(pos[0] + vel[0] * lag)
-        e = float(pos[1] + vel[1] * lag)
-        d = min(float(pos[2] + vel[2] * lag), 0.0)
-        rate = float(state.yaw_rate_rad_s[0])
-        yaw = (float(state.yaw_rad[0]) + rate * lag + math.pi) % (2 * math.pi) - math.pi
-        com = self.commander
-        view = VehicleView(
-            time_s=self._now,
-            pos=(n, e, d),
-            vel=(float(vel[0]), float(vel[1]), float(vel[2])),
-            acc=(float(acc[0]), float(acc[1]), float(acc[2])),
-            yaw=yaw,
-            yaw_rate=rate,
-            armed=com.armed,
-            mode=com.mode,
-            landed_state=com.landed_state(f.descending),
-            failsafe=com.failsafe is not None,
-            offboard_known=f.setpoint is not None,
-            prearm_ok=None,
-            battery_frac=f.battery_frac,
-            home_ned=f.home_ned,
-            command=f.command_ned,
-            setpoint=f.setpoint,
-        )
-        self._view_cache = (self._now, view)
-        return view
-
-    def _scan(self, view: VehicleView) -> np.ndarray:
-        """Lidar ranges (1, B) at the view's pose, cast once per instant."""
-        p = self.params
-        cfg = self.config.lidar
-        noise, drop = p.get("SIM_LIDAR_NOISE"), p.get("SIM_LIDAR_DROP")
-        if noise != cfg.noise_std_m or drop != cfg.dropout_prob:
-            cfg = LidarConfig(cfg.num_beams, cfg.max_range_m, cfg.min_range_m, noise, drop)
-        cached = self._scan_cache
-        if cached is not None and cached[0] == self._now and cached[1] == cfg:
-            return cached[2]
-        ranges = lidar_mod.cast(self.flight.scenario.geometry, np.array([view.pos[:2]]),
-                                np.array([view.yaw]), cfg, self._lidar_rng)
-        self._scan_cache = (self._now, cfg, ranges)
-        return ranges
-
-    def _stream_messages(self, name: str) -> list:
-        t = self._telemetry
-        if name == "TIMESYNC":
-            return [t.timesync_request(self._now)]
-        v = self._view()
-        if name == "HEARTBEAT":
-            return [t.heartbeat(v)]
-        if name == "ATTITUDE":
-            return [t.attitude(v)]
-        if name == "ATTITUDE_QUATERNION":
-            return [t.attitude_quaternion(v)]
-        if name == "LOCAL_POSITION_NED":
-            return [t.local_position_ned(v)]
-        if name == "GLOBAL_POSITION_INT":
-            return [t.global_position_int(v)]
-        if name == "ODOMETRY":
-            return [t.odometry(v)]
-        if name == "SYS_STATUS":
-            if v.prearm_ok is None:
-                v.prearm_ok = not self.flight.prearm_failures(self._now)
-            return [t.sys_status(v)]
-        if name == "EXTENDED_SYS_STATE":
-            return [t.extended_sys_state(v)]
-        if name == "HOME_POSITION":
-            return [t.home_position(v)]
-        if name == "BATTERY_STATUS":
-            return [t.battery_status(v)]
-        if name == "SYSTEM_TIME":
-            return [t.system_time(v, self._now)]
-        if name == "POSITION_TARGET_LOCAL_NED":
-            return [t.position_target_local_ned(v)]
-        if name == "GPS_GLOBAL_ORIGIN":
-            return [t.gps_global_origin(v)]
-        scan = self._scan(v)
-        cfg = self._scan_cache[1]
-        if name == "OBSTACLE_DISTANCE":
-            od = lidar_mod.to_obstacle_distance(scan, cfg)
-            return [t.obstacle_distance(self._now, od.message_fields(0))]
-        if name == "DISTANCE_SENSOR":
-            orient = self.config.distance_sensor_orientations
-            cm = lidar_mod.to_distance_sensors(scan, cfg, orient)[0]
-            if cfg.dropout_prob > 0.0:
-                quality = lidar_mod.distance_sensor_signal_quality(scan, cfg, orient)[0]
-            else:  # no dropouts: every cone has returns
-                quality = (lidar_mod.SIGNAL_QUALITY_GOOD,) * len(orient)
-            return t.distance_sensors(
-                self._now, cm, quality, orient, cfg.min_distance_cm, cfg.max_distance_cm,
-                cfg.noise_std_m, math.radians(lidar_mod.DISTANCE_SENSOR_FOV_DEG),
-            )
-        raise KeyError(name)
-
     # ================================================================== sim control hooks
     def place(self, north_m: float, east_m: float, yaw_rad: float | None, hovering: bool,
               altitude_m: float | None, now_s: float) -> str:
         problem = self.flight.place(north_m, east_m, yaw_rad, hovering, altitude_m, self._now)
-        self._view_cache = None
+        self._reporter.invalidate()
         return problem
 
     def set_scenario(self, scenario: Scenario, now_s: float) -> None:
         self.flight.set_scenario(scenario)
-        self._scan_cache = None
-        self._view_cache = None
+        self._reporter.invalidate()
         self._sink.event(f"scenario {scenario.name}")
 
     def reset_crash_count(self) -> None:
@@ -739,4 +543,4 @@ _HANDLERS = {
     "MISSION_CLEAR_ALL": Autopilot._on_mission_upload,
 }
 
-__all__ = ["LINK_API", "LINK_GCS", "Autopilot", "AutopilotConfig", "Counters", "STREAM_IDS"]
+__all__ = ["LINK_API", "LINK_GCS", "Autopilot", "AutopilotConfig", "Counters"]

@@ -42,7 +42,6 @@ TOUCHDOWN_M = 0.01
 """Height (m) below which a vehicle not commanded to climb counts as landed."""
 CLIMB_CMD_M_S = 0.05
 """An upward command faster than this (m/s) lifts a landed vehicle off."""
-CRASH_FALL_SPEED_M_S = 1.0
 BRAKE_FRACTION = 0.5
 """Share of the vehicle's acceleration limit the position/yaw braking profiles plan with."""
 GRAVITY_M_S2 = 9.80665

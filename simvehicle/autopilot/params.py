@@ -91,7 +91,8 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _i("CAL_MAG0_ID", 197388, 0, 2**31 - 1, "mag calibration id (non-zero: calibrated)"),
     _i("SYS_HITL", 0, -1, 2, "hardware in the loop (read by MAVSDK; no effect here)"),
     _f("SIM_BAT_DRAIN", 60.0, 1.0, 86400.0,
-       "simulated battery: seconds from full to SIM_BAT_MIN_PCT while armed"),
+       "simulated battery: drains 100 % per this many seconds while armed, down to "
+       "SIM_BAT_MIN_PCT; full again when disarmed"),
     _f("SIM_BAT_MIN_PCT", 50.0, 0.0, 100.0,
        "simulated battery: the charge (%) it drains down to and stays at"),
 )

@@ -1,7 +1,7 @@
 """Simulation control over the vehicle's own MAVLink link: MAV_CMD_USER_1 .. USER_5.
 
 For episode resets in the training loop. Refused with MAV_RESULT_UNSUPPORTED unless the
-autopilot runs with ``sim_control=True`` (``uavnav sim`` enables it on request). Send them
+autopilot runs with ``sim_control=True`` (``uavnav sim --sim-control``). Send them
 as COMMAND_LONG (over COMMAND_INT param5/param6 would be x / 1e7, y / 1e7 as in PX4).
 NaN means "not given" for every optional param. Layout (docs/mavlink.md has the table):
 

@@ -10,6 +10,10 @@ on the link the command came from: interval > 0 sets it, -1 stops the stream, 0 
 the default. Streams not produced by the simulator, and HEARTBEAT (message id 0, fixed at
 1 Hz), are refused with MAV_RESULT_FAILED, as PX4 does.
 
+Wake-ups: the core asks to be woken on a tick of 10 ms (or the shortest active interval if
+that is shorter), so streams whose periods do not fall on it (30 Hz) share wake-ups with
+the others; each keeps its own phase, so its average rate is exact.
+
 Scheduling: a stream with interval T due at t emits one message at the first poll at or
 after t and is next due at t + T; if that is already past (the poll came a whole interval
 or more late: the caller fell behind), it is next due at poll time + T, so missed messages
@@ -158,3 +162,7 @@ class StreamScheduler:
 
     def next_due_s(self) -> float:
         return min(self._due.values(), default=math.inf)
+
+    def min_interval_s(self) -> float:
+        """The shortest active interval (inf when every stream is off)."""
+        return min(self._interval.values(), default=math.inf)

@@ -177,3 +177,15 @@ def test_ping_and_timesync_replies(pair):
     pair.send(pair.client.timesync_encode(0, 987654321))
     replies = [m for m in pair.of_type("TIMESYNC") if m.tc1 != 0]
     assert [(m.tc1, m.ts1) for m in replies] == [(2_000_000_000, 987654321)]
+
+
+def test_replies_go_to_the_requesting_link_and_foreign_setpoints_are_ignored():
+    pair = make_pair(links=("api", "gcs"))
+    pair.send(pair.client.ping_encode(1, 2, 0, 0), link="gcs")
+    pair.send(pair.client.param_request_read_encode(1, 1, b"SIM_COLLIDE", -1), link="gcs")
+    replies = [(r.link, r.msg.get_type()) for r in pair.received
+               if r.msg.get_type() in ("PING", "PARAM_VALUE")]
+    assert replies == [("gcs", "PING"), ("gcs", "PARAM_VALUE")]
+    pair.velocity_body(1.0, 0.0, 0.0, 0.0, target_system=7)
+    assert pair.ap.counters.setpoints_accepted == 0
+    assert pair.ap.counters.foreign_target_ignored == 1

@@ -113,3 +113,31 @@ def test_long_statustexts_are_chunked():
     assert len(chunks) == 2 and chunks[0].id == chunks[1].id != 0
     assert [c.chunk_seq for c in chunks] == [0, 1]
     assert pair.texts() == ["SET_POSITION_TARGET_LOCAL_NED coordinate frame 5 unsupported"]
+
+
+def _noisy_run(seed: int) -> list:
+    from simvehicle.disturbance import DisturbanceConfig
+    from simvehicle.lidar import LidarConfig
+
+    pair = make_pair(seed=seed, roundtrip=False,
+                     lidar=LidarConfig(noise_std_m=0.05, dropout_prob=0.1),
+                     disturbance=DisturbanceConfig(pos_noise_std_m=0.02),
+                     stream_rates_hz={"OBSTACLE_DISTANCE": 10.0, "LOCAL_POSITION_NED": 10.0})
+    pair.advance(2.0)
+    return ([list(m.distances) for m in pair.of_type("OBSTACLE_DISTANCE")]
+            + [(m.x, m.y) for m in pair.of_type("LOCAL_POSITION_NED")])
+
+
+def test_noise_is_seeded():
+    assert _noisy_run(3) == _noisy_run(3)
+    assert _noisy_run(3) != _noisy_run(4)
+
+
+def test_sim_lidar_parameters_change_the_range_messages():
+    pair = make_pair(stream_rates_hz=RANGES)
+    pair.send(pair.client.param_set_encode(1, 1, b"SIM_LIDAR_DROP", 1.0,
+                                           mavlink2.MAV_PARAM_TYPE_REAL32))
+    pair.advance(0.5)
+    od = pair.of_type("OBSTACLE_DISTANCE")[-1]
+    assert set(od.distances) == {lidar.UINT16_UNKNOWN}
+    assert {m.signal_quality for m in pair.of_type("DISTANCE_SENSOR", since=0.45)} == {1}

@@ -83,3 +83,81 @@ def test_bad_fault_settings_are_refused_with_the_field_name(kwargs):
     name = next(iter(kwargs))
     with pytest.raises(ValueError, match=name):
         LinkFaults(**kwargs)
+
+
+# ------------------------------------------------------------------ over real UDP
+
+def _ping_rtt_s(c, seq: int) -> float | None:
+    import time
+
+    t0 = time.monotonic()
+    c.mav.ping_send(int(t0 * 1e6), seq, 0, 0)
+    try:
+        c.wait("PING", lambda m: m.seq == seq and m.target_system == 255, timeout_s=0.5)
+    except TimeoutError:
+        return None
+    return time.monotonic() - t0
+
+
+def test_vehicle_behind_a_lossy_slow_duplicating_reordering_link(sim_factory):
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from .mavclient import Client
+
+    faults = LinkFaults(loss_pct=20.0, delay_s=0.02, jitter_s=0.01, duplicate_pct=10.0,
+                        duplicate_gap_s=0.001, reorder_pct=5.0, reorder_hold_s=0.02)
+    sim = sim_factory(speed_factor=2.0,
+                      endpoint={"faults_in": faults, "faults_out": faults, "fault_seed": 3})
+    c = Client(sim.api_port())
+    try:
+        c.connect()
+        stamps: list[int] = []
+        c.on_message = lambda m: stamps.append(m.time_boot_ms) if m.get_type() == "ATTITUDE" else None
+        c.pump(1.5)
+        c.on_message = None
+        sim_s = (max(stamps) - min(stamps)) / 1000.0
+        per_s = len(stamps) / sim_s
+        # 100 Hz, 80 % survive, 10 % of those twice: about 88 per simulated second.
+        assert 70 < per_s < 100, per_s
+        assert len(set(stamps)) < len(stamps)  # duplicates arrived
+        assert any(b < a for a, b in zip(stamps, stamps[1:], strict=False))  # out of order
+
+        rtts = [r for r in (_ping_rtt_s(c, k) for k in range(8)) if r is not None]
+        assert rtts and min(rtts) >= 0.04  # 20 ms each way at least
+
+        # A client that retries (as MAVSDK does) still gets through; each copy is acked.
+        for _ in range(8):
+            try:
+                ack = c.arm(timeout_s=0.4)
+                break
+            except TimeoutError:
+                continue
+        assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
+        assert sim.call(lambda: sim.endpoint.core.armed) is True
+        stats = sim.call(lambda: sim.endpoint.links["api"].fault_stats())
+        assert stats["in"]["submitted"] > 0
+        out = stats["out"]
+        assert out["dropped"] > 0 and out["duplicated"] > 0 and out["reordered"] > 0, stats
+    finally:
+        c.close()
+
+
+def test_every_duplicated_command_copy_gets_exactly_one_final_ack(sim_factory):
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from .mavclient import Client
+
+    dup = LinkFaults(duplicate_pct=100.0, duplicate_gap_s=0.01)
+    sim = sim_factory(speed_factor=2.0, endpoint={"faults_in": dup})
+    c = Client(sim.api_port())
+    try:
+        c.connect()
+        c.mav.command_long_send(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                1, 0, 0, 0, 0, 0, 0)
+        c.pump(0.6)
+        acks = [a for a in c.acks if a.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert [a.result for a in acks] == [mavlink2.MAV_RESULT_ACCEPTED] * 2
+        core = sim.call(lambda: sim.endpoint.core.counters)
+        assert core.command_retries == 1  # executed once, acked twice
+    finally:
+        c.close()

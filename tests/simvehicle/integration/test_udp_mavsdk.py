@@ -84,6 +84,7 @@ async def _mavsdk_script(port: int, log: dict) -> None:
 
         await _until(at_altitude, 15.0, "takeoff altitude and Hold")
         log["takeoff_down_m"] = (await telemetry.position_velocity_ned()).position.down_m
+        log["position"] = await telemetry.position()
 
         # MAVSDK refuses to start offboard before a setpoint is set (its own check).
         with pytest.raises(OffboardError) as err:
@@ -143,6 +144,12 @@ def test_unmodified_mavsdk_script_flies_a_square(sim_factory):
     asyncio.run(asyncio.wait_for(_mavsdk_script(sim.api_port(), log), 120.0))
 
     assert log["takeoff_down_m"] == pytest.approx(-2.0, abs=0.3)
+    # Global position: PX4 SITL's home at the room corner, the start point 3 m N, 3 m E.
+    pos = log["position"]
+    assert pos.latitude_deg == pytest.approx(47.397742 + math.degrees(3.0 / 6371000.0), abs=2e-6)
+    assert pos.longitude_deg == pytest.approx(8.545594, abs=1e-4)
+    assert pos.relative_altitude_m == pytest.approx(2.0, abs=0.3)
+    assert pos.absolute_altitude_m == pytest.approx(488.0 + 2.0, abs=0.3)
     # Each leg went along the heading at its start; in between the heading turned about
     # 90 deg right (clockwise), so the legs head north, east, south, west in turn.
     legs = log["legs"]

@@ -123,10 +123,6 @@ def test_arm_takeoff_and_fly_offboard_body_velocity_and_yaw_rate(sim_factory, cl
     assert "takeoff" in lines and "mode OFFBOARD" in lines
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the core's RetryFilter caches the TEMPORARILY_REJECTED answer: an identical "
-    "DO_SET_MODE sent again within the retry window after the stream started gets the "
-    "stale rejection instead of being evaluated again as PX4 does"))
 def test_offboard_refused_without_a_stream_then_accepted_once_streaming(sim_factory, clients):
     sim = sim_factory(speed_factor=2.0)
     c = clients(sim.api_port())
