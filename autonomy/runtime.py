@@ -127,6 +127,7 @@ class PolicyRuntime:
     def _write(self, record: dict[str, Any]) -> None:
         if self._log is not None:
             self._log.write(json.dumps(record, default=_json_default) + "\n")
+            self._log.flush()  # a crash or kill must not lose the flight log
 
     def event(self, text: str, **fields: Any) -> None:
         log.info("%s", text)

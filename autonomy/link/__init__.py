@@ -1,4 +1,5 @@
-"""Vehicle links: one capability-shaped interface (``base``), a pymavlink backend."""
+"""Vehicle links: one capability-shaped interface (``base``) and two backends: pymavlink
+(``pymavlink_link``, the default) and MAVSDK's native binding (``mavsdk_link``)."""
 
 from autonomy.link.base import (
     CommandError,
@@ -11,15 +12,20 @@ from autonomy.link.base import (
     px4_mode,
 )
 
-BACKENDS = ("pymavlink",)
+BACKENDS = ("pymavlink", "mavsdk")
 
 
 def open_link(url: str, backend: str = "pymavlink", **kwargs: object) -> VehicleLink:
-    """A not yet connected link for ``url`` using ``backend`` (only "pymavlink" for now)."""
+    """A not yet connected link for ``url`` using ``backend`` ("pymavlink" or "mavsdk");
+    ``kwargs`` go to the backend's constructor."""
     if backend == "pymavlink":
         from autonomy.link.pymavlink_link import PymavlinkLink
 
         return PymavlinkLink(url, **kwargs)  # type: ignore[arg-type]
+    if backend == "mavsdk":
+        from autonomy.link.mavsdk_link import MavsdkLink
+
+        return MavsdkLink(url, **kwargs)  # type: ignore[arg-type]
     raise ValueError(f"unknown link backend {backend!r}; available: {', '.join(BACKENDS)}")
 
 

@@ -398,7 +398,14 @@ class PymavlinkLink(VehicleLink):
     # ---------------------------------------------------------------- offboard
     def set_velocity_body(self, forward_m_s: float, right_m_s: float, down_m_s: float,
                           yaw_rate_rad_s: float) -> None:
-        self._setpoint = VelocityBodySetpoint(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
+        """Set the streamed setpoint. While the stream runs, a changed setpoint also goes out
+        at once (so a decision reaches the vehicle without waiting for the next tick); the
+        periodic stream keeps its own schedule."""
+        new = VelocityBodySetpoint(forward_m_s, right_m_s, down_m_s, yaw_rate_rad_s)
+        changed = new != self._setpoint
+        self._setpoint = new
+        if changed and self._stream_task is not None and not self._stream_task.done():
+            self._transmit_setpoint()
 
     @property
     def setpoint(self) -> VelocityBodySetpoint:
@@ -409,6 +416,10 @@ class PymavlinkLink(VehicleLink):
         return self._setpoints_sent
 
     def _send_setpoint(self) -> None:
+        """One periodic tick of the setpoint stream."""
+        self._transmit_setpoint()
+
+    def _transmit_setpoint(self) -> None:
         sp = self._setpoint
         t_ms = int((self._vehicle_time_s or 0.0) * 1000.0) & 0xFFFFFFFF
         self.mav.set_position_target_local_ned_send(
