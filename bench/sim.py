@@ -140,6 +140,8 @@ def machine() -> dict:
         "numpy": np.__version__,
         "cpu_count": os.cpu_count(),
         "processor": platform.processor() or platform.machine(),
+        # Other jobs on the machine slow every figure down; this says how busy it was.
+        "load_avg_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
     }
 
 

@@ -174,119 +174,143 @@ def _check_pose(pos_ne_m: np.ndarray, yaw_rad: np.ndarray) -> tuple[np.ndarray, 
 
 
 class _Workspace:
-    """Scratch arrays for one (obstacles, beams, vehicles) shape, reused between casts.
+    """Scratch arrays for one (beams, vehicles) shape, reused between casts.
 
-    Arrays of a few hundred KiB are otherwise freshly mapped (and page-faulted) by the
-    allocator on every call, which costs more than the arithmetic on them.
+    Arrays of tens of KiB and more are otherwise freshly mapped (and page-faulted) by the
+    allocator on every call, which costs more than the arithmetic on them. Obstacles are
+    cast one at a time on (beams, vehicles) arrays, so the working set stays in cache.
     """
 
-    def __init__(self, shape: tuple[int, int, int]) -> None:
+    def __init__(self, shape: tuple[int, int]) -> None:
+        self.dn = np.empty(shape)
+        self.de = np.empty(shape)
+        self.ranges = np.empty(shape)
         self.f = [np.empty(shape) for _ in range(6)]
+        self.inv = {}  # box (cos, sin) -> [inv_a, inv_c] buffers
         self.mask = np.empty(shape, dtype=bool)
-        self.reduced = np.empty(shape[1:])
+
+    def inverse_buffers(self, key: tuple[float, float]) -> list[np.ndarray]:
+        bufs = self.inv.get(key)
+        if bufs is None:
+            bufs = self.inv[key] = [np.empty(self.dn.shape), np.empty(self.dn.shape)]
+        return bufs
 
 
 _local = threading.local()
 _MAX_WORKSPACES = 8
 
 
-def _workspace(kind: str, shape: tuple[int, int, int]) -> _Workspace:
+def _workspace(shape: tuple[int, int]) -> _Workspace:
     cache = getattr(_local, "workspaces", None)
     if cache is None:
         cache = _local.workspaces = {}
-    key = (kind, shape)
-    ws = cache.get(key)
+    ws = cache.get(shape)
     if ws is None:
         if len(cache) >= _MAX_WORKSPACES:
             cache.clear()
-        ws = cache[key] = _Workspace(shape)
+        ws = cache[shape] = _Workspace(shape)
     return ws
 
 
-# The ray-obstacle routines below work in a (obstacle, beam, vehicle) layout so that the
-# innermost axis is the vehicle batch: per-obstacle constants broadcast along outer axes
-# and the inner loops stay contiguous. Directions dn, de are (B, N); positions pn, pe are
-# (1, N). A miss is marked with a huge finite value (> any max range), not inf, so that
-# no inf - inf or 0 * inf can appear; nan (from measure-zero grazing cases) is ignored by
-# the fmin reductions.
+# The ray-obstacle routines below work in a (beam, vehicle) layout so that the innermost
+# axis is the vehicle batch and the inner loops stay contiguous. Directions dn, de are
+# (B, N); positions pn, pe are (1, N). Each routine folds its obstacles into ``out``
+# (B, N) with fmin. A miss is marked with a huge finite value (> any max range), not inf,
+# so that no inf - inf or 0 * inf can appear; nan (from measure-zero grazing cases) is
+# ignored by fmin.
 
 
-def _wall_ranges(geometry: Geometry, pn, pe, dn, de) -> np.ndarray:
+def _wall_ranges(geometry: Geometry, pn, pe, dn, de, ws: _Workspace) -> np.ndarray:
     """Distance along each ray to the room boundary, for lidars inside the room. (B, N)."""
     # Inside the room exactly one of the two candidate walls per axis lies ahead (t >= 0)
     # and the other behind (t <= 0): the max picks the one ahead. A zero direction
     # component gives +-inf (or nan on the wall itself), which fmax handles.
-    tn = np.fmax((geometry.size_n_m - pn) / dn, -pn / dn)
-    te = np.fmax((geometry.size_e_m - pe) / de, -pe / de)
+    tn, te, tmp = ws.ranges, ws.f[0], ws.f[1]
+    np.divide(geometry.size_n_m - pn, dn, out=tn)
+    np.divide(-pn, dn, out=tmp)
+    np.fmax(tn, tmp, out=tn)
+    np.divide(geometry.size_e_m - pe, de, out=te)
+    np.divide(-pe, de, out=tmp)
+    np.fmax(te, tmp, out=te)
     t = np.minimum(tn, te, out=tn)
     return np.maximum(t, 0.0, out=t)  # -0.0 and rounding on the wall itself
 
 
-def _box_ranges(geometry: Geometry, pn, pe, dn, de) -> np.ndarray:
-    """Nearest entry distance into any oriented box (slab method in box frame). (B, N)."""
-    k = geometry.num_boxes
-    ws = _workspace("box", (k, dn.shape[0], dn.shape[1]))
-    u, inv, t1, t2, t_enter, t_exit = ws.f
-    bc = geometry.box_cos[:, None, None]
-    bs = geometry.box_sin[:, None, None]
-    rn = (pn - geometry.box_center[:, 0, None])[:, None, :]  # (K, 1, N)
-    re = (pe - geometry.box_center[:, 1, None])[:, None, :]
-    # World -> box frame is a rotation by -box_yaw: origin (o_a, o_c), direction (u_a, u_c).
-    o_a = rn * bc + re * bs
-    o_c = re * bc - rn * bs
-    h_a = geometry.box_half[:, 0, None, None]
-    h_c = geometry.box_half[:, 1, None, None]
-    # Along each box axis the ray is inside the slab |o + t u| <= h between t1 and t2.
-    np.multiply(dn, bc, out=u)
-    np.multiply(de, bs, out=t1)
-    np.add(u, t1, out=u)
-    np.divide(1.0, u, out=inv)
-    np.multiply(-h_a - o_a, inv, out=t1)
-    np.multiply(h_a - o_a, inv, out=t2)
-    np.minimum(t1, t2, out=t_enter)
-    np.maximum(t1, t2, out=t_exit)
-    np.multiply(de, bc, out=u)
-    np.multiply(dn, bs, out=t1)
-    np.subtract(u, t1, out=u)
-    np.divide(1.0, u, out=inv)
-    np.multiply(-h_c - o_c, inv, out=t1)
-    np.multiply(h_c - o_c, inv, out=t2)
-    np.maximum(t_enter, np.minimum(t1, t2, out=u), out=t_enter)
-    np.minimum(t_exit, np.maximum(t1, t2, out=t1), out=t_exit)
-    # Entry behind the lidar but exit ahead: the lidar is inside the box -> 0.
-    np.maximum(t_enter, 0.0, out=t_enter)
-    np.less(t_exit, t_enter, out=ws.mask)
-    np.multiply(ws.mask, _MISS, out=t1)
-    np.maximum(t_enter, t1, out=t_enter)
-    return np.fmin.reduce(t_enter, axis=0, out=ws.reduced)
+def _box_ranges(geometry: Geometry, pn, pe, dn, de, ws: _Workspace, out: np.ndarray) -> None:
+    """Fold the nearest entry distance into each oriented box into ``out`` (B, N).
+
+    Slab method in the box frame. Boxes with the same orientation share the inverse
+    direction components (most rooms are mostly axis-aligned).
+    """
+    t1, t2, t_enter, t_exit, tmp = ws.f[0], ws.f[1], ws.f[2], ws.f[3], ws.f[4]
+    mask = ws.mask
+    inverses: dict[tuple[float, float], list[np.ndarray]] = {}
+    for k in range(geometry.num_boxes):
+        bc = geometry.box_cos[k]
+        bs = geometry.box_sin[k]
+        key = (float(bc), float(bs))
+        inv = inverses.get(key)
+        if inv is None:
+            # World -> box frame is a rotation by -box_yaw: direction (u_a, u_c).
+            inv = inverses[key] = ws.inverse_buffers(key)
+            np.multiply(dn, bc, out=inv[0])
+            np.multiply(de, bs, out=tmp)
+            np.add(inv[0], tmp, out=inv[0])
+            np.divide(1.0, inv[0], out=inv[0])
+            np.multiply(de, bc, out=inv[1])
+            np.multiply(dn, bs, out=tmp)
+            np.subtract(inv[1], tmp, out=inv[1])
+            np.divide(1.0, inv[1], out=inv[1])
+        rn = pn - geometry.box_center[k, 0]  # (1, N)
+        re = pe - geometry.box_center[k, 1]
+        o_a = rn * bc + re * bs  # origin in the box frame
+        o_c = re * bc - rn * bs
+        h_a = geometry.box_half[k, 0]
+        h_c = geometry.box_half[k, 1]
+        # Along each box axis the ray is inside the slab |o + t u| <= h between t1 and t2.
+        np.multiply(-h_a - o_a, inv[0], out=t1)
+        np.multiply(h_a - o_a, inv[0], out=t2)
+        np.minimum(t1, t2, out=t_enter)
+        np.maximum(t1, t2, out=t_exit)
+        np.multiply(-h_c - o_c, inv[1], out=t1)
+        np.multiply(h_c - o_c, inv[1], out=t2)
+        np.maximum(t_enter, np.minimum(t1, t2, out=tmp), out=t_enter)
+        np.minimum(t_exit, np.maximum(t1, t2, out=t1), out=t_exit)
+        # Entry behind the lidar but exit ahead: the lidar is inside the box -> 0.
+        np.maximum(t_enter, 0.0, out=t_enter)
+        np.less(t_exit, t_enter, out=mask)
+        np.multiply(mask, _MISS, out=t1)
+        np.maximum(t_enter, t1, out=t_enter)
+        np.fmin(out, t_enter, out=out)
 
 
-def _cylinder_ranges(geometry: Geometry, pn, pe, dn, de) -> np.ndarray:
-    """Nearest entry distance into any cylinder (ray-circle quadratic). (B, N)."""
-    k = geometry.num_cylinders
-    ws = _workspace("cyl", (k, dn.shape[0], dn.shape[1]))
+def _cylinder_ranges(
+    geometry: Geometry, pn, pe, dn, de, ws: _Workspace, out: np.ndarray
+) -> None:
+    """Fold the nearest entry distance into each cylinder into ``out`` (B, N)."""
     b, q = ws.f[0], ws.f[1]
-    rn = (pn - geometry.cyl_center[:, 0, None])[:, None, :]  # (K, 1, N)
-    re = (pe - geometry.cyl_center[:, 1, None])[:, None, :]
-    c = rn * rn + re * re - (geometry.cyl_radius**2)[:, None, None]  # > 0 outside
-    # |rel + t d|^2 = r^2  <=>  t^2 + 2 b t + c = 0 with b = rel . d. The near root
-    # -b - sqrt(b^2 - c) is computed as 1 / q with q = (sqrt(b^2 - c) - b) / c, which has
-    # no cancellation near the surface and is > 0 exactly for a hit ahead (lidar outside);
-    # a miss gives q <= 0 or nan, clamped to a tiny q, i.e. a huge range.
-    np.multiply(dn, rn, out=b)
-    np.multiply(de, re, out=q)
-    np.add(b, q, out=b)
-    np.multiply(b, b, out=q)
-    np.subtract(q, c, out=q)
-    np.sqrt(q, out=q)
-    np.subtract(q, b, out=q)
-    np.multiply(q, 1.0 / c, out=q)
-    np.fmax(q, 1.0 / _MISS, out=q)
-    np.divide(1.0, q, out=q)
-    inside = c < 0.0
-    if inside.any():  # the lidar is inside a cylinder: every beam reads 0
-        q = np.where(inside, 0.0, q)
-    return np.fmin.reduce(q, axis=0, out=ws.reduced)
+    for k in range(geometry.num_cylinders):
+        rn = pn - geometry.cyl_center[k, 0]  # (1, N)
+        re = pe - geometry.cyl_center[k, 1]
+        c = rn * rn + re * re - geometry.cyl_radius[k] ** 2  # > 0 outside
+        # |rel + t d|^2 = r^2  <=>  t^2 + 2 b t + c = 0 with b = rel . d. The near root
+        # -b - sqrt(b^2 - c) is computed as 1 / q with q = (sqrt(b^2 - c) - b) / c, which
+        # has no cancellation near the surface and is > 0 exactly for a hit ahead (lidar
+        # outside); a miss gives q <= 0 or nan, clamped to a tiny q, i.e. a huge range.
+        np.multiply(dn, rn, out=b)
+        np.multiply(de, re, out=q)
+        np.add(b, q, out=b)
+        np.multiply(b, b, out=q)
+        np.subtract(q, c, out=q)
+        np.sqrt(q, out=q)
+        np.subtract(q, b, out=q)
+        np.multiply(q, 1.0 / c, out=q)
+        np.fmax(q, 1.0 / _MISS, out=q)
+        np.divide(1.0, q, out=q)
+        inside = c < 0.0
+        if inside.any():  # the lidar is inside a cylinder: every beam reads 0
+            q[:, inside[0]] = 0.0
+        np.fmin(out, q, out=out)
 
 
 def cast(
@@ -322,17 +346,23 @@ def cast(
     pos, yaw = _check_pose(pos_ne_m, yaw_rad)
     _, cos_a, sin_a = _beam_trig(int(config.num_beams))
     cy, sy = np.cos(yaw), np.sin(yaw)
+    ws = _workspace((cos_a.shape[0], pos.shape[0]))
     # Direction of beam j of vehicle i: world angle yaw_i + a_j. Layout (beam, vehicle).
-    dn = cos_a[:, None] * cy - sin_a[:, None] * sy
-    de = sin_a[:, None] * cy + cos_a[:, None] * sy
+    dn, de, tmp = ws.dn, ws.de, ws.f[0]
+    np.multiply(cos_a[:, None], cy, out=dn)
+    np.multiply(sin_a[:, None], sy, out=tmp)
+    np.subtract(dn, tmp, out=dn)
+    np.multiply(sin_a[:, None], cy, out=de)
+    np.multiply(cos_a[:, None], sy, out=tmp)
+    np.add(de, tmp, out=de)
     pn, pe = pos[None, :, 0], pos[None, :, 1]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ranges_bn = _wall_ranges(geometry, pn, pe, dn, de)
+        ranges_bn = _wall_ranges(geometry, pn, pe, dn, de, ws)
         if geometry.num_boxes:
-            np.fmin(ranges_bn, _box_ranges(geometry, pn, pe, dn, de), out=ranges_bn)
+            _box_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
         if geometry.num_cylinders:
-            np.fmin(ranges_bn, _cylinder_ranges(geometry, pn, pe, dn, de), out=ranges_bn)
-        ranges = np.ascontiguousarray(ranges_bn.T)  # (N, B)
+            _cylinder_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
+        ranges = ranges_bn.T.copy()  # (N, B), never a view of the scratch arrays
         # Beyond max range -> inf: r / 1 = r, r / 0 = inf (r > max > 0).
         np.divide(ranges, ranges <= config.max_range_m, out=ranges)
     outside = geometry.wall_distance(pos) < 0.0
@@ -354,6 +384,27 @@ def cast(
 # ----------------------------------------------------------------------------------------
 
 
+class _CodeWorkspace:
+    """Scratch arrays for converting (N, B) scans to cm codes (see ``_Workspace``)."""
+
+    def __init__(self, shape: tuple[int, int]) -> None:
+        self.cm = np.empty(shape)
+        self.m1 = np.empty(shape, dtype=bool)
+        self.m2 = np.empty(shape, dtype=bool)
+
+
+def _code_workspace(shape: tuple[int, int]) -> _CodeWorkspace:
+    cache = getattr(_local, "code_workspaces", None)
+    if cache is None:
+        cache = _local.code_workspaces = {}
+    ws = cache.get(shape)
+    if ws is None:
+        if len(cache) >= _MAX_WORKSPACES:
+            cache.clear()
+        ws = cache[shape] = _CodeWorkspace(shape)
+    return ws
+
+
 def _check_ranges(ranges_m: np.ndarray, config: LidarConfig) -> np.ndarray:
     if not isinstance(config, LidarConfig):
         raise TypeError(f"config must be a LidarConfig, got {type(config).__name__}")
@@ -363,8 +414,12 @@ def _check_ranges(ranges_m: np.ndarray, config: LidarConfig) -> np.ndarray:
             f"ranges_m must have shape (N, {config.num_beams}) for this LidarConfig, "
             f"got {r.shape}; pass the output of cast() with the same config"
         )
-    finite = np.isfinite(r)
-    if np.any(r < 0.0) or np.any(finite & (r > config.max_range_m)):
+    ws = _code_workspace(r.shape)
+    negative = np.less(r, 0.0, out=ws.m1).any()
+    with np.errstate(invalid="ignore"):
+        too_far = np.greater(r, config.max_range_m, out=ws.m1)
+        np.logical_and(too_far, np.less(r, np.inf, out=ws.m2), out=too_far)  # finite
+    if negative or too_far.any():
         raise ValueError(
             f"ranges_m must hold values in [0, {config.max_range_m}] m, inf (no return) or "
             f"nan (dropout); was it cast with a different LidarConfig?"
@@ -372,15 +427,25 @@ def _check_ranges(ranges_m: np.ndarray, config: LidarConfig) -> np.ndarray:
     return r
 
 
-def _range_codes(r: np.ndarray, config: LidarConfig, dropout_code: int) -> np.ndarray:
+def _range_codes(
+    r: np.ndarray, config: LidarConfig, dropout_code: int, out: np.ndarray | None = None
+) -> np.ndarray:
     """Ranges -> uint16 cm codes: hits truncated to cm and clipped to [min, max];
-    inf -> max_distance_cm + 1 (free); nan -> ``dropout_code``."""
+    inf -> max_distance_cm + 1 (free); nan -> ``dropout_code``. Written into ``out``
+    (uint16, r's shape) when given."""
+    ws = _code_workspace(r.shape)
+    cm, mask = ws.cm, ws.m1
     with np.errstate(invalid="ignore"):
-        cm = np.floor(r * _CM_PER_M + _CM_EPS)
+        np.multiply(r, _CM_PER_M, out=cm)
+        np.add(cm, _CM_EPS, out=cm)
+        np.floor(cm, out=cm)
     np.clip(cm, config.min_distance_cm, config.max_distance_cm, out=cm)
-    cm[np.isposinf(r)] = config.max_distance_cm + 1
-    cm[np.isnan(r)] = dropout_code
-    return cm.astype(np.uint16)
+    np.copyto(cm, config.max_distance_cm + 1, where=np.equal(r, np.inf, out=mask))
+    np.copyto(cm, dropout_code, where=np.isnan(r, out=mask))
+    if out is None:
+        return cm.astype(np.uint16)
+    np.copyto(out, cm, casting="unsafe")
+    return out
 
 
 @dataclass(frozen=True)
@@ -474,13 +539,13 @@ def to_obstacle_distance(ranges_m: np.ndarray, config: LidarConfig) -> ObstacleD
     least one beam returned. Elements ``>= S`` are ``UINT16_UNKNOWN``.
     """
     r = _check_ranges(ranges_m, config)
-    codes = _range_codes(r, config, UINT16_UNKNOWN)
-    n, num_beams = codes.shape
+    n, num_beams = r.shape
     s = min(num_beams, OBSTACLE_DISTANCE_LEN)
     out = np.full((n, OBSTACLE_DISTANCE_LEN), UINT16_UNKNOWN, dtype=np.uint16)
     if num_beams <= OBSTACLE_DISTANCE_LEN:
-        out[:, :s] = codes
+        _range_codes(r, config, UINT16_UNKNOWN, out=out[:, :s])
     else:
+        codes = _range_codes(r, config, UINT16_UNKNOWN)
         _, gather = _sector_table(num_beams)
         padded = np.concatenate(
             [codes, np.full((n, 1), UINT16_UNKNOWN, dtype=np.uint16)], axis=1

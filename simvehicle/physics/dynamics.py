@@ -23,6 +23,8 @@ the trapezoid rule and the drag exactly, the lags with the exact factor
 from __future__ import annotations
 
 import math
+import threading
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -89,13 +91,17 @@ def substep_count(
     params: DynamicsParams,
     max_travel_m: float | None = None,
     wind_ne_m_s: np.ndarray | None = None,
+    *,
+    speed_bound_m_s: np.ndarray | None = None,
 ) -> int:
     """Sub-steps needed for ``dt_s``: each at most ``max_substep_s`` long and, when
     ``max_travel_m`` is given, short enough that no vehicle moves farther than it
-    (by ``horizontal_speed_bound``)."""
+    (by ``horizontal_speed_bound``; pass ``speed_bound_m_s`` if already computed)."""
     n = max(1, math.ceil(dt_s / params.max_substep_s - 1e-9))
     if max_travel_m is not None and state.num_vehicles:
-        vmax = float(np.max(horizontal_speed_bound(state, dt_s, params, wind_ne_m_s)))
+        if speed_bound_m_s is None:
+            speed_bound_m_s = horizontal_speed_bound(state, dt_s, params, wind_ne_m_s)
+        vmax = float(np.max(speed_bound_m_s))
         n = max(n, math.ceil(vmax * dt_s / max_travel_m - 1e-9))
     if n > MAX_SUBSTEPS:
         raise ValueError(
@@ -105,11 +111,155 @@ def substep_count(
     return n
 
 
-class SubstepIntegrator:
-    """One step's precomputed inputs; ``advance`` integrates one sub-step in place.
+class _Workspace:
+    """Working arrays of one batch size, reused from step to step (one set per thread).
 
-    Built once per step (setpoint clipping, gains for the sub-step length), then applied
-    ``n`` times to working arrays owned by the caller.
+    Layout: components along the first axis, vehicles along the last, every row
+    contiguous. ``x`` (4, N) = [north, east, down, yaw], ``v`` (4, N) their rates
+    [vn, ve, vz, yaw rate], ``a`` (4, N) the rates' derivatives over the last sub-step;
+    ``thr`` and ``vint`` (2, N) the velocity controller's thrust acceleration and integral
+    [north, east]. Stacked components let one numpy call do the arithmetic of several, and
+    reused buffers avoid fresh temporaries (which the allocator maps and page-faults anew
+    on every call once they exceed ~128 KiB).
+    """
+
+    def __init__(self, n: int) -> None:
+        self.x = np.empty((4, n))
+        self.v = np.empty((4, n))
+        self.a = np.empty((4, n))
+        self.thr = np.empty((2, n))
+        self.vint = np.empty((2, n))
+        self.trig = np.empty((3, n))
+        self.err = np.empty((2, n))
+        self.cmd = np.empty((2, n))
+        self.f = np.empty((2, n))
+        self.t2 = np.empty((2, n))
+        self.t4 = np.empty((4, n))
+        self.s1 = np.empty(n)
+        self.s2 = np.empty(n)
+        self.below = np.empty(n, dtype=bool)
+        self.history = np.empty((0, 3, n))
+
+    def history_buffer(self, rows: int) -> np.ndarray:
+        """A (rows, 3, N) scratch array for positions after successive sub-steps."""
+        if self.history.shape[0] < rows:
+            self.history = np.empty((rows,) + self.history.shape[1:])
+        return self.history[:rows]
+
+
+_local = threading.local()
+_MAX_WORKSPACES = 8
+
+
+def _workspace(n: int) -> _Workspace:
+    cache = getattr(_local, "workspaces", None)
+    if cache is None:
+        cache = _local.workspaces = {}
+    ws = cache.get(n)
+    if ws is None:
+        if len(cache) >= _MAX_WORKSPACES:
+            cache.clear()
+        ws = cache[n] = _Workspace(n)
+    return ws
+
+
+def _operand(value: np.ndarray | float, n: int, rows: int = 1) -> np.ndarray:
+    """A per-step constant in the cheapest form for numpy calls on (rows, N) arrays.
+
+    One value for the batch becomes a 0-d array; per-vehicle values (N,) are copied to a
+    contiguous (rows, N) array (or kept (N,) for rows = 1), so no call has to broadcast.
+    """
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.size == 1:
+        return arr.reshape(())
+    shape = (n,) if rows == 1 else (rows, n)
+    return np.ascontiguousarray(np.broadcast_to(arr, shape))
+
+
+def _rows(n: int, *values: np.ndarray | float) -> np.ndarray:
+    """Per-vehicle values, one per row, as a (rows, N) array (or (rows, 1) if all shared)."""
+    arrs = [np.asarray(v, dtype=np.float64).reshape(-1) for v in values]
+    m = n if any(a.size > 1 for a in arrs) else 1
+    out = np.empty((len(arrs), m))
+    for row, a in zip(out, arrs, strict=True):
+        row[:] = a
+    return out
+
+
+_ZERO = np.array(0.0)
+_ONE = np.array(1.0)
+_HALF = np.array(0.5)
+_TINY_ARR = np.array(_TINY)
+
+
+@dataclass(frozen=True, slots=True)
+class _Gains:
+    """Per-sub-step constants of one parameter set, sub-step length and batch size."""
+
+    h: np.ndarray
+    half_h: np.ndarray
+    inv_h: np.ndarray
+    kp: np.ndarray
+    ki_h: np.ndarray
+    arw: np.ndarray
+    drag_decay_m1: np.ndarray
+    drag_phi: np.ndarray
+    acc_max_xy: np.ndarray
+    jerk_step: np.ndarray
+    lag_gain: np.ndarray
+    lag_hi: np.ndarray
+    lag_lo: np.ndarray
+
+
+_GAINS_CACHE: dict[tuple[int, float, int], tuple[DynamicsParams, _Gains]] = {}
+
+
+def _gains(p: DynamicsParams, h_s: float, n: int) -> _Gains:
+    """The per-sub-step constants of ``p`` for sub-step ``h_s`` and batch size ``n``.
+
+    Cached per parameter object (a batch steps with the same one every time), so treat
+    ``DynamicsParams`` arrays as immutable.
+    """
+    key = (id(p), h_s, n)
+    hit = _GAINS_CACHE.get(key)
+    if hit is not None and hit[0] is p:
+        return hit[1]
+    d = p.drag_xy_1_s
+    # v(h) = v e^(-d h) + f (1 - e^(-d h)) / d for a constant force f per unit mass.
+    decay_m1 = np.expm1(-d * h_s)
+    lag_hi = _rows(n, p.acc_max_z_m_s2, p.yaw_acc_max_rad_s2)
+    gains = _Gains(
+        h=np.array(h_s),
+        half_h=np.array(0.5 * h_s),
+        inv_h=np.array(1.0 / h_s),
+        kp=_operand(1.0 / p.tau_xy_s, n, 2),
+        ki_h=_operand(p.ki_xy_1_s2 * h_s, n, 2),
+        arw=_operand(2.0 * p.tau_xy_s, n),
+        drag_decay_m1=_operand(decay_m1, n, 2),
+        drag_phi=_operand(np.where(d > 0.0, -decay_m1 / np.where(d > 0.0, d, 1.0), h_s), n, 2),
+        acc_max_xy=_operand(p.acc_max_xy_m_s2, n),
+        jerk_step=_operand(p.jerk_max_xy_m_s3 * h_s, n),
+        lag_gain=_rows(
+            n, -np.expm1(-h_s / p.tau_z_s) / h_s, -np.expm1(-h_s / p.tau_yaw_s) / h_s
+        ),
+        lag_hi=lag_hi,
+        lag_lo=-lag_hi,
+    )
+    if len(_GAINS_CACHE) >= 16:
+        _GAINS_CACHE.clear()
+    _GAINS_CACHE[key] = (p, gains)
+    return gains
+
+
+class SubstepIntegrator:
+    """One step's precomputed inputs and the working state of the batch.
+
+    Built once per step (setpoint clipping, gains for the sub-step length ``h_s``); then
+    ``load`` a state, ``advance`` it ``n`` times in place and ``store`` the result as a new
+    ``VehicleState``. Between ``load`` and ``store`` the working arrays belong to this
+    integrator (they are shared by all integrators of the same batch size in one thread).
+    Every sub-step does, element by element, the same floating-point operations in the same
+    order as the model in the module docstring.
     """
 
     def __init__(
@@ -120,88 +270,141 @@ class SubstepIntegrator:
         wind_ne_m_s: np.ndarray | None,
     ) -> None:
         p = params
+        n = setpoints.shape[0]
         fwd, right = setpoints[:, 0], setpoints[:, 1]
         speed = np.hypot(fwd, right)
         scale = np.minimum(1.0, p.vel_max_xy_m_s / np.maximum(speed, _TINY))
-        self.fwd = fwd * scale
-        self.right = right * scale
-        self.vz_sp = np.clip(setpoints[:, 2], -p.vel_max_up_m_s, p.vel_max_down_m_s)
-        self.rate_sp = np.clip(setpoints[:, 3], -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
+        # v_sp = [cos fwd - sin right, sin fwd + cos right]
+        #      = [cos, sin] * [fwd, fwd] + [sin, cos] * [-right, right].
+        self.fwd2 = np.empty((2, n))
+        self.fwd2[:] = fwd * scale
+        self.right_pm = np.empty((2, n))
+        self.right_pm[1] = right * scale
+        np.negative(self.right_pm[1], out=self.right_pm[0])
+        # Vertical velocity and yaw rate: the same clipped first-order lag, stacked.
+        self.lag_sp = np.empty((2, n))
+        self.lag_sp[0] = np.clip(setpoints[:, 2], -p.vel_max_up_m_s, p.vel_max_down_m_s)
+        self.lag_sp[1] = np.clip(setpoints[:, 3], -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
         if wind_ne_m_s is None:
             self.drag_wind = None
         else:
             w = np.asarray(wind_ne_m_s, dtype=np.float64)
-            if w.shape != (setpoints.shape[0], 2):
+            if w.shape != (n, 2):
                 raise ValueError(
-                    f"wind_ne_m_s must have shape ({setpoints.shape[0]}, 2) [north, east], "
-                    f"got {w.shape}"
+                    f"wind_ne_m_s must have shape ({n}, 2) [north, east], got {w.shape}"
                 )
-            self.drag_wind = w * p.drag_xy_1_s[:, None]
-        self.h = h_s
-        self.half_h = 0.5 * h_s
-        self.kp = 1.0 / p.tau_xy_s
-        self.ki_h = p.ki_xy_1_s2 * h_s
-        self.arw = 2.0 * p.tau_xy_s
-        # v(h) = v e^(-d h) + f (1 - e^(-d h)) / d for a constant force f per unit mass.
-        d = p.drag_xy_1_s
-        self.drag_decay_m1 = np.expm1(-d * h_s)
-        self.drag_phi = np.where(d > 0.0, -self.drag_decay_m1 / np.where(d > 0.0, d, 1.0), h_s)
-        self.inv_h = 1.0 / h_s
-        self.acc_max_xy = p.acc_max_xy_m_s2
-        self.jerk_step = p.jerk_max_xy_m_s3 * h_s
-        self.k_z = -np.expm1(-h_s / p.tau_z_s) / h_s
-        self.k_yaw = -np.expm1(-h_s / p.tau_yaw_s) / h_s
-        self.acc_max_z = p.acc_max_z_m_s2
-        self.yaw_acc_max = p.yaw_acc_max_rad_s2
+            self.drag_wind = np.ascontiguousarray(w.T * p.drag_xy_1_s)
+        self.gains = _gains(p, h_s, n)
+        self.ws = _workspace(n)
+        self.check_ground = True
 
-    def advance(self, s: VehicleState) -> None:
-        """Integrate one sub-step, updating the arrays of ``s`` in place (yaw unwrapped)."""
-        pos, vel, acc = s.pos_ned_m, s.vel_ned_m_s, s.acc_ned_m_s2
-        thr, vint, yaw, rate = s.thrust_acc_ne_m_s2, s.vel_int_ne_m_s2, s.yaw_rad, s.yaw_rate_rad_s
-        c, sn = np.cos(yaw), np.sin(yaw)
-        en = c * self.fwd - sn * self.right - vel[:, 0]
-        ee = sn * self.fwd + c * self.right - vel[:, 1]
-        # PI command, tilt limit, anti-windup integral.
-        spn = en * self.kp + vint[:, 0]
-        spe = ee * self.kp + vint[:, 1]
-        scale = np.minimum(1.0, self.acc_max_xy / np.maximum(np.hypot(spn, spe), _TINY))
-        scale -= 1.0  # a_lim - a_sp = (scale - 1) a_sp
-        vint[:, 0] += (en + self.arw * scale * spn) * self.ki_h
-        vint[:, 1] += (ee + self.arw * scale * spe) * self.ki_h
-        scale += 1.0
+    def load(self, s: VehicleState, duration_s: float | None = None) -> None:
+        """Copy a state into the working arrays (``s`` itself is not touched).
+
+        With ``duration_s`` (how long the state will be integrated), the ground check is
+        left out when no vehicle can reach z = 0 in that time: the vertical velocity stays
+        between its start and its setpoint (a lag without overshoot).
+        """
+        w = self.ws
+        w.x[:3] = s.pos_ned_m.T
+        w.x[3] = s.yaw_rad
+        w.v[:3] = s.vel_ned_m_s.T
+        w.v[3] = s.yaw_rate_rad_s
+        w.thr[:] = s.thrust_acc_ne_m_s2.T
+        w.vint[:] = s.vel_int_ne_m_s2.T
+        if duration_s is None:
+            self.check_ground = True
+        else:
+            down = np.maximum(np.maximum(s.vel_ned_m_s[:, 2], self.lag_sp[0]), 0.0)
+            self.check_ground = bool(np.any(s.pos_ned_m[:, 2] + down * duration_s >= -1e-9))
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Current NED positions of the working state, (3, N) view."""
+        return self.ws.x[:3]
+
+    def store(self) -> VehicleState:
+        """The working state as a new ``VehicleState`` (yaw wrapped to [-pi, pi))."""
+        w = self.ws
+        return VehicleState(
+            pos_ned_m=w.x[:3].T.copy(),
+            vel_ned_m_s=w.v[:3].T.copy(),
+            acc_ned_m_s2=w.a[:3].T.copy(),
+            yaw_rad=wrap_angle(w.x[3]),
+            yaw_rate_rad_s=w.v[3].copy(),
+            thrust_acc_ne_m_s2=w.thr.T.copy(),
+            vel_int_ne_m_s2=w.vint.T.copy(),
+        )
+
+    def advance(self) -> None:
+        """Integrate the working state over one sub-step, in place (yaw unwrapped)."""
+        w, g = self.ws, self.gains
+        x, v, a, thr, vint = w.x, w.v, w.a, w.thr, w.vint
+        err, cmd, f, t2, t4, s1, s2 = w.err, w.cmd, w.f, w.t2, w.t4, w.s1, w.s2
+        mul, add, sub = np.multiply, np.add, np.subtract
+        vh = v[:2]
+        trig = w.trig  # [cos, sin, cos] yaw: trig[:2] = [cos, sin], trig[1:] = [sin, cos]
+        np.cos(x[3], trig[0])
+        np.sin(x[3], trig[1])
+        np.copyto(trig[2], trig[0])
+        # Velocity error e = R(yaw) [fwd, right] - v.
+        mul(trig[:2], self.fwd2, err)
+        mul(trig[1:], self.right_pm, t2)
+        add(err, t2, err)
+        sub(err, vh, err)
+        # PI command, tilt limit, anti-windup integral; s1 = |a_lim| / |a_sp| - 1.
+        mul(err, g.kp, cmd)
+        add(cmd, vint, cmd)
+        np.hypot(cmd[0], cmd[1], s1)
+        np.maximum(s1, _TINY_ARR, out=s1)
+        np.divide(g.acc_max_xy, s1, s1)
+        np.minimum(s1, _ONE, out=s1)
+        sub(s1, _ONE, s1)
+        mul(g.arw, s1, s2)
+        mul(cmd, s2, t2)
+        add(err, t2, t2)
+        mul(t2, g.ki_h, t2)
+        add(vint, t2, vint)
+        add(s1, _ONE, s1)
+        mul(cmd, s1, cmd)
         # Thrust acceleration approaches a_lim at the jerk limit (trapezoid over the
         # sub-step), then drag: exact exponential solution for the sub-step.
-        spn *= scale
-        spe *= scale
-        spn -= thr[:, 0]
-        spe -= thr[:, 1]
-        scale = np.minimum(1.0, self.jerk_step / np.maximum(np.hypot(spn, spe), _TINY))
-        spn *= scale
-        spe *= scale
-        fn = thr[:, 0] + 0.5 * spn
-        fe = thr[:, 1] + 0.5 * spe
-        thr[:, 0] += spn
-        thr[:, 1] += spe
+        sub(cmd, thr, cmd)
+        np.hypot(cmd[0], cmd[1], s1)
+        np.maximum(s1, _TINY_ARR, out=s1)
+        np.divide(g.jerk_step, s1, s1)
+        np.minimum(s1, _ONE, out=s1)
+        mul(cmd, s1, cmd)
+        mul(cmd, _HALF, f)
+        add(thr, f, f)
+        add(thr, cmd, thr)
         if self.drag_wind is not None:
-            fn += self.drag_wind[:, 0]
-            fe += self.drag_wind[:, 1]
-        acc[:, 0] = (vel[:, 0] * self.drag_decay_m1 + fn * self.drag_phi) * self.inv_h
-        acc[:, 1] = (vel[:, 1] * self.drag_decay_m1 + fe * self.drag_phi) * self.inv_h
-        acc[:, 2] = np.clip((self.vz_sp - vel[:, 2]) * self.k_z, -self.acc_max_z, self.acc_max_z)
-        pos += vel * self.half_h
-        vel += acc * self.h
-        pos += vel * self.half_h
-        # Yaw rate.
-        ar = np.clip((self.rate_sp - rate) * self.k_yaw, -self.yaw_acc_max, self.yaw_acc_max)
-        yaw += rate * self.half_h
-        rate += ar * self.h
-        yaw += rate * self.half_h
+            add(f, self.drag_wind, f)
+        ah = a[:2]
+        mul(vh, g.drag_decay_m1, ah)
+        mul(f, g.drag_phi, t2)
+        add(ah, t2, ah)
+        mul(ah, g.inv_h, ah)
+        # Vertical velocity and yaw rate: clipped first-order lags.
+        lag = a[2:]
+        sub(self.lag_sp, v[2:], lag)
+        mul(lag, g.lag_gain, lag)
+        np.maximum(lag, g.lag_lo, out=lag)
+        np.minimum(lag, g.lag_hi, out=lag)
+        # Trapezoid rule for position and yaw.
+        mul(v, g.half_h, t4)
+        add(x, t4, x)
+        mul(a, g.h, t4)
+        add(v, t4, v)
+        mul(v, g.half_h, t4)
+        add(x, t4, x)
         # Ground: NED z is down, the floor is z = 0.
-        below = pos[:, 2] > 0.0
-        if below.any():
-            pos[below, 2] = 0.0
-            vel[below, 2] = np.minimum(vel[below, 2], 0.0)
-            acc[below, 2] = np.minimum(acc[below, 2], 0.0)
+        if self.check_ground:
+            below = np.greater(x[2], _ZERO, w.below)
+            if below.any():
+                x[2, below] = 0.0
+                v[2, below] = np.minimum(v[2, below], 0.0)
+                a[2, below] = np.minimum(a[2, below], 0.0)
 
 
 def step_dynamics(
@@ -224,8 +427,7 @@ def step_dynamics(
     dt = check_dt(dt_s)
     nsub = substep_count(state, dt, params)
     integ = SubstepIntegrator(sp, params, dt / nsub, wind_ne_m_s)
-    out = state.copy()
+    integ.load(state, dt)
     for _ in range(nsub):
-        integ.advance(out)
-    out.yaw_rad = wrap_angle(out.yaw_rad)
-    return out
+        integ.advance()
+    return integ.store()

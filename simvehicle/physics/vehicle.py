@@ -17,7 +17,7 @@ from simvehicle.disturbance import (
 )
 from simvehicle.world.geometry import Geometry
 
-from .collision import StepResult, step_with_collisions
+from .collision import StepResult, step_with_known_clearance
 from .config import DynamicsConfig, DynamicsParams, as_params
 from .state import VehicleState, wrap_angle
 
@@ -84,6 +84,8 @@ class BatchedMulticopter:
         self.rng = rng if rng is not None else np.random.default_rng()
         self.state = VehicleState.zeros(n)
         self.gust_ne_m_s = initial_gusts(n, disturbance, self.rng)
+        # (geometry, horizontal positions, their clearance) after the last step.
+        self._last_clearance: tuple[Geometry, np.ndarray, np.ndarray] | None = None
 
     def reset(
         self,
@@ -132,7 +134,7 @@ class BatchedMulticopter:
         """Fly every vehicle for ``dt_s`` under ``setpoints`` (N, 4) in SETPOINT_FIELDS
         order; collided vehicles are stopped at the contact point and reported."""
         wind = self.gust_ne_m_s if self.disturbance.has_gusts else None
-        self.state, result = step_with_collisions(
+        self.state, result = step_with_known_clearance(
             self.state,
             setpoints,
             dt_s,
@@ -140,10 +142,33 @@ class BatchedMulticopter:
             self.geometry,
             self.vehicle_radius_m,
             wind,
+            self._start_clearance(),
         )
+        if self.geometry is not None:
+            self._last_clearance = (
+                self.geometry,
+                self.state.pos_ned_m[:, :2].copy(),
+                result.clearance_m.copy(),
+            )
         if wind is not None:
             self.gust_ne_m_s = next_gusts(self.gust_ne_m_s, dt_s, self.disturbance, self.rng)
         return result
+
+    def _start_clearance(self) -> np.ndarray | None:
+        """Clearance of the current positions, re-evaluated only for vehicles that moved
+        (reset, or state edited) since the last step; None when nothing is known."""
+        last = self._last_clearance
+        if last is None or last[0] is not self.geometry:
+            return None
+        geometry, pos_ne, clearance = last
+        now = self.state.pos_ned_m[:, :2]
+        if now.shape != pos_ne.shape:
+            return None
+        moved = np.flatnonzero((now != pos_ne).any(axis=1))
+        clearance = clearance.copy()
+        if moved.size:
+            clearance[moved] = geometry.clearance(now[moved])
+        return clearance
 
     def measured(self) -> VehicleState:
         """A copy of the state with the configured sensor noise (draws from ``rng``)."""

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -175,6 +175,10 @@ def test_batch_equals_one_by_one_and_returns_fresh_arrays():
     again = cast(g, pos, yaw, CFG)
     again[:] = -1.0
     assert np.all(batch != -1.0)  # results do not alias internal scratch space
+    one = cast(g, pos[:1], yaw[:1], CFG)  # (1, B): a transposed (B, 1) is "contiguous" too
+    first = one.copy()
+    cast(g, pos[1:2], yaw[1:2], CFG)
+    np.testing.assert_array_equal(one, first)
 
 
 # ---------------------------------------------------------------------------------------
@@ -247,6 +251,14 @@ def _rotate_quarter(geometry: Geometry, k: int):
     k=st.integers(1, 3),
 )
 def test_rotating_vehicle_and_world_together_leaves_scan_unchanged(n, e, yaw, k):
+    # A lidar on the line through a box edge has a beam running exactly along that edge
+    # when the yaw is a multiple of 10 deg: hit or miss is then decided by rounding, which
+    # the rotation changes (measure-zero grazing case, e.g. n=12, e=18, yaw=0, k=1).
+    for b in PAPER.boxes:
+        c, s = math.cos(b.yaw_rad), math.sin(b.yaw_rad)
+        along = (n - b.center_n_m) * c + (e - b.center_e_m) * s
+        across = (e - b.center_e_m) * c - (n - b.center_n_m) * s
+        assume(abs(abs(along) - b.size_n_m / 2) > 1e-6 and abs(abs(across) - b.size_e_m / 2) > 1e-6)
     turned, rot = _rotate_quarter(PAPER, k)
     before = cast1(PAPER, n, e, yaw)
     after = cast1(turned, *rot(n, e), yaw + k * math.pi / 2)

@@ -371,25 +371,110 @@ def test_result_invariant_collided_iff_clearance_below_radius(seed, dt):
         )
 
 
-def test_watch_list_shortcut_gives_identical_results(monkeypatch):
-    from simvehicle.physics import collision
-
-    geom = Geometry(
+def busy_room() -> Geometry:
+    return Geometry(
         30.0,
         30.0,
         boxes=(Box(10.0, 10.0, 6.0, 0.3, 0.2), Box(20.0, 18.0, 0.5, 7.0)),
         cylinders=(Cylinder(14.0, 22.0, 2.0), Cylinder(17.0, 8.0, 1.5)),
     )
+
+
+def assert_same_step(a, b):
+    (sa, ra), (sb, rb) = a, b
+    np.testing.assert_array_equal(ra.collided, rb.collided)
+    np.testing.assert_array_equal(ra.clearance_m, rb.clearance_m)
+    assert ra.num_substeps == rb.num_substeps
+    for name in ("pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "yaw_rad", "yaw_rate_rad_s",
+                 "thrust_acc_ne_m_s2", "vel_int_ne_m_s2"):
+        np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=name)
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.5])
+def test_skipping_provably_clear_checks_gives_identical_results(monkeypatch, dt):
+    from simvehicle.physics import collision
+
+    geom = busy_room()
     state, sp = mixed_batch(96, seed=5)
     sp[:, 0] *= 4.0
-    fast_state, fast = step_with_collisions(state, sp, 0.5, DynamicsConfig(), geom, 0.3)
-    assert fast.num_substeps >= collision.WATCH_MIN_SUBSTEPS
-    monkeypatch.setattr(collision, "WATCH_MIN_SUBSTEPS", 10**9)
-    full_state, full = step_with_collisions(state, sp, 0.5, DynamicsConfig(), geom, 0.3)
-    assert fast.collided.any() and not fast.collided.all()
-    np.testing.assert_array_equal(fast.collided, full.collided)
-    np.testing.assert_array_equal(fast.clearance_m, full.clearance_m)
-    np.testing.assert_array_equal(fast_state.pos_ned_m, full_state.pos_ned_m)
+    fast = step_with_collisions(state, sp, dt, DynamicsConfig(), geom, 0.3)
+    monkeypatch.setattr(collision, "PRUNE_CHECKS", False)
+    full = step_with_collisions(state, sp, dt, DynamicsConfig(), geom, 0.3)
+    if dt == 0.5:
+        assert fast[1].collided.any() and not fast[1].collided.all()
+    assert_same_step(fast, full)
+
+
+def test_short_history_blocks_give_identical_results(monkeypatch):
+    from simvehicle.physics import collision
+
+    geom = busy_room()
+    state, sp = mixed_batch(64, seed=8)
+    sp[:, 0] *= 6.0
+    whole = step_with_collisions(state, sp, 1.0, DynamicsConfig(), geom, 0.3)
+    monkeypatch.setattr(collision, "_HISTORY_FLOATS", 3 * 64 * 4)  # 3 sub-steps per block
+    blocks = step_with_collisions(state, sp, 1.0, DynamicsConfig(), geom, 0.3)
+    assert whole[1].num_substeps > 3 and whole[1].collided.sum() >= 3
+    assert_same_step(whole, blocks)
+
+
+def plain_bisection(geometry, start, end, radius):
+    """The contact search as specified: one clearance evaluation per halving."""
+    lo = np.zeros(len(start))
+    hi = np.where(geometry.clearance(start[:, :2]) < radius, 0.0, 1.0)
+    delta = end - start
+    for _ in range(10):
+        mid = 0.5 * (lo + hi)
+        inside = geometry.clearance(start[:, :2] + mid[:, None] * delta[:, :2]) < radius
+        hi = np.where(inside, mid, hi)
+        lo = np.where(inside, lo, mid)
+    return start + hi[:, None] * delta
+
+
+def test_contact_point_is_the_plain_bisection_result():
+    from simvehicle.physics import contact_point
+
+    # Two pillars 0.7 m apart: segments between them leave and re-enter contact, so the
+    # bisection does not always end on the first contact along the segment.
+    geom = Geometry(10.0, 10.0, cylinders=(Cylinder(5.0, 4.6, 0.2), Cylinder(5.0, 5.4, 0.2)),
+                    boxes=(Box(2.0, 8.0, 1.0, 1.0, 0.5),))
+    rng = np.random.default_rng(3)
+    k, r = 400, 0.3
+    start = np.column_stack([rng.uniform(4.0, 6.0, k), rng.uniform(3.5, 6.5, k),
+                             np.full(k, ALT_M)])
+    start[:40, :2] = rng.uniform(1.0, 3.0, (40, 2))  # near the box
+    start[40:50, :2] = [0.1, 5.0]  # starting in contact with the west wall
+    end = start.copy()
+    end[:, :2] += rng.uniform(-1.2, 1.2, (k, 2))
+    end[40:50, :2] = [0.2, 5.5]
+    keep = geom.clearance(end[:, :2]) < r
+    start, end = start[keep], end[keep]
+    points, clearance = contact_point(geom, start, end, r)
+    expected = plain_bisection(geom, start, end, r)
+    np.testing.assert_array_equal(points, expected)
+    np.testing.assert_array_equal(clearance, geom.clearance(expected[:, :2]))
+    frac_free = geom.clearance(start[:, :2]) >= r
+    assert frac_free.sum() > 40 and (~frac_free).sum() >= 10
+    inside_path = [geom.clearance(s[:2] + np.linspace(0, 1, 64)[:, None] * (e - s)[:2]) < r
+                   for s, e in zip(start, end, strict=True)]
+    assert any((np.diff(p.astype(int)) < 0).any() for p in inside_path)  # leaves contact
+
+
+def test_moving_vehicles_by_hand_between_steps_is_seen():
+    """The stepper remembers the clearance of the last positions; edits must not fool it."""
+    geom = busy_room()
+    sim = BatchedMulticopter(8, geom, rng=np.random.default_rng(0))
+    sim.reset(slice(None), np.column_stack([np.linspace(3, 27, 8), np.full(8, 25.0),
+                                            np.full(8, ALT_M)]), 0.0)
+    sp = np.tile([1.0, 0.0, 0.0, 0.0], (8, 1))
+    sim.step(sp, 0.5)
+    sim.state.pos_ned_m[2, :2] = (0.28, 12.0)  # already touching the south wall
+    sim.state.yaw_rad[2] = math.pi
+    before = sim.state.copy()
+    res = sim.step(sp, 0.5)
+    pure = step_with_collisions(before, sp, 0.5, DynamicsConfig(), geom, 0.3)
+    assert res.collided[2]
+    assert_same_step((sim.state, res), pure)
 
 
 def test_without_geometry_nothing_collides():
@@ -468,3 +553,133 @@ def test_defaults_replay_px4_recording_within_bounds():
         jerk_max_xy_m_s3=4.28,
     )
     assert replay_errors(rec, replay(rec, plain))["speed_m_s"][0] > 0.075
+# ---------------------------------------------------------------- golden rollout
+
+GOLDEN = Path(__file__).resolve().parent / "data" / "golden_rollout.npz"
+# A 30 m x 30 m room laid out like paper-room (kept here so that editing the scenario file
+# does not move the pinned numbers), plus a rotated thin wall.
+GOLDEN_ROOM = Geometry(
+    30.0,
+    30.0,
+    boxes=(
+        Box(15.0, 15.0, 3.0, 3.0),
+        Box(8.0, 18.0, 6.0, 0.6),
+        Box(22.0, 15.0, 0.6, 6.0),
+        Box(15.0, 6.5, 4.0, 1.2, math.radians(35.0)),
+        Box(24.0, 24.0, 5.0, 0.05, math.radians(-50.0)),
+    ),
+    cylinders=(Cylinder(6.0, 25.0, 0.6), Cylinder(24.0, 7.0, 0.8), Cylinder(10.0, 9.0, 0.5)),
+)
+PAPER_SPEEDS_M_S = np.array([1.0, 0.5, 0.0])
+PAPER_RATES_RAD_S = np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) / 12.0
+
+
+def golden_rollouts() -> dict[str, np.ndarray]:
+    """Seeded rollouts whose every number is pinned by ``golden_rollout.npz``.
+
+    "paper": 24 vehicles, 40 decision steps of 0.5 s, paper actions at 1.5x speed, reset
+    to a random free point on collision, 36-beam lidar. "fast": 8 vehicles with their own
+    parameters, gusts, 1 s steps at up to 6 m/s (more sub-steps), some descending to the
+    ground, 180-beam lidar. "free": ``step_dynamics`` of a mixed batch, ground included.
+    """
+    from simvehicle.lidar import LidarConfig, cast, to_obstacle_distance
+
+    out: dict[str, np.ndarray] = {}
+
+    def free_points(rng, k):
+        pts = np.empty((0, 2))
+        while len(pts) < k:
+            cand = rng.uniform(0.5, 29.5, (4 * k, 2))
+            pts = np.vstack([pts, cand[GOLDEN_ROOM.clearance(cand) > 1.0]])
+        return pts[:k]
+
+    def run(name, sim, rng, steps, dt, speed_scale, lidar, vz=None):
+        n = sim.num_vehicles
+
+        def reset(idx):
+            pos = np.column_stack([free_points(rng, idx.size), np.full(idx.size, ALT_M)])
+            sim.reset(idx, pos, rng.uniform(-math.pi, math.pi, idx.size))
+
+        reset(np.arange(n))
+        sp = np.zeros((n, 4))
+        rec = {k: [] for k in ("pos", "yaw", "collided", "clearance", "num_substeps")}
+        for _ in range(steps):
+            sp[:, 0] = PAPER_SPEEDS_M_S[rng.integers(0, 3, n)] * speed_scale
+            sp[:, 3] = PAPER_RATES_RAD_S[rng.integers(0, 5, n)]
+            if vz is not None:
+                sp[:, 2] = vz
+            res = sim.step(sp, dt)
+            rec["pos"].append(sim.state.pos_ned_m.copy())
+            rec["yaw"].append(sim.state.yaw_rad.copy())
+            rec["collided"].append(res.collided)
+            rec["clearance"].append(res.clearance_m)
+            rec["num_substeps"].append(res.num_substeps)
+            s = sim.state
+            ranges = cast(GOLDEN_ROOM, s.pos_ned_m[:, :2], s.yaw_rad, lidar)
+            od = to_obstacle_distance(ranges, lidar).distances_cm
+            hit = np.flatnonzero(res.collided)
+            if hit.size:
+                reset(hit)
+        for k, v in rec.items():
+            out[f"{name}_{k}"] = np.array(v)
+        s = sim.state
+        for k in ("vel_ned_m_s", "acc_ned_m_s2", "yaw_rate_rad_s", "thrust_acc_ne_m_s2",
+                  "vel_int_ne_m_s2"):
+            out[f"{name}_final_{k}"] = getattr(s, k).copy()
+        out[f"{name}_last_obstacle_distance_cm"] = od
+
+    rng = np.random.default_rng(2024)
+    sim = BatchedMulticopter(24, GOLDEN_ROOM, vehicle_radius_m=0.3, rng=np.random.default_rng(1))
+    run("paper", sim, rng, 40, 0.5, 1.5, LidarConfig())
+    configs = [DynamicsConfig(tau_xy_s=0.5 + 0.05 * i, jerk_max_xy_m_s3=2.5 + 0.4 * i)
+               for i in range(8)]
+    sim = BatchedMulticopter(
+        8,
+        GOLDEN_ROOM,
+        vehicle_radius_m=0.25,
+        config=DynamicsParams.from_configs(configs),
+        disturbance=DisturbanceConfig(wind_gust_std_m_s=0.4, wind_gust_tau_s=1.0),
+        rng=np.random.default_rng(2),
+    )
+    run("fast", sim, rng, 12, 1.0, 6.0, LidarConfig(num_beams=180),
+        vz=np.array([0.0, 0.0, 1.5, 1.5, -0.5, 0.0, 1.0, 0.0]))
+    state, sp = mixed_batch(6, seed=4)
+    state.pos_ned_m[:3, 2] = -0.2
+    sp[:3, 2] = 1.5
+    for _ in range(20):
+        state = step_dynamics(state, sp, 0.1, DynamicsConfig())
+    out["free_pos"] = state.pos_ned_m
+    out["free_vel"] = state.vel_ned_m_s
+    out["free_yaw"] = state.yaw_rad
+    out["free_rate"] = state.yaw_rate_rad_s
+    return out
+
+
+def test_dynamics_match_the_pinned_golden_rollout():
+    """The dynamics, collisions and lidar views are pinned: trained policies depend on them.
+
+    If this fails after an intended change of the model, regenerate the file with
+    ``python tests/simvehicle/test_physics.py --write-golden`` and say so in the change.
+    """
+    golden = np.load(GOLDEN)
+    now = golden_rollouts()
+    assert sorted(golden.files) == sorted(now)
+    for key in golden.files:
+        want, got = golden[key], now[key]
+        assert got.shape == want.shape, key
+        if want.dtype.kind == "f":
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=key)
+        else:
+            np.testing.assert_array_equal(got, want, err_msg=key)
+    assert golden["paper_collided"].sum() >= 5 and golden["fast_collided"].sum() >= 3
+    assert golden["fast_num_substeps"].max() > 20
+    assert (golden["fast_pos"][:, :, 2] == 0.0).any()  # some reached the ground
+
+
+if __name__ == "__main__":
+    import sys
+
+    if "--write-golden" in sys.argv:
+        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(GOLDEN, **golden_rollouts())
+        print(f"wrote {GOLDEN}")
