@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean system-deps
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,7 +18,15 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/uavnav demo
 
-test: $(STAMP)
+# tests/deploy verifies the systemd unit with Debian's systemd-analyze; install it when
+# missing and we may (root with apt), otherwise say how.
+system-deps:
+	@command -v systemd-analyze >/dev/null || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && apt-get install -y -qq --no-install-recommends systemd >/dev/null; \
+	  else echo "note: install systemd (systemd-analyze) for tests/deploy"; fi; }
+
+test: $(STAMP) system-deps
 	$(BIN)/ruff check simvehicle autonomy training tests bench
 	$(BIN)/python -m pytest
 

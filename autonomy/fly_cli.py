@@ -5,6 +5,10 @@ code 0 = all goals reached, 1 = flight ended otherwise, 2 = bad input / refused 
 3 = link problem, 130 = interrupted). ``default`` as BUNDLE means the bundle shipped in the
 repository's ``training/bundled/default``.
 
+``--config FILE`` reads a TOML runtime config (:mod:`autonomy.config_file`); flags given on
+the command line override it. Options left unset are None here and take their value from
+the file, else from :class:`autonomy.config_file.FlyConfig`'s defaults.
+
 Ctrl-C: the setpoint goes to zero, the vehicle is switched to Hold, then commanded to land,
 then the program exits.
 """
@@ -19,14 +23,14 @@ import math
 import sys
 import tomllib
 from pathlib import Path
-from typing import Any
 
 from autonomy.actions import PAPER_ACTIONS
+from autonomy.config_file import INFERENCE_CHOICES, ConfigError, merge_fly_args
 from autonomy.link import BACKENDS, LinkError, open_link
 from autonomy.observation import ObservationSpec
-from autonomy.policy import Policy, PolicyBundleError
+from autonomy.policy import Policy, PolicyBundleError, choose_backend
 from autonomy.runtime import TLOG, PolicyRuntime, RuntimeConfig
-from autonomy.safety import SafetyConfig, SafetyShield
+from autonomy.safety import SafetyShield
 
 DEFAULT_BUNDLE = Path(__file__).resolve().parents[1] / "training" / "bundled" / "default"
 
@@ -54,31 +58,46 @@ def _fence(text: str) -> tuple[float, float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bundle", help="policy bundle directory, or 'default'")
-    parser.add_argument("--connect", default="udpin://0.0.0.0:14540",
+    parser.add_argument("bundle", nargs="?",
+                        help="policy bundle directory, or 'default' (else [policy] bundle of "
+                             "--config)")
+    parser.add_argument("--config", type=Path, metavar="FILE",
+                        help="TOML runtime config (see deploy/runtime.example.toml); "
+                             "command-line flags override it")
+    parser.add_argument("--inference", choices=INFERENCE_CHOICES,
+                        help="policy inference library (default auto: torch if installed, "
+                             "else onnx for an exported bundle, else numpy)")
+    parser.add_argument("--connect",
                         help="udpin://HOST:PORT, udpout://HOST:PORT or serial://DEVICE:BAUD "
                              "(default udpin://0.0.0.0:14540, PX4 SITL's offboard port)")
     parser.add_argument("--goal", type=_goal, action="append", default=[], metavar="N,E",
                         help="goal in the local NED frame (m); repeat for several, flown in order")
     parser.add_argument("--mission", type=Path, metavar="FILE",
                         help="TOML or JSON file with goals = [[N, E], ...] (after any --goal)")
-    parser.add_argument("--takeoff", action="store_true", help="arm and take off first")
-    parser.add_argument("--land-at-end", action="store_true", help="land after the last goal")
+    parser.add_argument("--takeoff", action=argparse.BooleanOptionalAction,
+                        help="arm and take off first")
+    parser.add_argument("--land-at-end", action=argparse.BooleanOptionalAction,
+                        help="land after the last goal")
     parser.add_argument("--log", type=Path, metavar="DIR",
                         help="write flight.jsonl and telemetry.tlog here")
-    parser.add_argument("--backend", choices=BACKENDS, default="pymavlink")
-    parser.add_argument("--goal-radius", type=float, default=0.5, metavar="M")
-    parser.add_argument("--stop-distance", type=float, default=0.7, metavar="M",
+    parser.add_argument("--backend", choices=BACKENDS, default="pymavlink",
+                        help="vehicle link: pymavlink (default) or mavsdk (MAVSDK native binding; "
+                             "no signing)")
+    parser.add_argument("--goal-radius", type=float, metavar="M", help="default 0.5")
+    parser.add_argument("--stop-distance", type=float, metavar="M",
                         help="shield: stop forward motion below this range ahead (default 0.7)")
     parser.add_argument("--geofence", type=_fence, metavar="N_MIN,N_MAX,E_MIN,E_MAX",
                         help="room bounds in metres (local NED)")
-    parser.add_argument("--link-loss-action", choices=("hold", "land"), default="hold")
-    parser.add_argument("--max-flight", type=float, default=600.0, metavar="S",
+    parser.add_argument("--link-loss-action", choices=("hold", "land"),
+                        help="default hold")
+    parser.add_argument("--max-flight", type=float, metavar="S",
                         help="give up after this many vehicle seconds (default 600)")
     parser.add_argument("--decision-period", type=float, metavar="S",
                         help="refuse the bundle unless it was trained with this period")
     parser.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
-    parser.add_argument("--connect-timeout", type=float, default=10.0, metavar="S")
+    parser.add_argument("--signing-key-file", type=Path, metavar="FILE",
+                        help="file holding the signing key as 64 hex digits")
+    parser.add_argument("--connect-timeout", type=float, metavar="S", help="default 10")
 
 
 def load_goals(args: argparse.Namespace) -> list[tuple[float, float]]:
@@ -115,12 +134,7 @@ async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float,
     key = bytes.fromhex(args.signing_key) if args.signing_key else None
     tlog = args.log / TLOG if args.log is not None else None
     link = open_link(args.connect, args.backend, signing_key=key, tlog_path=tlog)
-    fence: dict[str, Any] = {}
-    if args.geofence is not None:
-        fence = dict(zip(("north_min_m", "north_max_m", "east_min_m", "east_max_m"),
-                         args.geofence, strict=True))
-    shield = SafetyShield(SafetyConfig(stop_distance_m=args.stop_distance,
-                                       link_loss_action=args.link_loss_action, **fence))
+    shield = SafetyShield(args.safety)
     config = RuntimeConfig(goal_radius_m=args.goal_radius, max_flight_s=args.max_flight)
     await link.connect(args.connect_timeout)
     runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log)
@@ -145,13 +159,18 @@ async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float,
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:
+        args = merge_fly_args(args)
         goals = load_goals(args)
         if args.signing_key is not None and len(bytes.fromhex(args.signing_key)) != 32:
             raise ValueError("--signing-key must be 64 hex digits (32 bytes)")
-        policy = Policy.load(resolve_bundle(args.bundle), expect_observation=ObservationSpec(),
+        bundle = resolve_bundle(args.bundle)
+        inference, why = choose_backend(args.inference, bundle)
+        policy = Policy.load(bundle, expect_observation=ObservationSpec(),
                              expect_actions=PAPER_ACTIONS,
-                             expect_decision_period_s=args.decision_period)
-    except (ValueError, PolicyBundleError) as exc:
+                             expect_decision_period_s=args.decision_period, backend=inference)
+        print(f"uavnav fly: policy {bundle} ({policy.spec.observation.size()} inputs, "
+              f"inference {policy.backend}: {why})", flush=True)
+    except (ValueError, PolicyBundleError, ConfigError) as exc:
         print(f"uavnav fly: {exc}", file=sys.stderr)
         return 2
     try:

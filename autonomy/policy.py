@@ -7,19 +7,32 @@ A bundle is a directory::
                    and the SHA-256 of the weights file
     weights.npz    the MLP's arrays (numpy ``.npz`` read with ``allow_pickle=False``)
 
+An *exported* bundle (``uavnav export``, for a companion computer) adds::
+
+    model.onnx     the same MLP as an ONNX graph: input "observation" float32
+                   (batch, obs_size), output "logits" float32 (batch, num_actions);
+                   recorded in spec.json under "model" with its SHA-256
+    SHA256SUMS     ``sha256sum`` format (``<hex>  <name>``) over every other file; checked
+                   by ``sha256sum -c SHA256SUMS`` on the companion and by :meth:`Policy.load`
+
 The policy network is an MLP: ``logits = W_out . act(... act(W_1 x + b_1) ...) + b_out``;
 the action is ``argmax(logits)`` (deterministic) or a sample from ``softmax(logits)``.
-Inference runs on numpy (no torch needed) or torch; both give the same actions.
+Inference runs on numpy (no torch needed), torch, or onnxruntime (exported bundles); all
+give the same actions. :func:`choose_backend` says which one ``"auto"`` means.
 
 A bundle is refused with :class:`PolicyBundleError` naming the problem when its format is
-unknown, its weights do not match their checksum or their declared shapes, or its
-observation spec / action table / decision period differ from what the runtime expects.
+unknown, a file does not match its checksum (SHA256SUMS or the spec's), its weights do not
+match their declared shapes, its ONNX model does not have the spec's input/output shapes or
+does not compute the same logits as its weights, or its observation spec / action table /
+decision period differ from what the runtime expects.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +46,14 @@ BUNDLE_FORMAT = "uavnav.policy-bundle"
 BUNDLE_VERSION = 1
 SPEC_FILE = "spec.json"
 WEIGHTS_FILE = "weights.npz"
+MODEL_FILE = "model.onnx"
+CHECKSUM_FILE = "SHA256SUMS"
+ONNX_INPUT = "observation"
+ONNX_OUTPUT = "logits"
+INFERENCE_BACKENDS = ("auto", "onnx", "torch", "numpy")
+ONNX_MATCH_TOL = 1e-4
+"""Largest |logit difference| between model.onnx and weights.npz (relative to the logit
+scale, at least 1) accepted at load; float32 ONNX vs numpy differ by ~1e-6."""
 _ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
 
 
@@ -40,12 +61,100 @@ class PolicyBundleError(ValueError):
     """A policy bundle cannot be used; the message says why and what to do."""
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
     h = hashlib.sha256()
     with path.open("rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+_SUM_LINE = re.compile(r"^([0-9a-f]{64}) [ *]([^/\\]+)$")
+
+
+def write_checksums(path: str | Path, names: list[str]) -> Path:
+    """Write ``SHA256SUMS`` in ``path`` for the files ``names`` (sorted, ``sha256sum``
+    text format, so ``sha256sum -c SHA256SUMS`` verifies them too)."""
+    path = Path(path)
+    lines = [f"{sha256_file(path / n)}  {n}\n" for n in sorted(names)]
+    out = path / CHECKSUM_FILE
+    out.write_text("".join(lines))
+    return out
+
+
+def verify_checksums(path: str | Path) -> dict[str, str]:
+    """Check every file listed in ``path/SHA256SUMS``; return {name: sha256}.
+
+    Raises :class:`PolicyBundleError` when the file is malformed, lists nothing, or a listed
+    file is missing or differs."""
+    path = Path(path)
+    sums_path = path / CHECKSUM_FILE
+    try:
+        text = sums_path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PolicyBundleError(f"{sums_path}: cannot read: {exc}") from None
+    sums: dict[str, str] = {}
+    for i, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        m = _SUM_LINE.match(line)
+        if m is None:
+            raise PolicyBundleError(
+                f"{sums_path}:{i}: not a '<sha256>  <file name>' line: {line[:80]!r}; "
+                "re-export the bundle with `uavnav export`")
+        sums[m.group(2)] = m.group(1)
+    if not sums:
+        raise PolicyBundleError(f"{sums_path}: lists no files; re-export the bundle")
+    for name, want in sums.items():
+        f = path / name
+        if not f.is_file():
+            raise PolicyBundleError(
+                f"{path}: {name} is listed in {CHECKSUM_FILE} but missing; re-copy the "
+                "whole exported directory")
+        if sha256_file(f) != want:
+            raise PolicyBundleError(
+                f"{f}: checksum mismatch with {CHECKSUM_FILE} (file changed or truncated "
+                "in transfer); re-copy the exported directory")
+    return sums
+
+
+def backend_available(backend: str) -> bool:
+    """Whether the Python package an inference backend needs is installed (not imported)."""
+    if backend == "numpy":
+        return True
+    module = {"torch": "torch", "onnx": "onnxruntime"}.get(backend)
+    if module is None:
+        raise ValueError(f"unknown inference backend {backend!r}: use one of "
+                         f"{', '.join(INFERENCE_BACKENDS)}")
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a broken or deliberately blocked install
+        return False
+
+
+def choose_backend(requested: str, bundle: str | Path) -> tuple[str, str]:
+    """Resolve ``requested`` (one of :data:`INFERENCE_BACKENDS`) for ``bundle``.
+
+    Returns (backend, reason). ``"auto"`` means: torch when torch is installed (the
+    training install); otherwise onnx when the bundle has ``model.onnx`` and onnxruntime
+    is installed (the companion install); otherwise numpy, which needs nothing more. All
+    three give the same actions; the rule only decides which library does the arithmetic.
+    An explicit backend is returned as is (:meth:`Policy.load` refuses it if unusable).
+    """
+    if requested not in INFERENCE_BACKENDS:
+        raise ValueError(f"unknown inference backend {requested!r}: use one of "
+                         f"{', '.join(INFERENCE_BACKENDS)}")
+    if requested != "auto":
+        return requested, "requested"
+    if backend_available("torch"):
+        return "torch", "auto: torch is installed"
+    has_model = (Path(bundle) / MODEL_FILE).is_file()
+    if has_model and backend_available("onnx"):
+        return "onnx", "auto: torch is not installed; the bundle has model.onnx"
+    if has_model:
+        return "numpy", "auto: neither torch nor onnxruntime is installed"
+    return "numpy", "auto: torch is not installed and the bundle has no model.onnx"
 
 
 @dataclass(frozen=True)
@@ -107,7 +216,7 @@ def save_bundle(path: str | Path, spec: dict[str, Any], layers: list[tuple[np.nd
     full["network"] = {**full["network"], "kind": "mlp",
                        "hidden_sizes": [int(w.shape[0]) for w, _ in layers[:-1]],
                        "num_layers": len(layers)}
-    full["weights"] = {"file": WEIGHTS_FILE, "sha256": _sha256(path / WEIGHTS_FILE)}
+    full["weights"] = {"file": WEIGHTS_FILE, "sha256": sha256_file(path / WEIGHTS_FILE)}
     (path / SPEC_FILE).write_text(json.dumps(full, indent=2, sort_keys=True) + "\n")
     return path
 
@@ -116,27 +225,45 @@ class Policy:
     """A loaded bundle ready for inference. Use :meth:`load`."""
 
     def __init__(self, spec: BundleSpec, layers: list[tuple[np.ndarray, np.ndarray]],
-                 path: Path | None = None, backend: str = "numpy") -> None:
+                 path: Path | None = None, backend: str = "numpy",
+                 onnx_model: Path | None = None) -> None:
         self.spec = spec
         self.layers = layers
         self.path = path
         self._act = _ACTIVATIONS[spec.activation]
         self.backend = backend
         self._torch = None
+        self._onnx = None
         if backend == "torch":
             self._torch = _torch_mlp(layers, spec.activation)
+        elif backend == "onnx":
+            if onnx_model is None:
+                raise PolicyBundleError(
+                    f"{path}: inference backend 'onnx' needs {MODEL_FILE}; export the bundle "
+                    "with `uavnav export BUNDLE --out DIR` and load DIR")
+            self._onnx = _onnx_session(onnx_model, spec)
+            self._check_onnx_matches_weights(onnx_model)
         elif backend != "numpy":
-            raise PolicyBundleError(f"unknown inference backend {backend!r}: use numpy or torch")
+            raise PolicyBundleError(
+                f"unknown inference backend {backend!r}: use onnx, torch or numpy")
 
     @classmethod
     def load(cls, path: str | Path, *, expect_observation: ObservationSpec | None = None,
              expect_actions: ActionTable | None = None,
              expect_decision_period_s: float | None = None, backend: str = "numpy") -> Policy:
+        """Load and check a bundle; ``backend``: "numpy", "torch", "onnx" or "auto"
+        (:func:`choose_backend`). File and spec checks run before any inference library is
+        imported; an ONNX model is then checked against the spec and against the weights.
+
+        With a ``SHA256SUMS`` file every file it lists is verified first; an exported bundle
+        (spec with a "model" entry) without one is refused."""
         path = Path(path)
         spec_path = path / SPEC_FILE
         if not spec_path.is_file():
             raise PolicyBundleError(
-                f"{path}: no {SPEC_FILE} here; a bundle is a directory written by `uavnav train`")
+                f"{path}: no {SPEC_FILE} here; a bundle is a directory written by `uavnav train`"
+                " or `uavnav export`")
+        sums = verify_checksums(path) if (path / CHECKSUM_FILE).exists() else None
         try:
             raw = json.loads(spec_path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
@@ -146,13 +273,16 @@ class Policy:
         if not weights.is_file():
             raise PolicyBundleError(f"{path}: weights file {weights.name} is missing")
         want = raw.get("weights", {}).get("sha256")
-        if want and _sha256(weights) != want:
+        if want and sha256_file(weights) != want:
             raise PolicyBundleError(
                 f"{weights}: checksum mismatch (file changed or truncated); re-copy the bundle")
+        onnx_model = _model_file(path, raw, sums)
         layers = _read_layers(weights, spec)
         _check_expectations(spec, expect_observation, expect_actions, expect_decision_period_s,
                             str(path))
-        return cls(spec, layers, path, backend)
+        if backend == "auto":
+            backend, _ = choose_backend(backend, path)
+        return cls(spec, layers, path, backend, onnx_model)
 
     def logits(self, obs: np.ndarray) -> np.ndarray:
         """Action logits (N, num_actions) for observations (N, obs_size) or (obs_size,)."""
@@ -170,13 +300,36 @@ class Policy:
 
             with torch.no_grad():
                 out = self._torch(torch.from_numpy(x)).numpy()
+        elif self._onnx is not None:
+            out = self._onnx.run([ONNX_OUTPUT], {ONNX_INPUT: x})[0]
         else:
-            h = x
-            for w, b in self.layers[:-1]:
-                h = self._act(h @ w.T + b)
-            w, b = self.layers[-1]
-            out = h @ w.T + b
+            out = self._numpy_logits(x)
         return out[0] if single else out
+
+    def _numpy_logits(self, x: np.ndarray) -> np.ndarray:
+        h = x
+        for w, b in self.layers[:-1]:
+            h = self._act(h @ w.T + b)
+        w, b = self.layers[-1]
+        return h @ w.T + b
+
+    def _check_onnx_matches_weights(self, model: Path) -> None:
+        """Refuse a model.onnx that does not compute the weights' logits (a model file
+        from another policy next to this spec, or a broken export)."""
+        probe = probe_observations(self.spec.observation, 256, seed=0)
+        ref = self._numpy_logits(probe)
+        try:
+            got = self._onnx.run([ONNX_OUTPUT], {ONNX_INPUT: probe})[0]
+        except Exception as exc:  # onnxruntime's own exception types
+            raise PolicyBundleError(
+                f"{model}: cannot run a batch of observations: {exc}; re-export the bundle"
+            ) from None
+        diff = float(np.max(np.abs(got - ref)))
+        scale = max(1.0, float(np.max(np.abs(ref))))
+        if not diff <= ONNX_MATCH_TOL * scale:
+            raise PolicyBundleError(
+                f"{model}: does not compute the same logits as {WEIGHTS_FILE} (max difference "
+                f"{diff:.3g}); the two files come from different policies: re-export the bundle")
 
     def act(self, obs: np.ndarray, *, deterministic: bool = True,
             rng: np.random.Generator | None = None) -> np.ndarray | int:
@@ -191,6 +344,70 @@ class Policy:
             u = rng.random(p.shape[:-1] + (1,))
             a = (p.cumsum(axis=-1) < u).sum(axis=-1)
         return int(a) if np.ndim(a) == 0 else a
+
+
+def probe_observations(spec: ObservationSpec, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` seeded random observations (float32) spread over the spec's box
+    [low, high] (heading in [-1, 1], distance in [0, clip], beams in [0, 1])."""
+    rng = np.random.default_rng(seed)
+    lo, hi = spec.low(), spec.high()
+    return (lo + (hi - lo) * rng.random((count, spec.size()))).astype(np.float32)
+
+
+def _model_file(path: Path, raw: dict[str, Any], sums: dict[str, str] | None) -> Path | None:
+    """The exported model's path, checked against the spec's "model" entry, or None."""
+    entry = raw.get("model")
+    if entry is None:
+        return None
+    if not isinstance(entry, dict) or entry.get("format") != "onnx":
+        raise PolicyBundleError(f"{path / SPEC_FILE}: \"model\" must describe an ONNX file "
+                                f"(format \"onnx\"), got {entry!r}")
+    if sums is None:
+        raise PolicyBundleError(
+            f"{path}: exported bundle without {CHECKSUM_FILE}; refusing to fly files that "
+            "cannot be verified: re-copy the whole directory written by `uavnav export`")
+    name = str(entry.get("file", MODEL_FILE))
+    if name not in sums or SPEC_FILE not in sums:
+        raise PolicyBundleError(
+            f"{path / CHECKSUM_FILE}: must list {SPEC_FILE} and {name}; re-export the bundle")
+    model = path / name
+    if entry.get("sha256") != sums[name]:
+        raise PolicyBundleError(
+            f"{model}: its SHA-256 differs from the one in {SPEC_FILE}; re-export the bundle")
+    return model
+
+
+def _onnx_session(model: Path, spec: BundleSpec):
+    """An onnxruntime CPU session (one thread: a small MLP gains nothing from a pool, and
+    idle pool threads spin) after checking the model's input/output against the spec."""
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        raise PolicyBundleError(
+            "inference backend 'onnx' needs onnxruntime, which is not installed: "
+            "pip install 'uavnav[companion]' (or choose --inference numpy)") from None
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    opts.log_severity_level = 3
+    try:
+        session = ort.InferenceSession(str(model), sess_options=opts,
+                                       providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own Exception subclasses
+        raise PolicyBundleError(f"{model}: onnxruntime cannot load it: {exc}") from None
+    ins, outs = session.get_inputs(), session.get_outputs()
+    want_in, want_out = spec.observation.size(), spec.actions.num_actions
+    if [i.name for i in ins] != [ONNX_INPUT] or [o.name for o in outs] != [ONNX_OUTPUT]:
+        raise PolicyBundleError(
+            f"{model}: expected one input {ONNX_INPUT!r} and one output {ONNX_OUTPUT!r}, got "
+            f"inputs {[i.name for i in ins]} and outputs {[o.name for o in outs]}")
+    for what, arg, size in (("input", ins[0], want_in), ("output", outs[0], want_out)):
+        shape = list(arg.shape)
+        if arg.type != "tensor(float)" or len(shape) != 2 or shape[1] != size:
+            raise PolicyBundleError(
+                f"{model}: {what} {arg.name!r} is {arg.type} {shape}, the spec needs "
+                f"tensor(float) [batch, {size}]")
+    return session
 
 
 def _read_layers(weights: Path, spec: BundleSpec) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -10,8 +10,10 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
+SHIELD_STOP_DISTANCE_M = 0.7  # autonomy.safety.SafetyConfig's default
 
 
 def _world_show(args: argparse.Namespace) -> int:
@@ -69,12 +71,35 @@ def _train(args: argparse.Namespace) -> int:
     from training.trainer import TrainConfig, Trainer
 
     warnings.filterwarnings("ignore", message=".*mini-batch size.*", category=UserWarning)
-    out = args.out or f"runs/{args.preset}-m{args.reward_model}-s{args.seed}"
+    rllib = args.backend == "rllib"
+    if not rllib and (args.address is not None or args.num_env_runners):
+        print("error: --address and --num-env-runners need --backend rllib", file=sys.stderr)
+        return 2
+    prefix = "rllib-" if rllib else ""
+    out = args.out or f"runs/{prefix}{args.preset}-m{args.reward_model}-s{args.seed}"
     cfg = TrainConfig(preset=args.preset, reward_model=args.reward_model, seed=args.seed,
                       out_dir=out, max_iterations=args.max_iterations,
                       progress=not args.no_progress, checkpoint_every=args.checkpoint_every)
-    trainer = Trainer(cfg)
-    result = trainer.run()
+    if rllib:
+        try:
+            import ray  # noqa: F401
+
+            from training.rllib_backend import RayConfig, RayUnavailableError, RLlibTrainer
+        except ImportError:
+            print("error: --backend rllib needs Ray RLlib: pip install 'uavnav[rllib]'",
+                  file=sys.stderr)
+            return 2
+        try:
+            trainer = RLlibTrainer(cfg, RayConfig(address=args.address,
+                                                  num_env_runners=args.num_env_runners))
+            with trainer:
+                result = trainer.run()
+        except (RayUnavailableError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    else:
+        trainer = Trainer(cfg)
+        result = trainer.run()
     from training.summary import write_run_summary
 
     summary = write_run_summary(trainer, result, eval_episodes=args.eval_episodes)
@@ -95,6 +120,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--eval-episodes", type=int, default=1000,
                    help="episodes per room of the final evaluation (0 = skip)")
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--backend", choices=["sb3", "rllib"], default="sb3",
+                   help="PPO engine: Stable-Baselines3 on this machine, or Ray RLlib (local "
+                   "Ray instance, or a cluster with --address); needs uavnav[rllib]")
+    t.add_argument("--address", help="rllib: join a running Ray cluster (`auto` or HOST:PORT) "
+                   "instead of starting a local instance")
+    t.add_argument("--num-env-runners", type=int, default=0,
+                   help="rllib: sampling processes, the preset's vehicles split over them "
+                   "(0 = sample in the driver)")
     t.set_defaults(handler=_train)
 
 
@@ -107,11 +140,22 @@ def _resolve_bundle(name: str) -> str:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    import logging
+
+    from autonomy.link import LinkError
     from autonomy.policy import Policy, PolicyBundleError
+    from autonomy.safety import SafetyConfig
     from simvehicle.world import ScenarioError
     from training.envs.config import NavEnvConfig
-    from training.evaluate import evaluate
+    from training.evaluate import evaluate, evaluate_mavlink
+    from training.simproc import SimProcessError
 
+    # the shield logs each intervention it starts; the summary counts them all
+    logging.getLogger("uavnav.safety").setLevel(logging.WARNING if args.verbose else logging.ERROR)
+    episodes = args.episodes if args.episodes is not None else (
+        1000 if args.mode == "fast" else 50)
+    shields = {"off": [False], "on": [True], "both": [False, True]}[args.shield]
+    results = {}
     try:
         policy = Policy.load(_resolve_bundle(args.bundle))
         spec = policy.spec
@@ -121,38 +165,84 @@ def _eval(args: argparse.Namespace) -> int:
                            lidar_range_m=spec.observation.max_range_m,
                            decision_period_s=spec.decision_period_s,
                            max_episode_steps=int(spec.raw.get("max_episode_steps", 300)))
-        res = evaluate(policy, cfg, episodes=args.episodes, seed=args.seed,
-                       keep_trajectories=12 if args.png else 0, progress=not args.json)
+        for on in shields:
+            shield = SafetyConfig(stop_distance_m=args.stop_distance) if on else None
+            keep = 12 if args.png and on == shields[-1] else 0
+            if args.mode == "fast":
+                res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
+                               keep_trajectories=keep, progress=not args.json, shield=shield)
+            else:
+                from training.envs.mavlink_env import MavlinkEnvConfig
+
+                link = MavlinkEnvConfig(url=args.connect, speed_factor=args.speed_factor,
+                                        shield=shield)
+                res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
+                                       keep_trajectories=keep, progress=not args.json)
+            results["shield_on" if on else "shield_off"] = res
     except (PolicyBundleError, ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except (LinkError, SimProcessError) as exc:
+        print(f"error: in-the-loop evaluation failed: {exc}", file=sys.stderr)
+        return 3
+    last = list(results.values())[-1]
     if args.png:
         from training.envs.scenarios import resolve_scenarios
         from training.report import plot_trajectories
 
-        plot_trajectories(resolve_scenarios(args.scenario)[0], res.trajectories, res.goals_ne_m,
-                          args.png, title=f"{args.scenario}: goal rate {res.goal_rate:.1%}")
+        plot_trajectories(resolve_scenarios(args.scenario)[0], last.trajectories, last.goals_ne_m,
+                          args.png, title=f"{args.scenario}: goal rate {last.goal_rate:.1%}")
     if args.json:
-        print(json.dumps(res.to_json()))
-    else:
+        if len(results) == 1:
+            print(json.dumps(last.to_json()))
+        else:
+            print(json.dumps({k: r.to_json() for k, r in results.items()}))
+        return 0
+    for key, res in results.items():
         t = res.mean_time_to_goal_s
         e = res.path_efficiency
-        print(f"{args.scenario}: {res.episodes} episodes  goal {res.goal_rate:.1%}  "
-              f"collision {res.collision_rate:.1%}  timeout {res.timeout_rate:.1%}  "
+        extra = ""
+        if res.shield:
+            extra = (f"  interventions {res.interventions or 'none'} in "
+                     f"{res.episodes_with_intervention} episodes")
+        print(f"{args.scenario} [{res.mode}, {key.replace('_', ' ')}]: {res.episodes} episodes  "
+              f"goal {res.goal_rate:.1%}  collision {res.collision_rate:.1%}  "
+              f"timeout {res.timeout_rate:.1%}  "
               f"time to goal {t if t is None else f'{t:.1f} s'}  "
-              f"path efficiency {e if e is None else f'{e:.3f}'}")
+              f"path efficiency {e if e is None else f'{e:.3f}'}{extra}")
+    if len(results) == 2:
+        print(f"goal rate without shield {results['shield_off'].goal_rate:.1%}, "
+              f"with shield {results['shield_on'].goal_rate:.1%}")
     return 0
 
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
-    e = sub.add_parser("eval", help="evaluate a policy bundle (fast batched simulation)")
+    e = sub.add_parser("eval", help="evaluate a policy bundle (fast simulation or over MAVLink)")
     e.add_argument("bundle", help="bundle directory, or `default` for the bundled policy")
     e.add_argument("--scenario", default="paper-room",
                    help="built-in name, TOML file, or procedural:A-B")
-    e.add_argument("--episodes", type=int, default=1000)
+    e.add_argument("--mode", choices=["fast", "mavlink"], default="fast",
+                   help="fast: the batched training simulation; mavlink: the runtime's link, "
+                        "estimator and observation against `uavnav sim` over UDP")
+    e.add_argument("--episodes", type=int,
+                   help="episodes to run (default 1000 fast, 50 mavlink)")
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--shield", choices=["off", "on", "both"], default="off",
+                   help="filter setpoints with the safety shield; both: evaluate without and "
+                        "with it and print both goal rates")
+    e.add_argument("--stop-distance", type=float, default=SHIELD_STOP_DISTANCE_M,
+                   help="shield: stop forward motion below this range ahead, m "
+                        f"(default {SHIELD_STOP_DISTANCE_M})")
+    e.add_argument("--speed-factor", type=float, default=10.0,
+                   help="mavlink: simulated seconds per wall second of the simulator started "
+                        "in the background (default 10)")
+    e.add_argument("--connect", metavar="URL",
+                   help="mavlink: fly a running `uavnav sim --sim-control` at this URL "
+                        "(e.g. udpin://0.0.0.0:14540) instead of starting one")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--png", help="write a top view of some evaluation trajectories")
+    e.add_argument("-v", "--verbose", action="store_true",
+                   help="log every start of a shield intervention to stderr")
     e.set_defaults(handler=_eval)
 
 
@@ -181,6 +271,36 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     f.set_defaults(handler=fly_cli.run)
 
 
+def _export(args: argparse.Namespace) -> int:
+    from autonomy.policy import PolicyBundleError
+    from training.export import export_bundle
+
+    try:
+        res = export_bundle(_resolve_bundle(args.bundle), args.out, force=args.force)
+    except PolicyBundleError as exc:
+        print(f"uavnav export: {exc}", file=sys.stderr)
+        return 2
+    print(f"uavnav export: wrote {', '.join(res.files)} to {res.out_dir}")
+    if res.max_abs_logit_diff is None:
+        print("uavnav export: onnxruntime is not installed here: the ONNX model was not run; "
+              "the runtime checks it against the weights when it loads it")
+    else:
+        print(f"uavnav export: onnxruntime vs numpy on 1000 probe observations: max |logit "
+              f"difference| {res.max_abs_logit_diff:.2g}, same actions: {res.same_actions}")
+    return 0 if res.same_actions in (None, True) else 1
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    x = sub.add_parser("export", help="export a policy bundle for a companion computer "
+                       "(ONNX model, spec, SHA256SUMS)")
+    x.add_argument("bundle", help="bundle directory, or `default` for the bundled policy")
+    x.add_argument("--out", required=True, type=Path, metavar="DIR",
+                   help="new (or empty) directory for the exported bundle")
+    x.add_argument("--force", action="store_true",
+                   help="replace the bundle files in a non-empty --out directory")
+    x.set_defaults(handler=_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavnav",
@@ -193,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_demo(sub)
     _add_fly(sub)
+    _add_export(sub)
     return parser
 
 
