@@ -1,14 +1,31 @@
-"""Fast batched evaluation of a policy bundle: goal / collision / timeout rates, mean time to
-goal and path efficiency (path length / straight-line start-goal distance) over exactly N
-episodes, deterministic (argmax) actions, seeded."""
+"""Evaluation of a policy bundle: goal / collision / timeout rates, mean time to goal and path
+efficiency (path length / straight-line start-goal distance) over exactly N episodes,
+deterministic (argmax) actions, seeded.
+
+* ``evaluate`` — fast: the batched training simulation (``training.envs.core``);
+* ``evaluate_mavlink`` — in the loop: the in-the-loop env (``training.envs.mavlink_env``),
+  i.e. link, estimator and observation of the runtime against ``uavnav sim`` over UDP.
+
+Both return the same :class:`EvalResult`, so the two can be compared. Both take an optional
+``shield`` (``autonomy.safety.SafetyConfig``): every setpoint then goes through
+``autonomy.safety.SafetyShield`` as in flight, and the result counts the interventions by
+name (``interventions``) and the episodes with at least one (``episodes_with_intervention``).
+In the fast evaluation the shield reads the forward sector of each vehicle's
+OBSTACLE_DISTANCE view (the same 72-sector message the runtime receives, at the true pose)
+and a stopped setpoint is flown as the action with forward speed 0 and the same yaw rate.
+"""
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from autonomy.policy import Policy
+from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
+from simvehicle.lidar import cast, to_obstacle_distance
 from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
 
@@ -25,24 +42,103 @@ class EvalResult:
     trajectories: list[np.ndarray] = field(default_factory=list, repr=False)
     goals_ne_m: list[np.ndarray] = field(default_factory=list, repr=False)
     outcomes: list[str] = field(default_factory=list, repr=False)
+    mode: str = "fast"
+    shield: bool = False
+    interventions: dict[str, int] = field(default_factory=dict)
+    episodes_with_intervention: int = 0
+    details: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict:
+        """The metrics; ``details`` holds mode-specific extras (late steps, lost vehicles)."""
         return {
             "episodes": self.episodes, "goal_rate": self.goal_rate,
             "collision_rate": self.collision_rate, "timeout_rate": self.timeout_rate,
             "mean_time_to_goal_s": self.mean_time_to_goal_s,
             "path_efficiency": self.path_efficiency, "scenario": self.scenario,
+            "mode": self.mode, "shield": self.shield,
+            "interventions": dict(sorted(self.interventions.items())),
+            "episodes_with_intervention": self.episodes_with_intervention,
+            "details": self.details,
         }
 
 
+def _summarise(outcomes: list[str], times: list[float], effs: list[float], **kw: Any) -> EvalResult:
+    k = len(outcomes)
+    return EvalResult(
+        episodes=k,
+        goal_rate=outcomes.count("goal") / k,
+        collision_rate=outcomes.count("collision") / k,
+        timeout_rate=outcomes.count("timeout") / k,
+        mean_time_to_goal_s=float(np.mean(times)) if times else None,
+        path_efficiency=float(np.mean(effs)) if effs else None, outcomes=outcomes, **kw)
+
+
+class _FastShield:
+    """One ``SafetyShield`` per vehicle slot of a ``BatchedNavSim`` (so each logs its own
+    intervention runs); filters a batch of actions against the slots' OBSTACLE_DISTANCE
+    views and maps every changed setpoint back to the action that flies it."""
+
+    def __init__(self, config: SafetyConfig, sim: BatchedNavSim, seed: int) -> None:
+        self.sim = sim
+        self.shields = [SafetyShield(config) for _ in range(sim.num_envs)]
+        self.table = sim.actions.table
+        # lidar noise draws from its own generator: the episodes stay those of shield off
+        self.rng = np.random.default_rng(seed + 7919) if sim.lidar.is_random else None
+
+    def _index(self, fwd: float, rate: float) -> int:
+        hit = np.flatnonzero((self.table[:, 0] == fwd) & (self.table[:, 1] == rate))
+        if hit.size == 0:
+            raise ValueError(f"the shield asks for forward {fwd} m/s at yaw rate {rate} rad/s, "
+                             "which no action of the table flies; the shield needs an action "
+                             "table with forward speed 0 for every yaw rate")
+        return int(hit[0])
+
+    def filter(self, actions: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(actions to fly, bool (N,) slots whose setpoint the shield changed)."""
+        sim = self.sim
+        pos, yaw = sim.true_pose()
+        out = np.asarray(actions).reshape(-1).copy()
+        hit = np.zeros(sim.num_envs, dtype=bool)
+        for sc, idx, _ in sim.groups:
+            view = to_obstacle_distance(cast(sc.geometry, pos[idx], yaw[idx], sim.lidar,
+                                             self.rng), sim.lidar)
+            for row, i in enumerate(idx):
+                if not active[i]:
+                    continue
+                t = float(sim.steps[i]) * sim.config.decision_period_s
+                scan = RangeScan(view.distances_cm[row], view.increment_deg,
+                                 view.angle_offset_deg, float(view.max_distance_cm), t)
+                fwd, rate = self.table[out[i]]
+                d = self.shields[i].filter(float(fwd), float(rate), SafetyInput(
+                    t_s=t, telemetry_age_s=0.0, estimator_healthy=True,
+                    pos_ne_m=(float(pos[i, 0]), float(pos[i, 1])), yaw_rad=float(yaw[i]),
+                    scan=scan))
+                if d.interventions:
+                    hit[i] = True
+                    out[i] = self._index(d.forward_m_s, d.yaw_rate_rad_s)
+        return out, hit
+
+    @property
+    def counts(self) -> dict[str, int]:
+        total: Counter = Counter()
+        for s in self.shields:
+            total.update(s.counts)
+        return dict(total)
+
+
 def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: int = 0,
-             num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False) -> EvalResult:
-    """Run exactly ``episodes`` episodes of ``config`` with ``policy``."""
+             num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False,
+             shield: SafetyConfig | None = None) -> EvalResult:
+    """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
+    with every setpoint filtered by a safety shield of ``shield`` when given."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     n = min(num_envs, episodes)
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
+    guard = _FastShield(shield, sim, seed) if shield is not None else None
+    touched = np.zeros(n, dtype=bool)
+    with_intervention = 0
     quota = np.array([len(range(i, episodes, n)) for i in range(n)])
     sim.reset_slots(np.arange(n))
     obs = sim.observe()
@@ -59,6 +155,9 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         bar = tqdm(total=episodes, desc=f"eval {config.scenario}", unit="ep")
     while active.any():
         actions = np.asarray(policy.act(obs))
+        if guard is not None:
+            actions, hit = guard.filter(actions, active)
+            touched |= hit
         out = sim.step(actions)
         pos, _ = sim.true_pose()
         done = (out.terminated | out.truncated) & active
@@ -75,6 +174,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                 kept.append(np.array(trajs[i]))
                 goals.append(sim.goal_ne_m[i].copy())
             quota[i] -= 1
+            with_intervention += int(touched[i])
+            touched[i] = False
             if bar is not None:
                 bar.update(1)
         ended = np.flatnonzero(done)
@@ -89,13 +190,72 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         obs = out.obs
     if bar is not None:
         bar.close()
-    k = len(outcomes)
-    return EvalResult(
-        episodes=k,
-        goal_rate=outcomes.count("goal") / k,
-        collision_rate=outcomes.count("collision") / k,
-        timeout_rate=outcomes.count("timeout") / k,
-        mean_time_to_goal_s=float(np.mean(times)) if times else None,
-        path_efficiency=float(np.mean(effs)) if effs else None,
-        scenario=config.scenario, trajectories=kept, goals_ne_m=goals, outcomes=outcomes,
-    )
+    return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
+                      goals_ne_m=goals, mode="fast", shield=guard is not None,
+                      interventions=guard.counts if guard is not None else {},
+                      episodes_with_intervention=with_intervention)
+
+
+def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,
+                     link: Any = None, keep_trajectories: int = 0,
+                     progress: bool = False) -> EvalResult:
+    """Run exactly ``episodes`` episodes in the loop over MAVLink (``MavlinkNavEnv``).
+
+    ``link`` is a ``training.envs.mavlink_env.MavlinkEnvConfig`` (None: start a simulator at
+    speed factor 10, no shield); its ``shield`` switches the safety shield on. Episode k flies
+    room ``k % len(pool)`` of ``config.scenario``; starts, goals and yaws come from ``seed``.
+    Time to goal counts decision periods, as in the fast evaluation; positions are the
+    runtime's estimates.
+    """
+    from training.envs.mavlink_env import MavlinkEnvConfig, MavlinkNavEnv
+
+    if episodes < 1:
+        raise ValueError("episodes must be >= 1")
+    link = link if link is not None else MavlinkEnvConfig()
+    outcomes: list[str] = []
+    times: list[float] = []
+    effs: list[float] = []
+    kept: list[np.ndarray] = []
+    goals: list[np.ndarray] = []
+    with_intervention = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=episodes, desc=f"eval mavlink {config.scenario}", unit="ep")
+    env = MavlinkNavEnv(config, link)
+    try:
+        for k in range(episodes):
+            obs, info = env.reset(seed=seed if k == 0 else None,
+                                  options={"room": k % len(env.rooms)})
+            traj = [info["pos_ne_m"]]
+            goal_ne = info["goal_ne_m"]
+            while True:
+                obs, _, terminated, truncated, info = env.step(int(policy.act(obs)))
+                traj.append(info["pos_ne_m"])
+                if terminated or truncated:
+                    break
+            ep = info["episode"]
+            outcomes.append(info["reason"])
+            if info["reason"] == "goal":
+                times.append(ep["l"] * config.decision_period_s)
+                effs.append(ep["path_length_m"] / max(ep["straight_line_m"], 1e-9))
+            with_intervention += int(ep["steps_with_intervention"] > 0)
+            if len(kept) < keep_trajectories:
+                kept.append(np.array(traj))
+                goals.append(np.asarray(goal_ne).copy())
+            if bar is not None:
+                bar.update(1)
+        counts = dict(env.shield.counts) if env.shield is not None else {}
+        details = {"speed_factor": None if link.url else link.speed_factor,
+                   "lost_rate": outcomes.count("lost") / len(outcomes),
+                   "late_steps": env.late_steps, "offboard_recoveries": env.offboard_recoveries,
+                   "pause_between_steps": link.pause_between_steps}
+    finally:
+        env.close()
+        if bar is not None:
+            bar.close()
+    return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
+                      goals_ne_m=goals, mode="mavlink", shield=link.shield is not None,
+                      interventions=counts, episodes_with_intervention=with_intervention,
+                      details=details)

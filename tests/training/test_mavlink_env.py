@@ -1,0 +1,196 @@
+"""The in-the-loop env and `uavnav eval --mode mavlink` against a real background simulator.
+
+One simulator process (``training.simproc``, paper-room, speed factor 10, sim control on)
+serves the whole module; each env connects to it over loopback UDP.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from autonomy.link import LinkError
+from autonomy.policy import Policy
+from training.bundled import default_bundle_path
+from training.envs.config import NavEnvConfig
+from training.envs.gym_env import IndoorNavEnv
+from training.envs.mavlink_env import ENV_ID, MavlinkEnvConfig, MavlinkNavEnv, register, room_pool
+from training.simproc import SimProcess, SimProcessConfig
+
+pytestmark = pytest.mark.timeout(120)
+
+REPO = Path(__file__).resolve().parents[2]
+SPEED = 10.0
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with SimProcess(SimProcessConfig(scenario="paper-room", speed_factor=SPEED)) as proc:
+        yield proc
+
+
+@pytest.fixture()
+def env(sim):
+    e = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"), MavlinkEnvConfig(url=sim.url))
+    yield e
+    e.close()
+
+
+def test_spaces_match_the_fast_env(env):
+    fast = IndoorNavEnv(scenario="paper-room")
+    assert env.observation_space == fast.observation_space
+    assert env.action_space == fast.action_space
+
+
+def test_passes_check_env(env):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+    # allow-list: none of gymnasium's checker warnings is expected
+    assert [str(w.message) for w in caught if "gymnasium" in str(w.filename)] == []
+
+
+def test_reset_places_vehicle_at_the_drawn_start_facing_the_drawn_yaw(env):
+    obs, info = env.reset(seed=3, options={"start_index": 0, "goal_index": 8, "yaw_rad": 0.5})
+    pts = env.rooms[0].scenario.points_ne_m
+    assert np.allclose(info["start_ne_m"], pts[0]) and np.allclose(info["goal_ne_m"], pts[8])
+    assert np.hypot(*(info["pos_ne_m"] - pts[0])) < 0.1
+    # heading = wrap(bearing - yaw), scaled by pi, as the runtime builds it
+    d = pts[8] - pts[0]
+    want = (math.atan2(d[1], d[0]) - 0.5 + math.pi) % (2 * math.pi) - math.pi
+    assert obs[0] * math.pi == pytest.approx(want, abs=0.05)
+    assert obs[1] == pytest.approx(np.hypot(*d) / 30.0, abs=0.01)
+    # same seed -> same episode draw (start, goal) as a fresh reset
+    _, a = env.reset(seed=11)
+    _, b = env.reset(seed=11)
+    assert np.array_equal(a["start_ne_m"], b["start_ne_m"])
+    assert np.array_equal(a["goal_ne_m"], b["goal_ne_m"])
+
+
+def test_steps_follow_the_vehicle_clock(env):
+    _, info = env.reset(seed=5)
+    prev_t, prev_deadline = info["t_s"], info["t_s"]
+    for _ in range(4):
+        _, _, term, trunc, info = env.step(2)  # 1 m/s, no turn
+        assert not trunc
+        # a step returns only once the vehicle clock passed its deadline; deadlines advance
+        # by one decision period, or restart one period after a late start
+        assert info["t_s"] >= info["deadline_s"]
+        if info["late"]:
+            assert info["deadline_s"] >= prev_t + 0.5 - 1e-6
+        else:
+            assert info["deadline_s"] == pytest.approx(prev_deadline + 0.5)
+        prev_t, prev_deadline = info["t_s"], info["deadline_s"]
+        if term:
+            break
+    assert np.all(np.isfinite(info["pos_ne_m"]))
+
+
+def test_bundled_policy_reaches_goals_in_the_loop(env):
+    policy = Policy.load(default_bundle_path())
+    reasons = []
+    for k in range(3):
+        obs, _ = env.reset(seed=100 + k)
+        while True:
+            obs, reward, term, trunc, info = env.step(int(policy.act(obs)))
+            if term or trunc:
+                break
+        reasons.append(info["reason"])
+        assert info["episode"]["l"] >= 1
+        if info["reason"] == "goal":
+            assert info["distance_m"] <= 1.0 and reward > 1000  # +2000 goal term
+    assert reasons.count("goal") >= 2, reasons
+
+
+def test_crash_terminates_as_collision(env):
+    # paper-room point 4 (27, 3) faces the south wall at yaw 0 (north) within 3 m
+    pts = env.rooms[0].scenario.points_ne_m
+    start = int(np.argmax(pts[:, 0]))
+    env.reset(seed=0, options={"start_index": start, "goal_index": 0 if start else 1,
+                               "yaw_rad": 0.0})
+    for _ in range(30):
+        _, reward, term, trunc, info = env.step(2)  # straight ahead at 1 m/s
+        if term:
+            break
+    assert term and info["collision"] and info["reason"] == "collision"
+    assert info["reward_terms"]["terminal"] == -500.0
+    env.reset(seed=1)  # a crashed vehicle is placed hovering again
+
+
+def test_shield_stops_before_the_wall(sim):
+    from autonomy.safety import SafetyConfig
+
+    # at 1 m/s a decision period (0.5 s) flies 0.5 m before the shield looks again, and the
+    # vehicle needs room to brake: stop at 1.5 m (the 0.7 m default is too short for that)
+    e = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"),
+                      MavlinkEnvConfig(url=sim.url, shield=SafetyConfig(stop_distance_m=1.5)))
+    try:
+        pts = e.rooms[0].scenario.points_ne_m
+        start = int(np.argmax(pts[:, 0]))
+        e.reset(seed=0, options={"start_index": start, "goal_index": 0 if start else 1,
+                                 "yaw_rad": 0.0})
+        stopped = 0
+        for _ in range(20):
+            _, _, term, _, info = e.step(2)
+            if info["interventions"]:
+                assert "obstacle_stop" in info["interventions"]
+                assert info["setpoint"] == (0.0, 0.0)  # forward stopped, (zero) yaw rate kept
+                stopped += 1
+            if term:
+                break
+        assert stopped >= 1, "the shield never stopped the vehicle flying at a wall"
+        assert sum(e.shield.counts.values()) == stopped
+    finally:
+        e.close()
+
+
+def test_registered_with_gymnasium(sim):
+    register()
+    e = gym.make(ENV_ID, scenario="paper-room", url=sim.url)
+    try:
+        assert e.spec.nondeterministic
+        obs, _ = e.reset(seed=0)
+        assert obs in e.observation_space
+    finally:
+        e.close()
+
+
+def test_refuses_a_simulator_without_sim_control():
+    with SimProcess(SimProcessConfig(scenario="paper-room", sim_control=False)) as plain, \
+            pytest.raises(LinkError, match="--sim-control"):
+        MavlinkNavEnv(scenario="paper-room", url=plain.url)
+
+
+def test_bad_settings_are_refused_before_connecting():
+    with pytest.raises(TypeError, match="unknown IndoorNavMavlink settings"):
+        MavlinkNavEnv(scenario="paper-room", spead_factor=3)
+    with pytest.raises(ValueError, match="speed_factor"):
+        MavlinkEnvConfig(speed_factor=0)
+    assert [r.selector for r in room_pool("paper-room,procedural:4-5")][1:] == [(-1.0, 4.0),
+                                                                                (-1.0, 5.0)]
+
+
+def test_eval_mode_mavlink_json_keys(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "training.cli", "eval", "default", "--mode", "mavlink",
+         "--episodes", "5", "--speed-factor", str(SPEED), "--json"],
+        cwd=REPO, capture_output=True, text=True, timeout=110,
+        env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert {"episodes", "goal_rate", "collision_rate", "timeout_rate", "mean_time_to_goal_s",
+            "path_efficiency", "scenario"} <= set(res)
+    assert res["episodes"] == 5 and res["mode"] == "mavlink" and res["shield"] is False
+    assert res["goal_rate"] + res["collision_rate"] + res["timeout_rate"] \
+        + res["details"]["lost_rate"] == pytest.approx(1.0)
+    assert {"late_steps", "offboard_recoveries", "speed_factor"} <= set(res["details"])
