@@ -70,7 +70,7 @@ class FlyConfig:
     mission_file: Path | None = None
     takeoff: bool = False
     land_at_end: bool = False
-    goal_radius_m: float = 0.5
+    goal_radius_m: float = 1.0
     max_flight_s: float = 600.0
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     log_dir: Path | None = None

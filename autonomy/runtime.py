@@ -49,15 +49,32 @@ class RuntimeConfig:
     """goal_radius_m: reach distance. max_flight_s: give up after this much vehicle time
     in offboard (status "timeout"). ready_timeout_s: wall seconds to wait for a healthy
     estimate before offboard. takeoff_timeout_s: wall seconds to reach takeoff altitude.
-    loop_poll_s: wall seconds the loop waits for telemetry before re-checking link loss."""
+    loop_poll_s: wall seconds the loop waits for telemetry before re-checking link loss.
 
-    goal_radius_m: float = 0.5
+    Stall recovery (a recovery behaviour, as navigation stacks have): a deterministic policy
+    can settle into hovering in front of an obstacle. When the distance to the goal has not
+    shrunk by ``stall_progress_m`` within ``stall_window_s`` of vehicle time, the runtime
+    samples actions from the policy's own distribution (seeded) for ``recovery_s``, then
+    returns to argmax. Logged and counted as the intervention ``stall_recovery``;
+    ``stall_window_s = 0`` turns it off. The default window (25 s) is longer than the
+    slowest legitimate manoeuvre without progress: a 180 deg turn in place at the paper's
+    2/12 rad/s takes 19 s."""
+
+    goal_radius_m: float = 1.0
     max_flight_s: float = 600.0
     ready_timeout_s: float = 10.0
     takeoff_timeout_s: float = 60.0
     loop_poll_s: float = 0.02
+    stall_window_s: float = 25.0
+    stall_progress_m: float = 0.5
+    recovery_s: float = 5.0
+    recovery_seed: int = 0
 
     def __post_init__(self) -> None:
+        for name in ("stall_window_s", "stall_progress_m", "recovery_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"RuntimeConfig.{name} must be a number >= 0, got {v!r}")
         for name in ("goal_radius_m", "max_flight_s", "ready_timeout_s", "takeoff_timeout_s",
                      "loop_poll_s"):
             v = getattr(self, name)
@@ -115,6 +132,10 @@ class PolicyRuntime:
         self._scan: RangeScan | None = None
         self._goal_index = 0
         self.decisions = 0
+        self._progress_ref: tuple[float, float] | None = None  # (t_s, distance_m)
+        self._recover_until_s = -math.inf
+        self._recovery_rng = np.random.default_rng(self.config.recovery_seed)
+        self.stall_recoveries = 0
         self.events: list[str] = []
         self._queue: asyncio.Queue | None = None
 
@@ -290,6 +311,7 @@ class PolicyRuntime:
         obs = None
         action = None
         fwd = rate = 0.0
+        stochastic = False
         if est_ok:
             est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
@@ -309,6 +331,9 @@ class PolicyRuntime:
                     self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
                     return True
                 goal = self.goals[self._goal_index]
+                dist = float(distance_to_goal_m(np.array(pos), np.array(goal))[0])
+                self._progress_ref = None
+            stochastic = self._stalled(t, dist)
             if healthy and self._scan is not None:
                 sc = self._scan
                 spec = self.policy.spec
@@ -317,7 +342,8 @@ class PolicyRuntime:
                 obs = build_observation(spec.observation, np.array(pos), yaw, np.array(goal),
                                         sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
                                         min_cm, sc.max_distance_cm)[0]
-                action = int(self.policy.act(obs))
+                action = int(self.policy.act(obs, deterministic=not stochastic,
+                                             rng=self._recovery_rng))
                 fwd, rate = spec.actions.to_setpoint(action)
         decision = self.shield.filter(fwd, rate, SafetyInput(
             t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
@@ -329,10 +355,31 @@ class PolicyRuntime:
             "observation": None if obs is None else [float(v) for v in obs],
             "action": action, "policy_setpoint": [fwd, rate],
             "setpoint": [decision.forward_m_s, decision.yaw_rate_rad_s],
-            "safety_action": decision.action, "interventions": list(decision.interventions),
+            "safety_action": decision.action,
+            "interventions": list(decision.interventions)
+            + (["stall_recovery"] if obs is not None and stochastic else []),
             "reasons": list(decision.reasons),
         })
         self._write(record)
+        return False
+
+    def _stalled(self, t: float, dist: float) -> bool:
+        """True while a stall recovery runs (see RuntimeConfig); starts one when due."""
+        cfg = self.config
+        if cfg.stall_window_s <= 0:
+            return False
+        if t < self._recover_until_s:
+            return True
+        ref = self._progress_ref
+        if ref is None or dist <= ref[1] - cfg.stall_progress_m:
+            self._progress_ref = (t, dist)
+            return False
+        if t - ref[0] >= cfg.stall_window_s:
+            self.stall_recoveries += 1
+            self._recover_until_s = t + cfg.recovery_s
+            self._progress_ref = (t + cfg.recovery_s, dist)
+            self.event("stall recovery", distance_m=dist, until_s=self._recover_until_s)
+            return True
         return False
 
     def _result(self, status: str) -> FlightResult:
@@ -340,7 +387,10 @@ class PolicyRuntime:
         if self.estimator.initialised:
             x = self.estimator.state.x
             final = (float(x[0]), float(x[1]))
-        return FlightResult(status, self._goal_index, self.decisions, dict(self.shield.counts),
+        interventions = dict(self.shield.counts)
+        if self.stall_recoveries:
+            interventions["stall_recovery"] = self.stall_recoveries
+        return FlightResult(status, self._goal_index, self.decisions, interventions,
                             final, self.link.setpoints_sent, self.log_dir, list(self.events))
 
 

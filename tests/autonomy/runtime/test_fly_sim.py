@@ -8,6 +8,7 @@ import os
 import signal
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
@@ -120,3 +121,47 @@ def test_bundle_period_mismatch_is_refused(tmp_path, capsys):
     args = parser.parse_args([str(bundle), "--goal", "5,5", "--decision-period", "0.5"])
     assert fly_cli.run(args) == 2
     assert "decision period of 0.25 s" in capsys.readouterr().err
+
+
+def _write_hover_bundle(path):
+    """A policy whose argmax is always 'hover' (action 12) but whose distribution gives the
+    flying actions most of the mass: it deadlocks without stall recovery."""
+    from autonomy.actions import PAPER_ACTIONS
+    from autonomy.observation import ObservationSpec
+    from autonomy.policy import save_bundle
+
+    obs = ObservationSpec()
+    w1 = np.zeros((1, obs.size()), dtype=np.float32)
+    b1 = np.zeros(1, dtype=np.float32)
+    w2 = np.zeros((15, 1), dtype=np.float32)
+    b2 = np.zeros(15, dtype=np.float32)
+    b2[12] = 0.5  # hover is the single most likely action, ~10 % of the mass
+    spec = {"observation": obs.to_json(), "actions": PAPER_ACTIONS.to_json(),
+            "decision_period_s": 0.5, "network": {"activation": "tanh"}}
+    return save_bundle(path, spec, [(w1, b1), (w2, b2)])
+
+
+def test_stall_recovery_breaks_a_hover_deadlock(sim_vehicle, tmp_path):
+    bundle = _write_hover_bundle(tmp_path / "hover")
+    log_dir = tmp_path / "log"
+
+    async def main(window_s):
+        link = PymavlinkLink(sim_vehicle.url)
+        await link.connect(15.0)
+        try:
+            runtime = PolicyRuntime(
+                link, Policy.load(bundle), [(25.0, 25.0)], log_dir=log_dir,
+                shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
+                config=RuntimeConfig(max_flight_s=12.0, stall_window_s=window_s,
+                                     recovery_s=5.0))
+            return await runtime.run(takeoff=True)
+        finally:
+            await link.close()
+
+    result = asyncio.run(main(3.0))
+    assert result.status == "timeout"
+    assert result.interventions.get("stall_recovery", 0) >= 1
+    decisions = [r for r in _records(log_dir) if "event" not in r and r["action"] is not None]
+    recovering = [r for r in decisions if "stall_recovery" in r["interventions"]]
+    assert recovering and any(r["action"] != 12 for r in recovering)
+    assert all(r["action"] == 12 for r in decisions if r["t_s"] < recovering[0]["t_s"])
