@@ -121,7 +121,7 @@ def test_file_values_fill_unset_flags(tmp_path):
     assert args.bundle == "/var/lib/uavnav/policy" and args.connect_timeout == 30.0
     assert args.goal == [(9.0, 9.0), (3.0, 15.0)] and args.takeoff is True
     assert args.log == Path("/var/log/uavnav/20250304T050607Z")
-    assert args.max_flight == 300.0 and args.goal_radius == 0.5
+    assert args.max_flight == 300.0 and args.goal_radius == 1.0
 
 
 def test_no_config_gives_the_documented_defaults():
