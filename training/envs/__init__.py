@@ -11,10 +11,17 @@ __all__ = ["ENV_ID", "BatchedNavSim", "IndoorNavEnv", "IndoorNavVectorEnv", "Nav
            "register"]
 
 
+MAVLINK_ENV_ID = "uavnav/IndoorNavMavlink-v0"
+
+
 def register() -> None:
-    """Register ``uavnav/IndoorNav-v0`` with gymnasium (idempotent)."""
+    """Register ``uavnav/IndoorNav-v0`` and the in-the-loop ``uavnav/IndoorNavMavlink-v0``
+    with gymnasium (idempotent). Entry points are strings: nothing heavy is imported here."""
     import gymnasium as gym
 
+    if MAVLINK_ENV_ID not in gym.registry:
+        gym.register(id=MAVLINK_ENV_ID, entry_point="training.envs.mavlink_env:MavlinkNavEnv",
+                     nondeterministic=True)
     if ENV_ID in gym.registry:
         return
     gym.register(
