@@ -26,7 +26,7 @@ from pathlib import Path
 
 from autonomy.actions import PAPER_ACTIONS
 from autonomy.config_file import INFERENCE_CHOICES, ConfigError, merge_fly_args
-from autonomy.link import BACKENDS, LinkError, open_link
+from autonomy.link import BACKENDS, LinkError, check_url, open_link
 from autonomy.observation import ObservationSpec
 from autonomy.policy import Policy, PolicyBundleError, choose_backend
 from autonomy.runtime import TLOG, PolicyRuntime, RuntimeConfig
@@ -163,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
         goals = load_goals(args)
         if args.signing_key is not None and len(bytes.fromhex(args.signing_key)) != 32:
             raise ValueError("--signing-key must be 64 hex digits (32 bytes)")
+        check_url(args.connect, args.backend)
         bundle = resolve_bundle(args.bundle)
         inference, why = choose_backend(args.inference, bundle)
         policy = Policy.load(bundle, expect_observation=ObservationSpec(),

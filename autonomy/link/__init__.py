@@ -29,7 +29,22 @@ def open_link(url: str, backend: str = "pymavlink", **kwargs: object) -> Vehicle
     raise ValueError(f"unknown link backend {backend!r}; available: {', '.join(BACKENDS)}")
 
 
+def check_url(url: str, backend: str = "pymavlink") -> None:
+    """Raise ValueError naming the problem when ``url`` is not a connection URL ``backend``
+    accepts; nothing is opened."""
+    if backend == "pymavlink":
+        from autonomy.link.pymavlink_link import parse_url
+
+        parse_url(url)
+    elif backend == "mavsdk":
+        from autonomy.link.mavsdk_link import check_mavsdk_url
+
+        check_mavsdk_url(url)
+    else:
+        raise ValueError(f"unknown link backend {backend!r}; available: {', '.join(BACKENDS)}")
+
+
 __all__ = [
-    "BACKENDS", "CommandError", "ConnectionTimeoutError", "LinkClosedError", "LinkError",
+    "BACKENDS", "CommandError", "check_url", "ConnectionTimeoutError", "LinkClosedError", "LinkError",
     "ParamError", "VehicleLink", "VelocityBodySetpoint", "open_link", "px4_mode",
 ]

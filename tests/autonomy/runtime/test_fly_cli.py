@@ -116,3 +116,13 @@ def test_sigint_holds_then_lands_and_exits_130(sim_vehicle, tmp_path):
             if m.get_type() == "COMMAND_ACK" and m.command in (MAV_CMD_DO_SET_MODE,
                                                                   MAV_CMD_NAV_LAND)]
     assert acks[-2:] == [(MAV_CMD_DO_SET_MODE, 0), (MAV_CMD_NAV_LAND, 0)], acks
+
+
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+def test_bad_connection_url_is_refused_before_connecting(backend, capsys):
+    from autonomy import fly_cli
+
+    rc = fly_cli.main(["default", "--connect", "udp:/nowhere", "--goal", "1,1",
+                       "--backend", backend])
+    assert rc == 2
+    assert "udp:/nowhere" in capsys.readouterr().err
