@@ -1,6 +1,7 @@
 # Two entry points: `make demo` (the main job) and `make test` (the whole suite).
 # Both create .venv in the repo root on first use. torch is installed first as
-# torch==2.13.0 so that nothing pulls a CUDA build.
+# torch==2.13.0 so that nothing pulls a CUDA build. The rllib extra is part of the
+# environment so the RLlib backend's tests run too (ray pins gymnasium 1.2.2).
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -12,7 +13,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[train,test]'
+	$(BIN)/pip install -q -e '.[train,test,rllib]'
 	touch $(STAMP)
 
 demo: $(STAMP)

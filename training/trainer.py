@@ -142,6 +142,10 @@ class Trainer:
         resumed = (self.ckpt / "state.json").exists()
         if resumed:
             state = json.loads((self.ckpt / "state.json").read_text())
+            if state.get("backend", "sb3") != "sb3":
+                raise ValueError(
+                    f"{self.out} holds a {state['backend']} run; resume it with "
+                    f"`--backend {state['backend']}` or pick another --out")
             cur_state = CurriculumState.from_json(self.preset.curriculum, state["curriculum"])
             iteration, wall_before = state["iteration"], state["wall_s"]
             rows = [r for r in _read_rows(self.metrics_csv) if int(r["iteration"]) <= iteration]
@@ -247,7 +251,8 @@ class Trainer:
     def _checkpoint(self, model, cur_state, iteration: int, wall: float) -> None:
         self.ckpt.mkdir(parents=True, exist_ok=True)
         model.save(self.ckpt / "model.zip")
-        state = {"iteration": iteration, "wall_s": wall, "kl_coeff": getattr(model, "kl_coeff", 0.0),
+        state = {"backend": "sb3", "iteration": iteration, "wall_s": wall,
+                 "kl_coeff": getattr(model, "kl_coeff", 0.0),
                  "curriculum": cur_state.to_json()}
         tmp = self.ckpt / "state.json.tmp"
         tmp.write_text(json.dumps(state))
