@@ -301,6 +301,23 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
     x.set_defaults(handler=_export)
 
 
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("report", help="reproduction table (markdown) of training runs")
+    r.add_argument("runs", nargs="+", help="run directories written by `uavnav train`")
+
+    def handler(args: argparse.Namespace) -> int:
+        from training.report import reproduction_table
+
+        try:
+            print(reproduction_table(args.runs))
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"error: {exc} (is each path a finished `uavnav train` run?)", file=sys.stderr)
+            return 2
+        return 0
+
+    r.set_defaults(handler=handler)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="uavnav",
@@ -314,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_fly(sub)
     _add_export(sub)
+    _add_report(sub)
     return parser
 
 

@@ -57,3 +57,51 @@ def plot_trajectories(scenario, trajectories, goals_ne_m, png_path: str | Path,
 
     return save_top_view(scenario, png_path, trajectories=trajectories, goals_ne_m=goals_ne_m,
                          title=title)
+
+
+def run_row(run_dir: str | Path) -> dict:
+    """The reproduction-table figures of one training run directory (metrics.csv +
+    summary.json): goal-rate moving average at the end of the obstacle-free stage, its
+    maximum over the obstacle stage, the final 1,000-episode evaluations, wall time."""
+    import json
+
+    run_dir = Path(run_dir)
+    rows = read_metrics(run_dir / "metrics.csv")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    stages: dict[str, list[float]] = {}
+    for r in rows:
+        stages.setdefault(r["stage"], []).append(float(r["goal_rate_ma5"]))
+    final = summary["final"]
+    wall = float(final["wall_s"])
+    steps = int(rows[-1]["steps"]) if rows else 0
+    return {
+        "run": run_dir.name, **summary["config"],
+        "free_stage_final_ma5": stages.get("no-obstacles", [None])[-1],
+        "free_stage_iterations": len(stages.get("no-obstacles", [])),
+        "obstacle_stage_max_ma5": max(stages["obstacles"]) if "obstacles" in stages else None,
+        "obstacle_stage_iterations": len(stages.get("obstacles", [])),
+        "paper_room_goal_rate": final.get("paper_room", {}).get("goal_rate"),
+        "unseen_goal_rate": final.get("unseen_procedural", {}).get("goal_rate"),
+        "iterations": final["iterations"], "steps": steps, "wall_s": wall,
+        "steps_per_s": steps / wall if wall else None,
+    }
+
+
+def reproduction_table(run_dirs) -> str:
+    """A markdown table of :func:`run_row` for several runs."""
+    def pct(v):
+        return "—" if v is None else f"{100 * v:.1f} %"
+
+    lines = ["| run | preset | model | seed | MA5 end of obstacle-free stage | max MA5 with "
+             "obstacles | paper-room (1,000 ep.) | unseen rooms (1,000 ep.) | iterations | "
+             "steps | wall | steps/s |", "|" + "---|" * 12]
+    for d in run_dirs:
+        r = run_row(d)
+        lines.append(
+            f"| {r['run']} | {r['preset']} | {r['reward_model']} | {r['seed']} | "
+            f"{pct(r['free_stage_final_ma5'])} ({r['free_stage_iterations']} it.) | "
+            f"{pct(r['obstacle_stage_max_ma5'])} ({r['obstacle_stage_iterations']} it.) | "
+            f"{pct(r['paper_room_goal_rate'])} | {pct(r['unseen_goal_rate'])} | "
+            f"{r['iterations']} | {r['steps']:,} | {r['wall_s']:.0f} s | "
+            f"{r['steps_per_s']:,.0f} |")
+    return "\n".join(lines)

@@ -157,3 +157,18 @@ def test_same_seed_same_training(tmp_path):
                      for r in _rows(out / "metrics.csv")])
         runs[-1].append(np.load(out / "bundle" / "weights.npz")["pi.0.weight"].sum())
     assert runs[0] == runs[1]
+
+
+def test_run_summary_and_reproduction_table(learned, capsys):
+    from training.cli import main
+    from training.summary import write_run_summary
+
+    trainer, result = learned
+    summary = write_run_summary(trainer, result, eval_episodes=20)
+    final = summary["final"]
+    assert final["paper_room"]["episodes"] == 20 and final["unseen_procedural"]["episodes"] == 20
+    assert (trainer.out / "goal_rate.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["report", str(trainer.out)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert len(table) == 3 and "| fast | 2 | 0 |" in table[2]
+    assert f"{100 * final['paper_room']['goal_rate']:.1f} %" in table[2]
