@@ -31,10 +31,9 @@ def test_custom_mode_values_are_px4s():
     assert FlightMode.AUTO_RTL.custom_mode == (4 << 16) | (5 << 24)
 
 
-@pytest.mark.parametrize("mode", list(FlightMode))
+@pytest.mark.parametrize("mode", [m for m in FlightMode if m is not FlightMode.TERMINATION])
 def test_set_mode_decoding_inverts_the_encoding(mode):
-    if mode is FlightMode.TERMINATION:
-        pytest.skip("termination cannot be requested")
+    """Every requestable mode (termination cannot be requested by DO_SET_MODE)."""
     decoded, label = mode_from_set_mode(1, mode.main, mode.sub)
     assert decoded is mode
     assert label == mode.label
