@@ -246,6 +246,9 @@ class Policy:
         elif backend != "numpy":
             raise PolicyBundleError(
                 f"unknown inference backend {backend!r}: use onnx, torch or numpy")
+        # One inference now, so the first decision in flight does not pay for lazy
+        # initialisation inside torch / onnxruntime (several ms).
+        self.logits(np.zeros(spec.observation.size(), dtype=np.float32))
 
     @classmethod
     def load(cls, path: str | Path, *, expect_observation: ObservationSpec | None = None,

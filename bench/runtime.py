@@ -187,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--backend", choices=BACKENDS, default="pymavlink")
-    parser.add_argument("--duration", type=float, default=20.0, metavar="S",
-                        help="vehicle seconds of offboard flight (default 20)")
+    parser.add_argument("--duration", type=float, default=60.0, metavar="S",
+                        help="vehicle seconds of offboard flight (default 60: 121 decisions)")
     args = parser.parse_args(argv)
     remote, local = _free_ports()
     sim = subprocess.Popen(
