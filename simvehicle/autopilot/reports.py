@@ -157,4 +157,7 @@ _SIMPLE = {
     "BATTERY_STATUS": Telemetry.battery_status,
     "POSITION_TARGET_LOCAL_NED": Telemetry.position_target_local_ned,
     "GPS_GLOBAL_ORIGIN": Telemetry.gps_global_origin,
+    "VFR_HUD": Telemetry.vfr_hud,
+    "ALTITUDE": Telemetry.altitude,
+    "HIGHRES_IMU": Telemetry.highres_imu,
 }

@@ -44,6 +44,9 @@ STREAM_IDS: dict[str, int] = {
     "DISTANCE_SENSOR": mavlink2.MAVLINK_MSG_ID_DISTANCE_SENSOR,
     "POSITION_TARGET_LOCAL_NED": mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
     "GPS_GLOBAL_ORIGIN": mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+    "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+    "ALTITUDE": mavlink2.MAVLINK_MSG_ID_ALTITUDE,
+    "HIGHRES_IMU": mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
 }
 STREAM_NAMES: dict[int, str] = {v: k for k, v in STREAM_IDS.items()}
 
@@ -64,6 +67,12 @@ ONBOARD_RATES_HZ: dict[str, float] = {
     "POSITION_TARGET_LOCAL_NED": 10.0,
     "SYS_STATUS": 5.0,
     "SYSTEM_TIME": 1.0,
+    "VFR_HUD": 10.0,
+    "ALTITUDE": 10.0,
+    # PX4 sends HIGHRES_IMU at 50 Hz; scaled down to 10 Hz here (it is the costliest stream
+    # at high speed factors and nothing in the offboard use case reads it);
+    # MAV_CMD_SET_MESSAGE_INTERVAL restores any rate.
+    "HIGHRES_IMU": 10.0,
 }
 """PX4 "onboard" mode (API link)."""
 
@@ -81,6 +90,8 @@ NORMAL_RATES_HZ: dict[str, float] = {
     "OBSTACLE_DISTANCE": 1.0,
     "POSITION_TARGET_LOCAL_NED": 1.5,
     "SYS_STATUS": 1.0,
+    "VFR_HUD": 4.0,
+    "ALTITUDE": 1.0,
 }
 """PX4 "normal" mode (ground-station link)."""
 

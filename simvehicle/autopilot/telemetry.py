@@ -246,6 +246,36 @@ class Telemetry:
     def timesync_reply(self, now_s: float, ts1: int):
         return self.codec.timesync_encode(_ns(now_s), int(ts1))
 
+    def vfr_hud(self, v: VehicleView):
+        """HUD values: ground speed (m/s), heading (deg 0..359), throttle (% of hover
+        thrust: 50 when flying, 0 disarmed), altitude AMSL (m), climb rate (m/s, up)."""
+        speed = math.hypot(v.vel[0], v.vel[1])
+        heading = int(round(math.degrees(v.yaw))) % 360
+        throttle = 50 if v.armed else 0
+        return self.codec.vfr_hud_encode(speed, speed, heading, throttle,
+                                         self.alt0 - v.pos[2], -v.vel[2])
+
+    def altitude(self, v: VehicleView):
+        """ALTITUDE: AMSL from home altitude; local = -z; relative to home; the floor is
+        flat, so terrain altitude and bottom clearance are the height above z = 0."""
+        amsl = self.alt0 - v.pos[2]
+        height = -v.pos[2]
+        return self.codec.altitude_encode(_us(v.time_s), amsl, amsl, height,
+                                          v.home_ned[2] - v.pos[2], height, height)
+
+    def highres_imu(self, v: VehicleView):
+        """HIGHRES_IMU in body FRD: specific force (m/s^2; -9.81 on z when hovering level),
+        body rates (rad/s; only yaw rate is simulated), a level magnetometer field
+        (gauss, 0.2 G horizontal, 0.4 G down) turned by yaw, pressure from altitude."""
+        fwd, right = ned_to_body(v.yaw, v.acc[0], v.acc[1])
+        mag_n, mag_d = 0.2, 0.4
+        mag_fwd, mag_right = ned_to_body(v.yaw, mag_n, 0.0)
+        amsl = self.alt0 - v.pos[2]
+        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * amsl) ** 5.25588
+        return self.codec.highres_imu_encode(
+            _us(v.time_s), fwd, right, v.acc[2] - GRAVITY_M_S2, 0.0, 0.0, v.yaw_rate,
+            mag_fwd, mag_right, mag_d, pressure_hpa, 0.0, amsl, 25.0, 0x1FFF, 0)
+
     def position_target_local_ned(self, v: VehicleView):
         sp = v.setpoint
         if v.mode is FlightMode.OFFBOARD and sp is not None:

@@ -72,7 +72,7 @@ def test_set_message_interval_changes_disables_and_restores_a_stream():
 
 
 def test_set_message_interval_for_an_unstreamed_message_fails(pair):
-    pair.command(SET_INTERVAL, mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, 20_000)
+    pair.command(SET_INTERVAL, mavlink2.MAVLINK_MSG_ID_SCALED_IMU2, 20_000)
     assert pair.last_ack(SET_INTERVAL).result == mavlink2.MAV_RESULT_FAILED
     pair.command(SET_INTERVAL, 0, 20_000)
     assert pair.last_ack(SET_INTERVAL).result == mavlink2.MAV_RESULT_FAILED
@@ -94,15 +94,39 @@ def test_get_message_interval_reports_us_or_stopped(pair):
     pair.command(get, mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
     pair.command(SET_INTERVAL, mavlink2.MAVLINK_MSG_ID_ODOMETRY, -1)
     pair.command(get, mavlink2.MAVLINK_MSG_ID_ODOMETRY)
-    pair.command(get, mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU)
+    pair.command(get, mavlink2.MAVLINK_MSG_ID_SCALED_IMU2)
     intervals = [(m.message_id, m.interval_us) for m in pair.of_type("MESSAGE_INTERVAL")]
     assert intervals == [(0, 1_000_000), (mavlink2.MAVLINK_MSG_ID_ODOMETRY, -1),
-                         (mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, 0)]
+                         (mavlink2.MAVLINK_MSG_ID_SCALED_IMU2, 0)]
 
 
 def test_config_rate_overrides_are_validated():
-    with pytest.raises(ValueError, match="unknown stream 'HIGHRES_IMU'"):
-        AutopilotConfig(stream_rates_hz={"HIGHRES_IMU": 50.0})
+    with pytest.raises(ValueError, match="unknown stream 'SCALED_IMU2'"):
+        AutopilotConfig(stream_rates_hz={"SCALED_IMU2": 50.0})
     with pytest.raises(ValueError, match="must be a finite number >= 0"):
         AutopilotConfig(stream_rates_hz={"ATTITUDE": -1.0})
     assert set(ONBOARD_RATES_HZ) <= set(STREAM_IDS)
+
+
+def test_hud_altitude_and_imu_streams_describe_the_hovering_vehicle():
+    import math
+
+    from tests.simvehicle.autopilot.harness import armed_hovering
+
+    pair = make_pair(quiet=False, roundtrip=True)
+    armed_hovering(pair, until=14.0)
+    hud = pair.of_type("VFR_HUD", since=13.0)
+    alt = pair.of_type("ALTITUDE", since=13.0)
+    imu = pair.of_type("HIGHRES_IMU", since=13.0)
+    assert len(hud) == pytest.approx(10, abs=1) and len(alt) == pytest.approx(10, abs=1)
+    assert len(imu) == pytest.approx(10, abs=1)
+    height = -pair.ap.position[2]
+    assert height > 2.0  # MIS_TAKEOFF_ALT 2.5 m
+    assert alt[-1].altitude_local == pytest.approx(height, abs=0.05)
+    assert alt[-1].altitude_amsl == pytest.approx(488.0 + height, abs=0.05)
+    assert hud[-1].alt == pytest.approx(488.0 + height, abs=0.05)
+    assert hud[-1].heading == round(math.degrees(pair.ap.yaw_rad)) % 360
+    assert hud[-1].throttle == 50 and abs(hud[-1].groundspeed) < 0.2
+    # hovering level: the accelerometer reads -g on the body z axis (FRD)
+    assert imu[-1].zacc == pytest.approx(-9.81, abs=0.2)
+    assert abs(imu[-1].xacc) < 0.3 and abs(imu[-1].yacc) < 0.3
