@@ -260,7 +260,6 @@ class Trainer:
 
     # ------------------------------------------------------------------ export
     def export_bundle(self, model, rows: list[dict], wall: float) -> Path:
-        sim = model.get_env().unwrapped.sim if hasattr(model.get_env(), "unwrapped") else None
         base = model.get_env()
         while hasattr(base, "venv"):
             base = base.venv

@@ -53,6 +53,7 @@ def save_top_view(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
 
     fig, ax = plt.subplots(figsize=(6.5, 6.5), dpi=110)
     draw_scenario(ax, scenario)
@@ -61,8 +62,7 @@ def save_top_view(
         ax.plot(traj[:, 1], traj[:, 0], lw=1.6, label="trajectory" if k == 0 else None)
         ax.plot(traj[0, 1], traj[0, 0], "o", c="green", ms=6)
     for g in goals_ne_m:
-        ax.add_patch(__import__("matplotlib").patches.Circle(
-            (g[1], g[0]), scenario.goal_radius_m, fc="none", ec="red", lw=1.5))
+        ax.add_patch(Circle((g[1], g[0]), scenario.goal_radius_m, fc="none", ec="red", lw=1.5))
         ax.plot(g[1], g[0], "*", c="red", ms=11)
     n_obs = len(scenario.boxes) + len(scenario.cylinders)
     ax.set_title(title or f"{scenario.name}: {n_obs} obstacles, {len(scenario.points_ne)} points")
