@@ -61,9 +61,10 @@ from autonomy.link.base import PX4_MODE_OFFBOARD
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.disturbance import DisturbanceConfig
-from simvehicle.world import ProceduralConfig, Scenario, ScenarioError, generate_room, load_scenario
+from simvehicle.world import Scenario
 from simvehicle.world.scenario import BUILTIN_NAMES
 from training.envs.config import NavEnvConfig
+from training.envs.scenarios import parse_spec, scenario_of
 from training.envs.spaces import make_spaces
 from training.rewards import TERMS, RewardConfig, compute_rewards
 
@@ -166,34 +167,18 @@ class Room:
 
 
 def room_pool(spec: str) -> tuple[Room, ...]:
-    """Rooms of a scenario spec (same syntax as the fast env: names, TOML files,
-    ``procedural:A-B``, comma-joined pools, ``NAME*K``), each with its sim-control selector."""
-    if "," in spec:
-        return tuple(r for part in spec.split(",") for r in room_pool(part.strip()))
-    if "*" in spec:
-        name, _, count = spec.rpartition("*")
-        try:
-            k = int(count)
-        except ValueError:
-            raise ScenarioError(f"bad repetition in {spec!r}: write NAME*COUNT") from None
-        if k < 1:
-            raise ScenarioError(f"bad repetition in {spec!r}: COUNT must be >= 1")
-        return room_pool(name) * k
-    if spec.startswith("procedural:"):
-        body = spec.split(":", 1)[1]
-        try:
-            lo, hi = (int(x) for x in body.split("-", 1)) if "-" in body else (int(body),) * 2
-        except ValueError:
-            raise ScenarioError(f"bad procedural spec {spec!r}: write procedural:SEED or "
-                                "procedural:FIRST-LAST") from None
-        if not 0 <= lo <= hi < 2**24:
-            raise ScenarioError(f"procedural seeds in {spec!r} must satisfy 0 <= FIRST <= LAST "
-                                "< 2^24 (sim control sends them as float32)")
-        return tuple(Room(generate_room(ProceduralConfig(), seed=s), (-1.0, float(s)),
-                          f"procedural:{s}") for s in range(lo, hi + 1))
-    if spec in BUILTIN_NAMES:
-        return (Room(load_scenario(spec), (float(BUILTIN_NAMES.index(spec)), _NAN), spec),)
-    return (Room(load_scenario(spec), (_NAN, _NAN), spec),)
+    """Rooms of a scenario spec (the fast env's syntax, :mod:`training.envs.scenarios`),
+    each with its sim-control selector."""
+    rooms = []
+    for entry in parse_spec(spec):
+        sc = scenario_of(entry)
+        if isinstance(entry, int):
+            rooms.append(Room(sc, (-1.0, float(entry)), f"procedural:{entry}"))
+        elif entry in BUILTIN_NAMES:
+            rooms.append(Room(sc, (float(BUILTIN_NAMES.index(entry)), _NAN), entry))
+        else:
+            rooms.append(Room(sc, (_NAN, _NAN), entry))
+    return tuple(rooms)
 
 
 class _LoopThread:
