@@ -20,7 +20,9 @@ Failures raise :class:`LinkError` subclasses; a command the vehicle refuses rais
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -94,6 +96,59 @@ class VelocityBodySetpoint:
 
 
 Listener = Callable[[Any], None]
+
+
+class TelemetryHub:
+    """The telemetry half of a link, shared by the backends: the newest message of each
+    type, subscriber queues (oldest dropped when full), listeners, the wall time of the
+    last message and the vehicle clock. A backend calls :meth:`_record` then
+    :meth:`_fan_out` for each message from its autopilot."""
+
+    def _init_telemetry(self) -> None:
+        self._latest: dict[str, Any] = {}
+        self._queues: list[asyncio.Queue] = []
+        self._listeners: list[Listener] = []
+        self._last_rx_wall = -math.inf
+        self._vehicle_time_s: float | None = None
+
+    def _record(self, name: str, msg: Any) -> None:
+        self._last_rx_wall = time.monotonic()
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if t_ms is not None:
+            self._vehicle_time_s = t_ms / 1000.0
+        self._latest[name] = msg
+
+    def _fan_out(self, msg: Any) -> None:
+        for q in self._queues:
+            if q.full():
+                with contextlib.suppress(asyncio.QueueEmpty):
+                    q.get_nowait()
+            q.put_nowait(msg)
+        for cb in self._listeners:
+            cb(msg)
+
+    def latest(self, name: str) -> Any | None:
+        return self._latest.get(name)
+
+    def subscribe(self, maxsize: int = 1000) -> asyncio.Queue:
+        q: asyncio.Queue = asyncio.Queue(maxsize=maxsize)
+        self._queues.append(q)
+        return q
+
+    def unsubscribe(self, queue: asyncio.Queue) -> None:
+        if queue in self._queues:
+            self._queues.remove(queue)
+
+    def add_listener(self, callback: Listener) -> None:
+        self._listeners.append(callback)
+
+    @property
+    def telemetry_age_s(self) -> float:
+        return time.monotonic() - self._last_rx_wall
+
+    @property
+    def vehicle_time_s(self) -> float | None:
+        return self._vehicle_time_s
 
 
 class VehicleLink(ABC):

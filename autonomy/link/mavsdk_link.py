@@ -63,8 +63,8 @@ from autonomy.link.base import (  # noqa: E402
     ConnectionTimeoutError,
     LinkClosedError,
     LinkError,
-    Listener,
     ParamError,
+    TelemetryHub,
     VehicleLink,
     VelocityBodySetpoint,
 )
@@ -193,7 +193,7 @@ def decode_direct_message(name: str, system_id: int, component_id: int,
     return msg
 
 
-class MavsdkLink(VehicleLink):
+class MavsdkLink(TelemetryHub, VehicleLink):
     """One autopilot through MAVSDK; see the module docstring.
 
     url: MAVSDK connection URL (``udpin://0.0.0.0:14540`` for PX4 SITL / the simulated
@@ -227,11 +227,7 @@ class MavsdkLink(VehicleLink):
         self._handles: list[Any] = []
         self._loop: asyncio.AbstractEventLoop | None = None
         self.target_system = 0
-        self._latest: dict[str, Any] = {}
-        self._queues: list[asyncio.Queue] = []
-        self._listeners: list[Listener] = []
-        self._last_rx_wall = -math.inf
-        self._vehicle_time_s: float | None = None
+        self._init_telemetry()
         self._setpoint = VelocityBodySetpoint()
         self._streaming = False
         self._sent_before = 0
@@ -327,46 +323,13 @@ class MavsdkLink(VehicleLink):
         if name == "HEARTBEAT" and raw.component_id != 1:
             return  # armed state and mode come from the autopilot component only
         self.last_arrival_s = arrival_s
-        self._last_rx_wall = time.monotonic()
-        t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None:
-            self._vehicle_time_s = t_ms / 1000.0
-        self._latest[name] = msg
+        self._record(name, msg)
         if self._tlog is not None:
             codec = self._tlog_codec
             codec.srcSystem, codec.srcComponent = raw.system_id, raw.component_id
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(msg.pack(codec)))
             codec.seq = (codec.seq + 1) % 256
-        for q in self._queues:
-            if q.full():
-                with contextlib.suppress(asyncio.QueueEmpty):
-                    q.get_nowait()
-            q.put_nowait(msg)
-        for cb in self._listeners:
-            cb(msg)
-
-    def latest(self, name: str) -> Any | None:
-        return self._latest.get(name)
-
-    def subscribe(self, maxsize: int = 1000) -> asyncio.Queue:
-        q: asyncio.Queue = asyncio.Queue(maxsize=maxsize)
-        self._queues.append(q)
-        return q
-
-    def unsubscribe(self, queue: asyncio.Queue) -> None:
-        if queue in self._queues:
-            self._queues.remove(queue)
-
-    def add_listener(self, callback: Listener) -> None:
-        self._listeners.append(callback)
-
-    @property
-    def telemetry_age_s(self) -> float:
-        return time.monotonic() - self._last_rx_wall
-
-    @property
-    def vehicle_time_s(self) -> float | None:
-        return self._vehicle_time_s
+        self._fan_out(msg)
 
     # ---------------------------------------------------------------- action
     def _require_open(self) -> None:

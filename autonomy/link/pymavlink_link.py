@@ -42,8 +42,8 @@ from autonomy.link.base import (  # noqa: E402
     ConnectionTimeoutError,
     LinkClosedError,
     LinkError,
-    Listener,
     ParamError,
+    TelemetryHub,
     VehicleLink,
     VelocityBodySetpoint,
 )
@@ -115,7 +115,7 @@ class _Writer:
         self.link._send_bytes(bytes(buf))
 
 
-class PymavlinkLink(VehicleLink):
+class PymavlinkLink(TelemetryHub, VehicleLink):
     """MAVLink 2 link to one PX4-like autopilot; see the module docstring.
 
     target_system: the autopilot's system id; 0 = take it from the first autopilot heartbeat
@@ -151,11 +151,7 @@ class PymavlinkLink(VehicleLink):
         self._serial_thread: threading.Thread | None = None
         self._peer: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._latest: dict[str, Any] = {}
-        self._queues: list[asyncio.Queue] = []
-        self._listeners: list[Listener] = []
-        self._last_rx_wall = -math.inf
-        self._vehicle_time_s: float | None = None
+        self._init_telemetry()
         self._acks: dict[int, list[asyncio.Future]] = {}
         self._param_waiters: dict[str, list[asyncio.Future]] = {}
         self._tasks: list[asyncio.Task] = []
@@ -276,11 +272,7 @@ class PymavlinkLink(VehicleLink):
                 self._connected.set()
         if self.target_system == 0 or src_sys != self.target_system:
             return
-        self._last_rx_wall = time.monotonic()
-        t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None:
-            self._vehicle_time_s = t_ms / 1000.0
-        self._latest[name] = msg
+        self._record(name, msg)
         if name == "COMMAND_ACK":
             for fut in self._acks.get(msg.command, []):
                 if not fut.done():
@@ -290,13 +282,7 @@ class PymavlinkLink(VehicleLink):
             for fut in self._param_waiters.get(pid, []):
                 if not fut.done():
                     fut.set_result(msg)
-        for q in self._queues:
-            if q.full():
-                with contextlib.suppress(asyncio.QueueEmpty):
-                    q.get_nowait()
-            q.put_nowait(msg)
-        for cb in self._listeners:
-            cb(msg)
+        self._fan_out(msg)
 
     async def _heartbeat_loop(self) -> None:
         while True:
@@ -306,29 +292,6 @@ class PymavlinkLink(VehicleLink):
             await asyncio.sleep(1.0)
 
     # ---------------------------------------------------------------- telemetry
-    def latest(self, name: str) -> Any | None:
-        return self._latest.get(name)
-
-    def subscribe(self, maxsize: int = 1000) -> asyncio.Queue:
-        q: asyncio.Queue = asyncio.Queue(maxsize=maxsize)
-        self._queues.append(q)
-        return q
-
-    def unsubscribe(self, queue: asyncio.Queue) -> None:
-        if queue in self._queues:
-            self._queues.remove(queue)
-
-    def add_listener(self, callback: Listener) -> None:
-        self._listeners.append(callback)
-
-    @property
-    def telemetry_age_s(self) -> float:
-        return time.monotonic() - self._last_rx_wall
-
-    @property
-    def vehicle_time_s(self) -> float | None:
-        return self._vehicle_time_s
-
     # ---------------------------------------------------------------- commands
     def _require_open(self) -> None:
         if self._closed or self._loop is None:
