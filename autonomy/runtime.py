@@ -111,6 +111,21 @@ def _parse_goals(goals: Any) -> list[tuple[float, float]]:
     return out
 
 
+def feed_pipeline(estimator: Any, msg: Any, vehicle_time_s: float | None) -> RangeScan | None:
+    """Route one decoded MAVLink message into the flight pipeline: LOCAL_POSITION_NED and
+    ATTITUDE update ``estimator`` (their own time_boot_ms); an OBSTACLE_DISTANCE becomes the
+    returned :class:`RangeScan`, stamped with the vehicle time it arrived at. Shared by the
+    runtime and the in-the-loop training environment, so both see the same inputs."""
+    name = msg.get_type()
+    if name == "LOCAL_POSITION_NED":
+        estimator.update_local_position(msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.vx, msg.vy)
+    elif name == "ATTITUDE":
+        estimator.update_attitude(msg.time_boot_ms / 1000.0, msg.yaw, msg.yawspeed)
+    elif name == "OBSTACLE_DISTANCE" and vehicle_time_s is not None:
+        return RangeScan.from_obstacle_distance(msg, vehicle_time_s)
+    return None
+
+
 class PolicyRuntime:
     """Flies ``goals`` with ``policy`` through ``link``. Build, then ``await run()``."""
 
@@ -172,16 +187,9 @@ class PolicyRuntime:
 
     def feed(self, msg: Any) -> None:
         """Pass one decoded message to the estimator / range store."""
-        name = msg.get_type()
-        if name == "LOCAL_POSITION_NED":
-            self.estimator.update_local_position(msg.time_boot_ms / 1000.0, msg.x, msg.y,
-                                                 msg.vx, msg.vy)
-        elif name == "ATTITUDE":
-            self.estimator.update_attitude(msg.time_boot_ms / 1000.0, msg.yaw, msg.yawspeed)
-        elif name == "OBSTACLE_DISTANCE":
-            t = self.link.vehicle_time_s
-            if t is not None:
-                self._scan = RangeScan.from_obstacle_distance(msg, t)
+        scan = feed_pipeline(self.estimator, msg, self.link.vehicle_time_s)
+        if scan is not None:
+            self._scan = scan
 
     async def _drain(self, timeout_s: float) -> None:
         q = self._ensure_queue()

@@ -474,18 +474,14 @@ class RLlibTrainer:
         }
 
     def _write_rows(self, rows: list[dict]) -> None:
-        from training.trainer import METRIC_FIELDS
+        from training.trainer import write_metrics
 
-        with self.metrics_csv.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
+        write_metrics(self.metrics_csv, rows)
 
     def _append_row(self, row: dict) -> None:
-        from training.trainer import METRIC_FIELDS
+        from training.trainer import append_metrics
 
-        with self.metrics_csv.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(row)
+        append_metrics(self.metrics_csv, row)
 
     def _checkpoint(self, cur_state, iteration: int, wall: float) -> None:
         self.ckpt.mkdir(parents=True, exist_ok=True)

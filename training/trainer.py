@@ -40,6 +40,19 @@ METRIC_FIELDS = [
 ]
 
 
+def write_metrics(path: Path, rows: list[dict]) -> None:
+    """(Re)write a metrics CSV with the header of :data:`METRIC_FIELDS` (both backends)."""
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def append_metrics(path: Path, row: dict) -> None:
+    with path.open("a", newline="") as f:
+        csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(row)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     preset: str = "fast"
@@ -231,14 +244,10 @@ class Trainer:
         }
 
     def _write_rows(self, rows: list[dict]) -> None:
-        with self.metrics_csv.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
+        write_metrics(self.metrics_csv, rows)
 
     def _append_row(self, row: dict) -> None:
-        with self.metrics_csv.open("a", newline="") as f:
-            csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(row)
+        append_metrics(self.metrics_csv, row)
 
     def _log_tb(self, model, row: dict) -> None:
         if not self.config.tensorboard:

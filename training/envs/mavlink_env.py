@@ -59,6 +59,7 @@ from autonomy.estimator import VehicleEstimator
 from autonomy.link import CommandError, LinkError, open_link
 from autonomy.link.base import PX4_MODE_OFFBOARD
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
+from autonomy.runtime import feed_pipeline
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.disturbance import DisturbanceConfig
 from simvehicle.world import Scenario
@@ -344,15 +345,9 @@ class MavlinkNavEnv(gym.Env):
     def _feed(self, msg: Any) -> None:
         """One decoded message into the estimator / scan store / episode-end flags."""
         name = msg.get_type()
-        if name == "LOCAL_POSITION_NED":
-            self.estimator.update_local_position(msg.time_boot_ms / 1000.0, msg.x, msg.y,
-                                                 msg.vx, msg.vy)
-        elif name == "ATTITUDE":
-            self.estimator.update_attitude(msg.time_boot_ms / 1000.0, msg.yaw, msg.yawspeed)
-        elif name == "OBSTACLE_DISTANCE":
-            t = self._link.vehicle_time_s
-            if t is not None:
-                self._scan = RangeScan.from_obstacle_distance(msg, t)
+        scan = feed_pipeline(self.estimator, msg, self._link.vehicle_time_s)
+        if scan is not None:
+            self._scan = scan
         elif name == "STATUSTEXT":
             text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
             if msg.severity <= MAV_SEVERITY_CRITICAL and text.startswith("Crash"):
