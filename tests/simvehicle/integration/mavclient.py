@@ -8,11 +8,11 @@ it waits for anything (``pump``), so no second thread touches the connection.
 from __future__ import annotations
 
 import os
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
 import math  # noqa: E402
-import time  # noqa: E402
 from collections import Counter, defaultdict  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from typing import Any  # noqa: E402
@@ -156,15 +156,26 @@ class Client:
     # ------------------------------------------------------------------ commands
     def command(self, command: int, *params: float, timeout_s: float = 3.0,
                 confirmation: int = 0) -> Any:
-        """Send COMMAND_LONG and return its final COMMAND_ACK."""
+        """Send COMMAND_LONG and return its final COMMAND_ACK, resending like MAVSDK (after
+        0.5 s without an answer, confirmation + 1) until ``timeout_s``: UDP may drop a
+        datagram, and the vehicle executes a retried command only once."""
         p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(self.target_system, self.target_component, command,
-                                   confirmation, *p)
-        return self.wait(
-            "COMMAND_ACK",
-            lambda m: m.command == command and m.result in FINAL_RESULTS,
-            timeout_s,
-        )
+        deadline = time.monotonic() + timeout_s
+        attempt = confirmation
+        while True:
+            self.mav.command_long_send(self.target_system, self.target_component, command,
+                                       attempt, *p)
+            left = deadline - time.monotonic()
+            try:
+                return self.wait(
+                    "COMMAND_ACK",
+                    lambda m: m.command == command and m.result in FINAL_RESULTS,
+                    min(0.5, max(left, 0.01)),
+                )
+            except TimeoutError:
+                if time.monotonic() >= deadline:
+                    raise
+                attempt = min(attempt + 1, 255)
 
     def set_mode(self, main: int, sub: int = 0, **kw: Any) -> Any:
         return self.command(mavlink2.MAV_CMD_DO_SET_MODE,
