@@ -505,18 +505,12 @@ class RLlibTrainer:
         from autonomy.actions import PAPER_ACTIONS
         from autonomy.observation import ObservationSpec
         from autonomy.policy import save_bundle
-        from training.trainer import _jsonable
+        from training.trainer import _jsonable, stage_summary
 
         layers, value_layers = policy_layers_from_state(self.learner_state())
         nav = NavEnvConfig()  # the env runners fly the default lidar and observation
         obs_spec = ObservationSpec(num_beams=nav.lidar_beams, max_range_m=nav.lidar_range_m)
-        by_stage: dict[str, dict] = {}
-        for r in rows:
-            s = by_stage.setdefault(r["stage"], {"iterations": 0, "max_goal_rate_ma5": 0.0,
-                                                 "scenario": r["scenario"]})
-            s["iterations"] += 1
-            s["final_goal_rate_ma5"] = float(r["goal_rate_ma5"])
-            s["max_goal_rate_ma5"] = max(s["max_goal_rate_ma5"], float(r["goal_rate_ma5"]))
+        by_stage = stage_summary(rows)
         spec = {
             "observation": obs_spec.to_json(),
             "actions": PAPER_ACTIONS.to_json(),

@@ -48,6 +48,19 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
+def stage_summary(rows: list[dict]) -> dict[str, dict]:
+    """Per curriculum stage: iterations, room, final and maximum goal-rate moving average
+    (what a bundle's spec records of its training; both backends)."""
+    by_stage: dict[str, dict] = {}
+    for r in rows:
+        s = by_stage.setdefault(r["stage"], {"iterations": 0, "max_goal_rate_ma5": 0.0,
+                                             "scenario": r["scenario"]})
+        s["iterations"] += 1
+        s["final_goal_rate_ma5"] = float(r["goal_rate_ma5"])
+        s["max_goal_rate_ma5"] = max(s["max_goal_rate_ma5"], float(r["goal_rate_ma5"]))
+    return by_stage
+
+
 def append_metrics(path: Path, row: dict) -> None:
     with path.open("a", newline="") as f:
         csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(row)
@@ -275,13 +288,7 @@ class Trainer:
         sim = base.sim
         layers = _policy_layers(model)
         value_layers = _value_layers(model)
-        by_stage: dict[str, dict] = {}
-        for r in rows:
-            s = by_stage.setdefault(r["stage"], {"iterations": 0, "max_goal_rate_ma5": 0.0,
-                                                 "scenario": r["scenario"]})
-            s["iterations"] += 1
-            s["final_goal_rate_ma5"] = float(r["goal_rate_ma5"])
-            s["max_goal_rate_ma5"] = max(s["max_goal_rate_ma5"], float(r["goal_rate_ma5"]))
+        by_stage = stage_summary(rows)
         spec = {
             "observation": sim.obs_spec.to_json(),
             "actions": PAPER_ACTIONS.to_json(),
