@@ -7,7 +7,8 @@
 # What it does (each step is idempotent; an edited /etc/uavnav/runtime.toml is kept):
 #   1. a system user "uavnav" (no login, no home) in group dialout (serial ports)
 #   2. a virtual environment /opt/uavnav/venv with `uavnav[companion]`: numpy, pymavlink,
-#      filterpy, onnxruntime, pyserial and their dependencies; no torch, no gymnasium
+#      filterpy, onnxruntime, pyserial and their dependencies at the versions pinned (with
+#      hashes) in deploy/locks/companion.txt, then uavnav itself; no torch, no gymnasium
 #   3. /etc/uavnav/runtime.toml from runtime.example.toml (only if absent), mode 0640
 #   4. the exported policy bundle (checked with sha256sum -c and loaded once) to
 #      /var/lib/uavnav/policy
@@ -18,6 +19,9 @@
 #   --source PATH   the uavnav source tree or wheel to install (default: this repository)
 #   --bundle DIR    an exported bundle (`uavnav export BUNDLE --out DIR`) to install
 #   --python PY     Python >= 3.11 to build the virtual environment with (default python3)
+#   --lock FILE     hash-checked pins to install (default: deploy/locks/companion.txt, made
+#                   for every platform and Python >= 3.11 by `make lock`)
+#   --no-lock       resolve `uavnav[companion]` afresh instead (newest allowed releases)
 #   --root DIR      install below DIR instead of / (for tests and images; implies nothing
 #                   about users or systemd, combine with --no-user --no-systemd)
 #   --no-user       do not create the service user
@@ -30,6 +34,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 source_path="$(dirname "$here")"
 bundle=""
 python="python3"
+lock="$here/locks/companion.txt"
 root=""
 make_user=1
 use_systemd=1
@@ -42,6 +47,8 @@ while [ $# -gt 0 ]; do
         --source) source_path="${2:?--source needs a path}"; shift 2 ;;
         --bundle) bundle="${2:?--bundle needs a directory}"; shift 2 ;;
         --python) python="${2:?--python needs an interpreter}"; shift 2 ;;
+        --lock) lock="${2:?--lock needs a file}"; shift 2 ;;
+        --no-lock) lock=""; shift ;;
         --root) root="${2:?--root needs a directory}"; shift 2 ;;
         --no-user) make_user=0; shift ;;
         --no-systemd) use_systemd=0; shift ;;
@@ -59,6 +66,7 @@ if [ -n "$root" ]; then
     root="$(cd "$root" && pwd)"
 fi
 [ -e "$source_path" ] || die "--source $source_path does not exist"
+[ -z "$lock" ] || [ -f "$lock" ] || die "--lock $lock does not exist (or pass --no-lock)"
 if [ -d "$source_path" ] && [ ! -f "$source_path/pyproject.toml" ]; then
     die "--source $source_path has no pyproject.toml: pass the uavnav source tree or a wheel"
 fi
@@ -92,11 +100,20 @@ fi
 echo "install.sh: virtual environment $venv"
 mkdir -p "$prefix"
 [ -x "$venv/bin/python" ] || "$python" -m venv "$venv"
-spec="$source_path[companion]"
-if [ -d "$source_path" ]; then
-    spec="$(cd "$source_path" && pwd)[companion]"
+target="$source_path"
+[ -d "$source_path" ] && target="$(cd "$source_path" && pwd)"
+pip=("$venv/bin/python" -m pip --disable-pip-version-check)
+if [ -n "$lock" ]; then
+    echo "install.sh: $(grep -c '^[a-z]' "$lock") pinned packages from $lock (hash-checked)"
+    "${pip[@]}" install --progress-bar off --require-hashes -r "$lock"
+    echo "install.sh: uavnav from $target (no further dependencies)"
+    "${pip[@]}" install --quiet --no-deps --no-build-isolation "$target"
+    "${pip[@]}" check || die "the lock $lock does not satisfy $target's dependencies:" \
+        "regenerate it (make lock) or pass --no-lock"
+else
+    echo "install.sh: uavnav[companion] from $target, dependencies resolved afresh (--no-lock)"
+    "${pip[@]}" install --progress-bar off "$target[companion]"
 fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check "$spec"
 if "$venv/bin/python" -c 'import torch' >/dev/null 2>&1; then
     echo "install.sh: warning: torch is importable in $venv; the companion install does not" \
          "need it (uavnav fly would use it for inference)" >&2

@@ -252,6 +252,45 @@ def _poll_runner(runner, scenario: str, rotate: bool) -> dict | None:
     return got
 
 
+# ---------------------------------------------------------------------------- local Ray auth
+_LOCAL_RAY_TOKEN: str | None = None  # one per process: Ray's client caches the first token
+
+
+def local_ray_auth_env() -> str:
+    """Make a local Ray instance start with the authentication mode this process's Ray
+    client already has, and give it a token without writing one to ``~/.ray``.
+
+    Ray reads ``RAY_AUTH_MODE`` when ``ray`` is imported (ray >= 2.61; 2.60 read it later),
+    and the Ray processes that ``ray.init`` spawns read it from the environment. Setting
+    ``RAY_AUTH_MODE=disabled`` after the import therefore starts a head without auth while
+    the client insists on a token ("Token authentication is enabled on this client, but it
+    has no token"), and a bare ``ray.init`` in token mode writes ``~/.ray/auth_token``.
+    Here the environment is made to agree with the client: its mode is exported, and in
+    token mode, when no token is configured (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH`` or
+    ``~/.ray/auth_token``), a random per-process token is put in ``RAY_AUTH_TOKEN`` for the
+    client and the processes it starts. Returns the mode, ``"token"`` or ``"disabled"``.
+    Only for a local instance: a cluster keeps whatever authentication it was started with.
+    """
+    global _LOCAL_RAY_TOKEN
+    import secrets
+
+    from ray import _raylet
+
+    get_mode = getattr(_raylet, "get_authentication_mode", None)
+    if get_mode is None:  # a Ray without token authentication
+        return "disabled"
+    token_mode = get_mode() == _raylet.AuthenticationMode.TOKEN
+    os.environ["RAY_AUTH_MODE"] = "token" if token_mode else "disabled"
+    if token_mode:
+        loader = _raylet.AuthenticationTokenLoader.instance()
+        if _LOCAL_RAY_TOKEN is not None:
+            os.environ["RAY_AUTH_TOKEN"] = _LOCAL_RAY_TOKEN
+        elif not loader.has_token(ignore_auth_mode=True):
+            _LOCAL_RAY_TOKEN = secrets.token_hex(32)
+            os.environ["RAY_AUTH_TOKEN"] = _LOCAL_RAY_TOKEN
+    return "token" if token_mode else "disabled"
+
+
 @dataclass(frozen=True)
 class RayConfig:
     """Where RLlib runs.
@@ -330,22 +369,26 @@ class RLlibTrainer:
         kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False,
                                       logging_level="ERROR")
         if rc.address is None:
-            os.environ.setdefault("RAY_AUTH_MODE", "disabled")
+            local_ray_auth_env()
             tmp = rc.temp_dir
             if tmp is None:  # short: Ray puts unix sockets there
                 self._ray_tmp = tempfile.TemporaryDirectory(prefix="uavnav-ray-")
                 tmp = self._ray_tmp.name
-            kwargs.update(num_cpus=rc.num_cpus or max(1, rc.num_env_runners + 1),
+            # address="local": a new instance even where RAY_ADDRESS names a cluster.
+            kwargs.update(address="local",
+                          num_cpus=rc.num_cpus or max(1, rc.num_env_runners + 1),
                           _temp_dir=str(Path(tmp).resolve()))
         else:
-            kwargs["address"] = rc.address
+            kwargs["address"] = rc.address  # the cluster's own auth: nothing set here
         try:
             ray.init(**kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             where = (f"join the Ray cluster at {rc.address!r}" if rc.address is not None
                      else "start a local Ray instance")
             hint = ("start one with `ray start --head` (workers: `ray start --address "
-                    "HEAD:6379`), or drop --address to train on a local instance"
+                    "HEAD:6379`), or drop --address to train on a local instance; a cluster "
+                    "with token authentication needs its token here (RAY_AUTH_TOKEN or "
+                    "RAY_AUTH_TOKEN_PATH)"
                     if rc.address is not None else "check the temp dir and free memory")
             raise RayUnavailableError(f"cannot {where}: {exc}; {hint}") from exc
         self._started_ray = True

@@ -6,6 +6,10 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,6 +34,7 @@ from training.rllib_backend import (  # noqa: E402
 from training.trainer import METRIC_FIELDS, TrainConfig  # noqa: E402
 
 pytestmark = pytest.mark.rllib
+REPO = Path(__file__).resolve().parents[2]
 
 SMALL_PPO = replace(get_preset("fast").ppo, num_envs=8, n_steps=32, minibatch_size=64,
                     n_epochs=2)
@@ -98,6 +103,49 @@ def test_cli_takes_backend_flags():
 def test_state_without_separate_critic_is_refused():
     with pytest.raises(ValueError, match="vf_share_layers=False"):
         policy_layers_from_state({"encoder.encoder.net.mlp.0.weight": np.zeros((2, 2))})
+
+
+# ---------------------------------------------------------------------------- Ray start-up
+# A fresh process with an empty HOME, as on a new machine: `import ray` comes first (as in
+# `uavnav train --backend rllib` and in this module), then uavnav starts its local instance.
+_START_LOCAL = r"""
+import os, sys
+case, out = sys.argv[1], sys.argv[2]
+if case == "disabled-before-import":
+    os.environ["RAY_AUTH_MODE"] = "disabled"
+import ray
+if case == "disabled-after-import":  # what uavnav itself did before: too late for ray 2.61
+    os.environ["RAY_AUTH_MODE"] = "disabled"
+from training.rllib_backend import RayConfig, RLlibTrainer
+from training.trainer import TrainConfig
+
+with RLlibTrainer(TrainConfig(out_dir=out), RayConfig(num_cpus=1)) as trainer:
+    trainer._start_ray()
+    print("ray-ok", ray.get(ray.put(41)) + 1, os.environ["RAY_AUTH_MODE"], flush=True)
+print("ray-down", ray.is_initialized())
+"""
+
+
+@pytest.mark.parametrize("case", ["default", "disabled-before-import", "disabled-after-import"])
+def test_local_ray_starts_after_ray_was_imported(tmp_path, case):
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env.update(HOME=str(home), RAY_USAGE_STATS_ENABLED="0")
+    r = subprocess.run([sys.executable, "-c", _START_LOCAL, case, str(tmp_path / "run")],
+                       env=env, cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    words = r.stdout.split()
+    assert words[words.index("ray-ok") + 1] == "42", r.stdout
+    mode = words[words.index("ray-ok") + 2]
+    if case == "disabled-before-import":
+        assert mode == "disabled"  # the user's choice, made in time, is kept
+    else:
+        assert mode in ("token", "disabled")  # whatever this Ray's client started with
+    assert "ray-down False" in r.stdout
+    # Nothing in HOME: no ~/.ray/auth_token (the token lives in the processes' environment),
+    # no ~/ray_results.
+    assert sorted(str(p.relative_to(home)) for p in home.rglob("*")) == []
 
 
 # ---------------------------------------------------------------------------- local Ray run

@@ -1,9 +1,29 @@
 """Training environments: gymnasium ``uavnav/IndoorNav-v0`` (single and native vector) and a
 native Stable-Baselines3 VecEnv, all on one batched simulation core."""
 
-from training.envs.config import NavEnvConfig
-from training.envs.core import BatchedNavSim
-from training.envs.gym_env import IndoorNavEnv, IndoorNavVectorEnv
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from training.envs.config import NavEnvConfig
+    from training.envs.core import BatchedNavSim
+    from training.envs.gym_env import IndoorNavEnv, IndoorNavVectorEnv
+
+# Imported on first use, so that `training.envs.scenarios` (the demo, `uavnav fly`) works
+# without gymnasium installed.
+_LAZY = {"NavEnvConfig": "training.envs.config", "BatchedNavSim": "training.envs.core",
+         "IndoorNavEnv": "training.envs.gym_env", "IndoorNavVectorEnv": "training.envs.gym_env"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 ENV_ID = "uavnav/IndoorNav-v0"
 

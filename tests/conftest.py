@@ -1,0 +1,71 @@
+"""Suite-wide hygiene: the tests write only inside the repository and temporary directories.
+
+At the end of the session, new entries in the user's home directory — its top level and one
+level inside each of its folders (``~/.ray/auth_token``, ``~/ray_results``,
+``~/.cache/matplotlib`` ...) — fail the run, listed with where they come from.
+Matplotlib's cache and config go to a temporary directory (``MPLCONFIGDIR``) for the suite
+and every process it starts, unless the caller chose one.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+_MPL_DIR = tempfile.TemporaryDirectory(prefix="uavnav-mpl-")
+os.environ.setdefault("MPLCONFIGDIR", _MPL_DIR.name)
+
+
+def home_entries(home: Path) -> set[str]:
+    """Paths (relative to ``home``) of its entries and of the entries of its folders."""
+    found: set[str] = set()
+    try:
+        top = list(os.scandir(home))
+    except OSError:
+        return found
+    for entry in top:
+        found.add(entry.name)
+        if entry.is_dir(follow_symlinks=False):
+            try:
+                found.update(f"{entry.name}/{c.name}" for c in os.scandir(entry.path))
+            except OSError:
+                pass
+    return found
+
+
+def _exempt(home: Path, rel: str) -> bool:
+    """Inside the repository or a temporary directory (either may live under HOME)."""
+    path = (home / rel).resolve()
+    roots = (REPO, Path(tempfile.gettempdir()).resolve())
+    return any(path == r or r in path.parents for r in roots)
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    home = Path.home()
+    session.config.stash[_HOME_KEY] = (home, home_entries(home))
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    home, before = session.config.stash.get(_HOME_KEY, (None, None))
+    if home is None:
+        return
+    new = sorted(rel for rel in home_entries(home) - before if not _exempt(home, rel))
+    if not new:
+        return
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    lines = [f"the test session wrote outside the repository and temp dirs, in {home}:",
+             *(f"  {rel}" for rel in new),
+             "  make the code or test that writes it use a temporary directory"]
+    for line in lines:
+        if reporter is not None:
+            reporter.write_line(line, red=True)
+        else:
+            print(line)
+    session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+_HOME_KEY = pytest.StashKey[tuple]()
