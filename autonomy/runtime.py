@@ -193,10 +193,16 @@ class PolicyRuntime:
 
     async def _drain(self, timeout_s: float) -> None:
         q = self._ensure_queue()
-        try:
-            msg = await asyncio.wait_for(q.get(), timeout_s)
-        except TimeoutError:
-            return
+        if q.empty():
+            # asyncio.timeout, not wait_for: on Python 3.11 wait_for swallows a cancellation
+            # (Ctrl-C) that arrives as the message does, and telemetry arrives all the time.
+            try:
+                async with asyncio.timeout(timeout_s):
+                    msg = await q.get()
+            except TimeoutError:
+                return
+        else:
+            msg = q.get_nowait()
         self.feed(msg)
         while not q.empty():
             self.feed(q.get_nowait())

@@ -3,8 +3,11 @@
 At the end of the session, new entries in the user's home directory — its top level and one
 level inside each of its folders (``~/.ray/auth_token``, ``~/ray_results``,
 ``~/.cache/matplotlib`` ...) — fail the run, listed with where they come from.
-Matplotlib's cache and config go to a temporary directory (``MPLCONFIGDIR``) for the suite
-and every process it starts, unless the caller chose one.
+Caches go to a temporary directory for the suite and every process it starts:
+``XDG_CACHE_HOME`` (onnxruntime's device id under ``Microsoft/DeveloperTools``) and
+``MPLCONFIGDIR`` (matplotlib's font cache and config). MAVSDK writes its component-metadata
+cache to ``$HOME/.cache/mavsdk`` and reads no other variable, so modules marked
+``mavsdk`` run with ``HOME`` set to a temporary directory (and restored after).
 """
 
 from __future__ import annotations
@@ -16,8 +19,28 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-_MPL_DIR = tempfile.TemporaryDirectory(prefix="uavnav-mpl-")
-os.environ.setdefault("MPLCONFIGDIR", _MPL_DIR.name)
+_CACHE_DIR = tempfile.TemporaryDirectory(prefix="uavnav-test-cache-")
+os.environ["XDG_CACHE_HOME"] = os.path.join(_CACHE_DIR.name, "xdg")
+os.environ["MPLCONFIGDIR"] = os.path.join(_CACHE_DIR.name, "matplotlib")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _mavsdk_home(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
+    """HOME is a temporary directory for a module with a test marked ``mavsdk``."""
+    items = getattr(request.session, "items", [])
+    module = request.module
+    if not any(i.module is module and i.get_closest_marker("mavsdk") for i in items):
+        yield
+        return
+    saved = os.environ.get("HOME")
+    os.environ["HOME"] = str(tmp_path_factory.mktemp("mavsdk-home"))
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("HOME", None)
+        else:
+            os.environ["HOME"] = saved
 
 
 def home_entries(home: Path) -> set[str]:

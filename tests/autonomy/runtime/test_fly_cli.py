@@ -19,7 +19,7 @@ from autonomy.link import BACKENDS
 from autonomy.runtime import FLIGHT_LOG, TLOG
 from tests.autonomy.runtime.conftest import REPO
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.timeout(60), pytest.mark.mavsdk]
 
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_SET_MODE = 176

@@ -16,7 +16,7 @@ from autonomy.policy import Policy
 from autonomy.runtime import FLIGHT_LOG, PolicyRuntime, RuntimeConfig
 from autonomy.safety import SafetyConfig, SafetyShield
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.timeout(60), pytest.mark.mavsdk]
 
 
 def _udpin(sim) -> str:

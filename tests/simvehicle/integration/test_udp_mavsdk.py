@@ -26,7 +26,7 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.timeout(150), pytest.mark.mavsdk]
 
 
 async def _until(pred, timeout_s: float, what: str, period_s: float = 0.05):
