@@ -150,9 +150,10 @@ def check_pyproject(pyproject_path: Path = REPO / "pyproject.toml",
     return problems
 
 
-def installed_differences(lock: Path) -> list[str]:
+def installed_differences(lock: Path, local_label_ok: frozenset[str] = frozenset()) -> list[str]:
     """One line per pin of ``lock`` (for this interpreter) that the running environment does
-    not have at exactly that version."""
+    not have at exactly that version. For the names in ``local_label_ok`` only the public
+    version must match (``torch 2.13.0`` for a pinned ``2.13.0+cpu``)."""
     out = []
     for pin in pins_for_here(read_lock(lock)).values():
         try:
@@ -160,7 +161,10 @@ def installed_differences(lock: Path) -> list[str]:
         except metadata.PackageNotFoundError:
             out.append(f"{pin.name}: locked {pin.version}, not installed")
             continue
-        if Version(have) != Version(pin.version):
+        want, got = Version(pin.version), Version(have)
+        if pin.name in local_label_ok and want.public == got.public:
+            continue
+        if got != want:
             out.append(f"{pin.name}: locked {pin.version}, installed {have}")
     return sorted(out)
 

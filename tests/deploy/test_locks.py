@@ -111,4 +111,23 @@ def test_unreadable_lock_is_refused_with_file_and_line(tmp_path):
 @pytest.mark.skipif(os.environ.get("UAVNAV_UNLOCKED") == "1",
                     reason="make test-latest runs the newest allowed releases, not the lock")
 def test_this_environment_is_exactly_the_lock():
-    assert check.installed_differences(LOCKS / "uavnav.txt") == []
+    # The Makefile leaves torch-fallback.txt in the venv when no index had torch's CPU build
+    # and it installed the index's build of the same version instead (it says so).
+    fallback = (Path(sys.prefix) / "torch-fallback.txt").exists()
+    ok = frozenset({"torch"}) if fallback else frozenset()
+    assert check.installed_differences(LOCKS / "uavnav.txt", local_label_ok=ok) == []
+
+
+def test_a_different_build_or_version_is_a_difference(tmp_path):
+    from importlib import metadata
+
+    numpy = metadata.version("numpy")
+    lock = tmp_path / "lock.txt"
+    lock.write_text(f"numpy=={numpy}+cpu \\\n    --hash=sha256:00\n"
+                    "pytest==1.0.0 \\\n    --hash=sha256:00\n"
+                    "no-such-package-uavnav==1.0 \\\n    --hash=sha256:00\n")
+    got = check.installed_differences(lock)
+    assert got == ["no-such-package-uavnav: locked 1.0, not installed",
+                   f"numpy: locked {numpy}+cpu, installed {numpy}",
+                   f"pytest: locked 1.0.0, installed {metadata.version('pytest')}"]
+    assert len(check.installed_differences(lock, frozenset({"numpy"}))) == 2
