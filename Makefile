@@ -27,41 +27,14 @@ LATEST_VENV := .venv-latest
 
 .PHONY: demo test lint bench clean system-deps lock lock-upgrade test-latest
 
-# $(call install_lock,LOCKFILE): venv; torch first where the lock pins it (the CPU build,
-# hash-checked; PyPI's build of the same version where no index has the CPU one); the rest
-# of the lock, hash-checked; uavnav itself.
-define install_lock
-	@echo "==> [1/4] virtual environment $(VENV) ($$($(PY) -V 2>&1))"
-	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	@awk '/^torch==/{p=1; print; next} p && /^ +--hash/{print; next} {p=0}' $(1) \
-	    > $(VENV)/lock-torch.txt
-	@awk '/^torch==/{p=1; next} p && /^ +(--hash|#)/{next} {p=0; print}' $(1) \
-	    > $(VENV)/lock-rest.txt
-	@if [ -s $(VENV)/lock-torch.txt ]; then \
-	  echo "==> [2/4] $$(head -1 $(VENV)/lock-torch.txt | cut -d' ' -f1), the CPU build, hash-checked"; \
-	  $(BIN)/python -m pip install --disable-pip-version-check --progress-bar off \
-	      --require-hashes -r $(VENV)/lock-torch.txt \
-	  || { v=$$(head -1 $(VENV)/lock-torch.txt | cut -d' ' -f1 | sed 's/+.*//'); \
-	       echo "warning: no index here has the CPU build; installing $$v from the index" \
-	            "instead (see docs/install.md, 'torch: the CPU build')"; \
-	       $(BIN)/python -m pip install --disable-pip-version-check --progress-bar off "$$v" \
-	       && echo "$$v from the index instead of the CPU build" > $(VENV)/torch-fallback.txt; }; \
-	else echo "==> [2/4] no torch in $(1)"; fi
-	@echo "==> [3/4] $(1): $$(grep -c '^[a-z]' $(VENV)/lock-rest.txt) more pinned packages, hash-checked (pip prints each)"
-	$(BIN)/python -m pip install --disable-pip-version-check --progress-bar off \
-	    --require-hashes -r $(VENV)/lock-rest.txt
-	@echo "==> [4/4] uavnav from this tree (editable, no further dependencies)"
-	$(BIN)/python -m pip install --disable-pip-version-check -q --no-deps \
-	    --no-build-isolation -e .
-	@$(BIN)/python -m pip check --disable-pip-version-check
-endef
-
-$(STAMP): $(LOCK) pyproject.toml
-	$(call install_lock,$(LOCK))
+# deploy/locks/install.sh: venv, torch first where the lock pins it (the CPU build), the
+# rest hash-checked, then uavnav itself (editable); it prints each step.
+$(STAMP): $(LOCK) pyproject.toml $(LOCKS)/install.sh
+	bash $(LOCKS)/install.sh $(LOCK) $(VENV) $(PY)
 	touch $(STAMP) $(DEMO_STAMP)
 
-$(DEMO_STAMP): $(DEMO_LOCK) pyproject.toml
-	$(call install_lock,$(DEMO_LOCK))
+$(DEMO_STAMP): $(DEMO_LOCK) pyproject.toml $(LOCKS)/install.sh
+	bash $(LOCKS)/install.sh $(DEMO_LOCK) $(VENV) $(PY)
 	touch $(DEMO_STAMP)
 
 demo: $(DEMO_STAMP)
