@@ -4,7 +4,8 @@
 #   deploy/locks/install.sh LOCK VENV [PYTHON]      (what `make demo` / `make test` run)
 #
 # 1. VENV is created with PYTHON (default python3) unless it exists.
-# 2. Where LOCK pins torch: torch first, the pinned CPU build, hash-checked. Where no index
+# 2. Where LOCK pins torch: torch first (alone: its dependencies are pinned in the rest of
+#    the lock), the pinned CPU build, hash-checked. Where no index
 #    has that build (pip: no matching distribution), the index's build of the same version
 #    is installed instead, said loudly and recorded in VENV/torch-fallback.txt; any other
 #    failure (a hash mismatch above all) stops the install.
@@ -32,8 +33,9 @@ rm -f "$venv/torch-fallback.txt"
 if [ -s "$venv/lock-torch.txt" ]; then
     pin="$(head -1 "$venv/lock-torch.txt" | cut -d' ' -f1)"
     echo "==> [2/4] $pin (the CPU build), hash-checked"
-    if ! "${pip[@]}" install --progress-bar off --require-hashes -r "$venv/lock-torch.txt" \
-            2> "$venv/torch-err.txt"; then
+    # --no-deps: torch's own dependencies are pinned in the rest of the lock (step 3).
+    if ! "${pip[@]}" install --progress-bar off --require-hashes --no-deps \
+            -r "$venv/lock-torch.txt" 2> "$venv/torch-err.txt"; then
         cat "$venv/torch-err.txt" >&2
         if ! grep -q -E "No matching distribution found|ResolutionImpossible" \
                 "$venv/torch-err.txt"; then
