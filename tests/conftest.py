@@ -27,9 +27,7 @@ os.environ["MPLCONFIGDIR"] = os.path.join(_CACHE_DIR.name, "matplotlib")
 @pytest.fixture(scope="module", autouse=True)
 def _mavsdk_home(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     """HOME is a temporary directory for a module with a test marked ``mavsdk``."""
-    items = getattr(request.session, "items", [])
-    module = request.module
-    if not any(i.module is module and i.get_closest_marker("mavsdk") for i in items):
+    if request.node.get_closest_marker("mavsdk") is None:  # the module's pytestmark
         yield
         return
     saved = os.environ.get("HOME")

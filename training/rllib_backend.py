@@ -279,16 +279,16 @@ def local_ray_auth_env() -> str:
     get_mode = getattr(_raylet, "get_authentication_mode", None)
     if get_mode is None:  # a Ray without token authentication
         return "disabled"
-    token_mode = get_mode() == _raylet.AuthenticationMode.TOKEN
-    os.environ["RAY_AUTH_MODE"] = "token" if token_mode else "disabled"
-    if token_mode:
+    mode = "token" if get_mode() == _raylet.AuthenticationMode.TOKEN else "disabled"
+    os.environ["RAY_AUTH_MODE"] = mode
+    if mode == "token":
         loader = _raylet.AuthenticationTokenLoader.instance()
         if _LOCAL_RAY_TOKEN is not None:
             os.environ["RAY_AUTH_TOKEN"] = _LOCAL_RAY_TOKEN
         elif not loader.has_token(ignore_auth_mode=True):
             _LOCAL_RAY_TOKEN = secrets.token_hex(32)
             os.environ["RAY_AUTH_TOKEN"] = _LOCAL_RAY_TOKEN
-    return "token" if token_mode else "disabled"
+    return mode
 
 
 @dataclass(frozen=True)

@@ -97,11 +97,12 @@ def _check_pins(lock: Path, pins: list[Pin], problems: list[str]) -> None:
         if not p.hashes:
             problems.append(f"{lock.name}:{p.line}: {p.name}=={p.version} has no --hash")
     text = lock.read_text()
-    for bad in ("--index-url", "--extra-index-url", "--find-links", "file://", "-e "):
-        if re.search(rf"^\s*{re.escape(bad)}", text, re.M) or (bad == "file://" and bad in text):
-            problems.append(f"{lock.name}: names {bad!r}; locks must not carry index options "
-                            "or local paths (pip-compile --no-emit-index-url "
-                            "--no-emit-find-links)")
+    options = [line.strip() for line in text.splitlines()
+               if line.lstrip().startswith("-") and not line.lstrip().startswith("--hash=")]
+    if options or "file://" in text:
+        problems.append(f"{lock.name}: names {(options or ['file://'])[0]!r}; locks must not "
+                        "carry index options or local paths (pip-compile --no-emit-index-url "
+                        "--no-emit-find-links)")
 
 
 def _allowed(req: Requirement, pin: Pin) -> bool:
