@@ -94,6 +94,12 @@ class EstimatorConfig:
         spread over a large part of the circle no longer average meaningfully.
     reset_settle_s: ``health`` stays unhealthy this long after a re-init.
     sigma_alpha/beta/kappa: Merwe scaled sigma points.
+    attitude_fusion_interval_s: ATTITUDE messages closer than this (vehicle seconds) to the
+        last one fused are counted as ``decimated`` and skipped; 0 fuses every one. PX4's
+        API link sends ATTITUDE at 100 Hz, its EKF2 output: consecutive samples are nearly
+        the same estimate, not independent measurements, and fusing every one costs a UKF
+        update each (about 1.4 ms here) — at a simulator speed factor of 5 that alone is most
+        of a core. 0.04 s (25 Hz) is still 12x the policy's 2 Hz decision rate.
     """
 
     accel_psd_m2_s3: float = 0.1
@@ -117,6 +123,7 @@ class EstimatorConfig:
     sigma_alpha: float = 1.0
     sigma_beta: float = 2.0
     sigma_kappa: float = 0.0
+    attitude_fusion_interval_s: float = 0.04
 
     def __post_init__(self) -> None:
         positive = (
@@ -129,7 +136,7 @@ class EstimatorConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"EstimatorConfig.{name} must be a positive number, got {value!r}")
-        for name in ("reorder_window_s", "reset_settle_s"):
+        for name in ("reorder_window_s", "reset_settle_s", "attitude_fusion_interval_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {value!r}")
@@ -209,7 +216,8 @@ class UpdateResult:
 
     status: "fused", "gated" (rejected by the NIS gate), "late_fused" (out of order, fused
     by replay), "late_dropped", "reset" (re-initialised from it), "initialised", "waiting"
-    (kept until the filter can start), "invalid" (no finite value in it).
+    (kept until the filter can start), "invalid" (no finite value in it), "decimated"
+    (ATTITUDE within ``attitude_fusion_interval_s`` of the last one fused; skipped).
     nis: normalised innovation squared (NaN when not computed); gate: its threshold.
     """
 
@@ -234,6 +242,7 @@ class EstimatorStats:
     invalid: int = 0
     resets: int = 0
     clock_resets: int = 0
+    decimated: int = 0
 
 
 @dataclass
@@ -391,6 +400,7 @@ class VehicleEstimator:
         self._streak: dict[str, int] = {}
         self._last_position_t = -math.inf
         self._last_attitude_t = -math.inf
+        self._last_attitude_seen_t: float | None = None
         self._last_reset_t = -math.inf
         self._reset_counter: int | None = None
         self.ukf.x = np.zeros(STATE_DIM)
@@ -506,13 +516,23 @@ class VehicleEstimator:
         return self._ingest("local_position", t_s, comps)
 
     def update_attitude(self, t_s: float, yaw_rad: float, yaw_rate_rad_s: float) -> UpdateResult:
-        """ATTITUDE (yaw, yawspeed; time_boot_ms / 1000). Yaw is wrapped to [-pi, pi)."""
+        """ATTITUDE (yaw, yawspeed; time_boot_ms / 1000). Yaw is wrapped to [-pi, pi).
+        Rate-capped by ``EstimatorConfig.attitude_fusion_interval_s`` once the filter runs."""
         cfg = self.config
+        last = self._last_attitude_seen_t
+        if (cfg.attitude_fusion_interval_s > 0.0 and self._t is not None and last is not None
+                and isinstance(t_s, int | float)
+                and 0.0 <= t_s - last < cfg.attitude_fusion_interval_s):
+            self._counts["decimated"] += 1
+            return UpdateResult("decimated")
         comps = [
             (IDX_YAW, yaw_rad, cfg.yaw_std_rad**2),
             (IDX_YAW_RATE, yaw_rate_rad_s, cfg.yaw_rate_std_rad_s**2),
         ]
-        return self._ingest("attitude", t_s, comps)
+        result = self._ingest("attitude", t_s, comps)
+        if result.status != "invalid":
+            self._last_attitude_seen_t = float(t_s)
+        return result
 
     def update_odometry(
         self,

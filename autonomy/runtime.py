@@ -204,8 +204,18 @@ class PolicyRuntime:
         else:
             msg = q.get_nowait()
         self.feed(msg)
-        while not q.empty():
-            self.feed(q.get_nowait())
+        # Work through the backlog, yielding to the event loop between batches: messages
+        # waiting in the socket or in MAVSDK's callback queue are then received (and their
+        # arrival counted for link loss) before the caller reads telemetry_age_s. A runtime
+        # that is busy, not a link that is silent. Bounded by timeout_s of wall time so that
+        # decisions stay on time when messages come faster than they are processed.
+        deadline = time.monotonic() + timeout_s
+        while True:
+            while not q.empty():
+                self.feed(q.get_nowait())
+            await asyncio.sleep(0)
+            if q.empty() or time.monotonic() >= deadline:
+                return
 
     # ---------------------------------------------------------------- phases
     async def wait_ready(self) -> None:

@@ -175,9 +175,11 @@ def _eval(args: argparse.Namespace) -> int:
                 from training.envs.mavlink_env import MavlinkEnvConfig
 
                 link = MavlinkEnvConfig(url=args.connect, speed_factor=args.speed_factor,
-                                        shield=shield)
+                                        shield=shield,
+                                        pause_between_steps=args.pause_between_steps)
                 res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
                                        keep_trajectories=keep, progress=not args.json)
+                _warn_late_steps(res.details, args)
             results["shield_on" if on else "shield_off"] = res
     except (PolicyBundleError, ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -239,11 +241,28 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--connect", metavar="URL",
                    help="mavlink: fly a running `uavnav sim --sim-control` at this URL "
                         "(e.g. udpin://0.0.0.0:14540) instead of starting one")
+    e.add_argument("--pause-between-steps", action="store_true",
+                   help="mavlink: freeze the simulator between decisions, so that a machine "
+                        "slower than the speed factor asks still decides on time")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--png", help="write a top view of some evaluation trajectories")
     e.add_argument("-v", "--verbose", action="store_true",
                    help="log every start of a shield intervention to stderr")
     e.set_defaults(handler=_eval)
+
+
+LATE_STEP_WARNING_RATE = 0.01
+"""In-the-loop evaluation warns when more than this share of steps came late."""
+
+
+def _warn_late_steps(details: dict, args: argparse.Namespace) -> None:
+    """Say so on stderr when the machine did not keep up with the simulator's speed factor:
+    late decisions fly on stale data, so the rates then measure the machine, not the policy."""
+    late, steps = details.get("late_steps", 0), details.get("steps", 0)
+    if steps and late / steps > LATE_STEP_WARNING_RATE:
+        print(f"warning: {late} of {steps} steps ({late / steps:.1%}) came late: this machine "
+              f"did not keep up with --speed-factor {args.speed_factor:g}; lower it or add "
+              "--pause-between-steps", file=sys.stderr)
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:

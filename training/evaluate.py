@@ -218,6 +218,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     kept: list[np.ndarray] = []
     goals: list[np.ndarray] = []
     with_intervention = 0
+    steps = 0
     bar = None
     if progress:
         from tqdm import tqdm
@@ -236,6 +237,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                 if terminated or truncated:
                     break
             ep = info["episode"]
+            steps += int(ep["l"])
             outcomes.append(info["reason"])
             if info["reason"] == "goal":
                 times.append(ep["l"] * config.decision_period_s)
@@ -249,7 +251,8 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
         counts = dict(env.shield.counts) if env.shield is not None else {}
         details = {"speed_factor": None if link.url else link.speed_factor,
                    "lost_rate": outcomes.count("lost") / len(outcomes),
-                   "late_steps": env.late_steps, "offboard_recoveries": env.offboard_recoveries,
+                   "steps": steps, "late_steps": env.late_steps,
+                   "offboard_recoveries": env.offboard_recoveries,
                    "pause_between_steps": link.pause_between_steps}
     finally:
         env.close()

@@ -48,6 +48,7 @@ def _config(**overrides) -> EstimatorConfig:
     base = dict(
         accel_psd_m2_s3=Q_ACC, yaw_accel_psd_rad2_s3=Q_YAW, position_std_m=POS_STD_M,
         velocity_std_m_s=VEL_STD_M_S, yaw_std_rad=YAW_STD_RAD, yaw_rate_std_rad_s=RATE_STD_RAD_S,
+        attitude_fusion_interval_s=0.0,  # the consistency tests fuse every (independent) sample
     )
     base.update(overrides)
     return EstimatorConfig(**base)
@@ -458,6 +459,36 @@ def test_yaw_stays_continuous_through_plus_minus_pi():
 
 
 # ----------------------------------------------------------------------------- prediction
+
+
+def test_attitude_fusion_is_rate_capped_and_tracking_holds():
+    """PX4's 100 Hz ATTITUDE is fused at most every attitude_fusion_interval_s (vehicle
+    time); the rest is counted as decimated, and the yaw estimate still tracks a turn."""
+    est = VehicleEstimator(_config(attitude_fusion_interval_s=0.04))
+    rng = np.random.default_rng(7)
+    rate = 0.5
+    statuses, errors = [], []
+    for t, kind in _events(rng, 6.0):
+        if kind == "pos":
+            est.update_local_position(t, 5.0, 5.0, 0.0, 0.0)
+            continue
+        true_yaw = float(_wrap(0.2 + rate * t))
+        res = est.update_attitude(t, true_yaw + rng.normal(0, YAW_STD_RAD), rate)
+        statuses.append(res.status)
+        if t > 1.0:
+            errors.append(float(_wrap(est.predict_to(t).yaw_rad - true_yaw)))
+    fused = statuses.count("fused") + statuses.count("gated")
+    assert est.stats.decimated == statuses.count("decimated") > 0
+    assert 6.0 * 25 * 0.9 <= fused <= 6.0 * 25 + 2  # 25 Hz, not 100 Hz
+    assert np.sqrt(np.mean(np.square(errors))) < 2 * YAW_STD_RAD
+    assert est.health(6.0).healthy
+    # 0 fuses every message; a step back in time is never decimated (a clock reset)
+    every = VehicleEstimator(_config(attitude_fusion_interval_s=0.0))
+    every.update_local_position(0.0, 0, 0, 0, 0)
+    assert [every.update_attitude(t, 0.0, 0.0).status for t in (0.0, 0.01, 0.02)] == [
+        "initialised", "fused", "fused"]
+    with pytest.raises(ValueError, match="attitude_fusion_interval_s"):
+        EstimatorConfig(attitude_fusion_interval_s=-0.1)
 
 
 def test_predict_to_extrapolates_without_touching_the_filter():

@@ -96,19 +96,26 @@ def test_steps_follow_the_vehicle_clock(env):
     assert np.all(np.isfinite(info["pos_ne_m"]))
 
 
-def test_bundled_policy_reaches_goals_in_the_loop(env):
+def test_bundled_policy_reaches_goals_in_the_loop(sim):
+    # frozen between steps: at 10x a loaded machine would otherwise act on stale scans,
+    # and this test is about the policy flying the env, not about the machine's speed
+    env = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"),
+                        MavlinkEnvConfig(url=sim.url, pause_between_steps=True))
     policy = Policy.load(default_bundle_path())
     reasons = []
-    for k in range(3):
-        obs, _ = env.reset(seed=100 + k)
-        while True:
-            obs, reward, term, trunc, info = env.step(int(policy.act(obs)))
-            if term or trunc:
-                break
-        reasons.append(info["reason"])
-        assert info["episode"]["l"] >= 1
-        if info["reason"] == "goal":
-            assert info["distance_m"] <= 1.0 and reward > 1000  # +2000 goal term
+    try:
+        for k in range(3):
+            obs, _ = env.reset(seed=100 + k)
+            while True:
+                obs, reward, term, trunc, info = env.step(int(policy.act(obs)))
+                if term or trunc:
+                    break
+            reasons.append(info["reason"])
+            assert info["episode"]["l"] >= 1
+            if info["reason"] == "goal":
+                assert info["distance_m"] <= 1.0 and reward > 1000  # +2000 goal term
+    finally:
+        env.close()
     assert reasons.count("goal") >= 2, reasons
 
 
@@ -183,14 +190,31 @@ def test_bad_settings_are_refused_before_connecting():
 def test_eval_mode_mavlink_json_keys(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "training.cli", "eval", "default", "--mode", "mavlink",
-         "--episodes", "5", "--speed-factor", str(SPEED), "--json"],
+         "--episodes", "4", "--speed-factor", str(SPEED), "--pause-between-steps", "--json"],
         cwd=REPO, capture_output=True, text=True, timeout=110,
         env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"episodes", "goal_rate", "collision_rate", "timeout_rate", "mean_time_to_goal_s",
             "path_efficiency", "scenario"} <= set(res)
-    assert res["episodes"] == 5 and res["mode"] == "mavlink" and res["shield"] is False
+    assert res["episodes"] == 4 and res["mode"] == "mavlink" and res["shield"] is False
     assert res["goal_rate"] + res["collision_rate"] + res["timeout_rate"] \
         + res["details"]["lost_rate"] == pytest.approx(1.0)
-    assert {"late_steps", "offboard_recoveries", "speed_factor"} <= set(res["details"])
+    details = res["details"]
+    assert {"late_steps", "offboard_recoveries", "speed_factor", "steps"} <= set(details)
+    assert details["pause_between_steps"] is True and details["steps"] >= 4
+    # frozen between decisions, no step can come late, so no warning either
+    assert details["late_steps"] == 0 and "came late" not in out.stderr
+
+
+def test_late_steps_are_warned_about(capsys):
+    from training.cli import _warn_late_steps, build_parser
+
+    args = build_parser().parse_args(["eval", "default", "--mode", "mavlink",
+                                      "--speed-factor", "40"])
+    _warn_late_steps({"steps": 200, "late_steps": 2}, args)
+    assert capsys.readouterr().err == ""  # 1 % is within the allowance
+    _warn_late_steps({"steps": 200, "late_steps": 30}, args)
+    err = capsys.readouterr().err
+    assert "30 of 200 steps (15.0%) came late" in err and "--speed-factor 40" in err
+    assert "--pause-between-steps" in err
