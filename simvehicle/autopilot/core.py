@@ -256,6 +256,14 @@ class Autopilot:
     @frozen.setter
     def frozen(self, value: bool) -> None:
         self.flight.frozen = bool(value)
+        self.flight.run_until_s = None
+
+    def run_for(self, duration_s: float, now_s: float) -> float:
+        """Resume for ``duration_s`` simulated seconds from ``now_s``, then freeze again by
+        itself (lockstep); returns the simulated time at which it freezes."""
+        self.flight.frozen = False
+        self.flight.run_until_s = float(now_s) + float(duration_s)
+        return self.flight.run_until_s
 
     def stream_rate_hz(self, name: str, link: str = LINK_API) -> float:
         return self._streams[link].rate_hz(name)

@@ -23,6 +23,10 @@ USER_4 (31013) goal marker / counters: p1 1 = reset the crash counter, p2 goal n
     p3 goal east (m, both given: set the goal marker). result_param2 = crash count.
 USER_5 (31014) freeze: p1 1 = freeze the vehicle where it is (physics and failsafe timers
     stop; telemetry goes on), 0 = resume. result_param2 = 1 while frozen.
+    Lockstep: p1 0 with p2 = T > 0 resumes for T simulated seconds, after which the vehicle
+    freezes by itself (however late the next command comes); result_param2 = the simulated
+    time it freezes at, in ms (time_boot_ms). p2 0 or NaN: resume until told otherwise.
+    DENIED for T < 0 or above MAX_RUN_S.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ USER_GOAL = mavlink2.MAV_CMD_USER_4
 USER_FREEZE = mavlink2.MAV_CMD_USER_5
 SIM_COMMANDS = frozenset({USER_PLACE, USER_SCENARIO, USER_REPORT, USER_GOAL, USER_FREEZE})
 MAX_HOVER_ALT_M = 50.0
+MAX_RUN_S = 3600.0
 
 
 class SimTarget(Protocol):
@@ -70,6 +75,7 @@ class SimTarget(Protocol):
     def reset_crash_count(self) -> None: ...
     def sim_text(self, text: str) -> None: ...
     def report_messages(self, now_s: float) -> list: ...
+    def run_for(self, duration_s: float, now_s: float) -> float: ...
 
 
 def _given(v: float) -> bool:
@@ -93,7 +99,13 @@ def handle_sim_command(cmd: Command, sim: SimTarget, enabled: bool, now_s: float
             sim.goal_ne_m = (cmd.p(2), cmd.p(3))
         return Outcome(ACCEPTED, sim.crash_count)
     if cmd.command == USER_FREEZE:
-        sim.frozen = cmd.p_int(1) == 1
+        freeze, run_s = cmd.p_int(1) == 1, cmd.p(2)
+        if not freeze and _given(run_s) and run_s != 0.0:
+            if not 0.0 < run_s <= MAX_RUN_S:
+                sim.sim_text(f"Sim control: run for {run_s:g} s is outside (0, {MAX_RUN_S:g}] s")
+                return Outcome(DENIED)
+            return Outcome(ACCEPTED, int(round(sim.run_for(run_s, now_s) * 1000.0)))
+        sim.frozen = freeze
         return Outcome(ACCEPTED, int(sim.frozen))
     return Outcome(UNSUPPORTED)
 

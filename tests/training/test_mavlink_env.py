@@ -134,6 +134,31 @@ def test_crash_terminates_as_collision(env):
     env.reset(seed=1)  # a crashed vehicle is placed hovering again
 
 
+def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
+    import time
+
+    env = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"),
+                        MavlinkEnvConfig(url=sim.url, pause_between_steps=True))
+    try:
+        pts = env.rooms[0].scenario.points_ne_m
+        start = int(np.argmax(pts[:, 0]))  # (27, 3): 24 m of room to the south
+        _, info = env.reset(seed=0, options={"start_index": start, "goal_index": 0,
+                                             "yaw_rad": math.pi})
+        prev = info["pos_ne_m"]
+        moved = []
+        for _ in range(6):
+            time.sleep(0.3)  # an agent thinking for 3 simulated seconds at 10x
+            _, _, term, trunc, info = env.step(2)  # 1 m/s straight ahead
+            assert not (term or trunc) and not info["late"]
+            moved.append(float(np.hypot(*(info["pos_ne_m"] - prev))))
+            prev = info["pos_ne_m"]
+        # from rest the vehicle accelerates to 1 m/s; a step covers at most 0.5 m (+ noise)
+        # however long the agent took, where a free-running vehicle would fly 3 m
+        assert max(moved) < 0.65 and moved[-1] > 0.35, moved
+    finally:
+        env.close()
+
+
 def test_shield_stops_before_the_wall(sim):
     from autonomy.safety import SafetyConfig
 

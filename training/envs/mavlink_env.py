@@ -25,8 +25,10 @@ candidate point of the room with a yaw drawn uniformly in [-pi, pi) and marks th
 (another candidate point), USER_4 clears the crash counter, DO_SET_MODE selects OFFBOARD,
 then the estimator is reset and the reset waits for a healthy estimate and a fresh scan.
 All randomness comes from ``self.np_random``. The simulator runs on at its speed factor
-while the agent thinks, as a real vehicle would; ``pause_between_steps`` freezes it
-between steps (sim control USER_5) for agents slower than the decision period.
+while the agent thinks, as a real vehicle would; ``pause_between_steps`` runs it in
+lockstep instead (sim control USER_5 with a duration: the simulator flies exactly one
+decision period, then freezes by itself, and the observation waits for a scan taken there)
+for agents or machines slower than the decision period.
 
 Optional shield (``MavlinkEnvConfig.shield``): ``autonomy.safety.SafetyShield`` filters each
 setpoint as in the runtime; ``info["interventions"]`` names what it did this step and
@@ -112,7 +114,8 @@ class MavlinkEnvConfig:
       without setpoints (PX4's 1 s at 20x is 50 wall ms: one scheduling hiccup of a loaded
       machine), and the vehicle's own value for a simulator given by ``url``.
     shield: filter setpoints with ``SafetyShield(shield)``; None = no shield.
-    pause_between_steps: freeze the simulator (USER_5) between steps.
+    pause_between_steps: lockstep — each step flies exactly one decision period (USER_5 run
+      for a duration), the vehicle frozen between steps.
     sim_log: file for the started simulator's output (None: a temporary file).
     """
 
@@ -456,8 +459,13 @@ class MavlinkNavEnv(gym.Env):
             forward_m_s, yaw_rate_rad_s, out["interventions"] = self._shielded(fwd_cmd, rate_cmd)
         link.set_velocity_body(forward_m_s, 0.0, 0.0, yaw_rate_rad_s)
         out["setpoint"] = (forward_m_s, yaw_rate_rad_s)
-        if self.link_config.pause_between_steps:
-            deadline = await self._freeze(False) + self.period_s
+        pause = self.link_config.pause_between_steps
+        if pause:
+            # lockstep: the simulator flies exactly one period, then freezes by itself, so a
+            # slow agent or a loaded machine cannot stretch the step
+            ack = await link.command_long(USER_FREEZE, 0.0, self.period_s,
+                                          what="sim control run one step (MAV_CMD_USER_5)")
+            deadline = ack.result_param2 / 1000.0
         else:
             now = link.vehicle_time_s or 0.0
             deadline = self._next_t if self._next_t is not None else now + self.period_s
@@ -468,7 +476,9 @@ class MavlinkNavEnv(gym.Env):
         out["deadline_s"] = deadline
         loop = asyncio.get_running_loop()
         wall_deadline = loop.time() + self.link_config.step_timeout_s
-        while (link.vehicle_time_s or 0.0) < deadline and not self._crash_text:
+        while not self._crash_text and ((link.vehicle_time_s or 0.0) < deadline or (
+                pause and (self._scan is None or self._scan.t_s < deadline))):
+            # paused: also wait for a scan taken after the step (the vehicle is frozen there)
             if loop.time() > wall_deadline:
                 raise LinkError(
                     f"the vehicle clock stopped at {link.vehicle_time_s} s before the step "
@@ -486,8 +496,6 @@ class MavlinkNavEnv(gym.Env):
             self.offboard_recoveries += 1
             self._heartbeat_seen = False
             await self._try_offboard()
-        if self.link_config.pause_between_steps:
-            await self._freeze(True)
         out["t_s"] = link.vehicle_time_s
         return out
 

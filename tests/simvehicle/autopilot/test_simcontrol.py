@@ -101,13 +101,19 @@ def test_procedural_scenario_and_refusal_in_flight_without_a_start():
     assert pair.ap.scenario.boxes or pair.ap.scenario.cylinders
 
 
-def test_freeze_stops_the_vehicle_and_its_timers():
+def _frozen_in_offboard_at_1_m_s():
+    """A vehicle flying forward at 1 m/s in OFFBOARD, just frozen."""
     pair = make_pair(sim_control=True)
     armed_hovering(pair, until=8.0)
     pair.stream_body(0, 0, 0, 0, until_s=8.2)
     pair.set_mode(6)
     pair.stream_body(1.0, 0, 0, 0, until_s=10.0)
     pair.command(FREEZE, 1)
+    return pair
+
+
+def test_freeze_stops_the_vehicle_and_its_timers():
+    pair = _frozen_in_offboard_at_1_m_s()
     assert pair.last_ack(FREEZE).result_param2 == 1
     frozen_at = pair.ap.position
     pair.advance(pair.t + 5.0)  # no setpoints, but the loss timer does not run
@@ -116,3 +122,40 @@ def test_freeze_stops_the_vehicle_and_its_timers():
     pair.command(FREEZE, 0)
     pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 1.0)
     assert pair.ap.position[0] > frozen_at[0] + 0.5
+
+
+def test_run_for_steps_exactly_that_long_then_freezes_by_itself():
+    pair = _frozen_in_offboard_at_1_m_s()
+    steps0, t0 = pair.ap.flight.counters.steps, pair.t
+    pair.command(FREEZE, 0, 0.5)  # lockstep: half a second of flight, then frozen again
+    ack = pair.last_ack(FREEZE)
+    assert ack.result == ACCEPTED
+    end_s = ack.result_param2 / 1000.0
+    assert end_s == pytest.approx(t0 + 0.5, abs=1e-3)
+    # however late the next command comes, the vehicle flew 0.5 s and no more
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 3.0)
+    stepped = pair.ap.flight.counters.steps - steps0
+    assert pair.ap.frozen and pair.ap.mode is FlightMode.OFFBOARD
+    assert stepped == pytest.approx(0.5 * pair.ap.config.physics_rate_hz, abs=1)
+    at = pair.ap.position
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 1.0)
+    assert pair.ap.position == at
+    # the same command again is the next step, not a retry of the last one
+    steps1 = pair.ap.flight.counters.steps
+    pair.command(FREEZE, 0, 0.5)
+    assert pair.last_ack(FREEZE).result_param2 / 1000.0 == pytest.approx(pair.t + 0.5, abs=0.02)
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 2.0)
+    assert pair.ap.flight.counters.steps - steps1 == pytest.approx(stepped, abs=1)
+    at = pair.ap.position
+    # a freeze (or a plain resume) cancels a pending run; bad durations are refused
+    pair.command(FREEZE, 0, 10.0)
+    pair.command(FREEZE, 1)
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 1.0)
+    assert pair.ap.frozen and pair.ap.position == at
+    for bad in (-1.0, 1e6):
+        pair.command(FREEZE, 0, bad)
+        assert pair.last_ack(FREEZE).result == DENIED
+    pair.command(FREEZE, 0, 0.0)  # 0: resume until told otherwise
+    assert pair.last_ack(FREEZE).result_param2 == 0
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 1.0)
+    assert not pair.ap.frozen and pair.ap.position[0] > at[0] + 0.5
