@@ -151,6 +151,7 @@ class Autopilot:
         self._text_last_s: dict[str, float] = {}
         self.goal_ne_m: tuple[float, float] | None = None
         self.counters = Counters()
+        self._last_run: tuple[float | None, float] | None = None  # lockstep (step id, end)
 
     # ================================================================== public API
     def handle(self, msg: Any, now_s: float, link: str = LINK_API) -> None:
@@ -258,12 +259,17 @@ class Autopilot:
         self.flight.frozen = bool(value)
         self.flight.run_until_s = None
 
-    def run_for(self, duration_s: float, now_s: float) -> float:
+    def run_for(self, duration_s: float, now_s: float, step_id: float | None = None) -> float:
         """Resume for ``duration_s`` simulated seconds from ``now_s``, then freeze again by
-        itself (lockstep); returns the simulated time at which it freezes."""
+        itself (lockstep); returns the simulated time at which it freezes. A ``step_id``
+        equal to the last run's is a resend of that step: nothing runs, its end is returned."""
+        last = self._last_run
+        if step_id is not None and last is not None and last[0] == step_id:
+            return last[1]
         self.flight.frozen = False
-        self.flight.run_until_s = float(now_s) + float(duration_s)
-        return self.flight.run_until_s
+        self.flight.run_until_s = end = float(now_s) + float(duration_s)
+        self._last_run = (step_id, end) if step_id is not None else None
+        return end
 
     def stream_rate_hz(self, name: str, link: str = LINK_API) -> float:
         return self._streams[link].rate_hz(name)
@@ -512,6 +518,7 @@ class Autopilot:
               altitude_m: float | None, now_s: float) -> str:
         problem = self.flight.place(north_m, east_m, yaw_rad, hovering, altitude_m, self._now)
         self._reporter.invalidate()
+        self._last_run = None  # a new episode: lockstep step numbers start afresh
         return problem
 
     def set_scenario(self, scenario: Scenario, now_s: float) -> None:

@@ -26,7 +26,9 @@ USER_5 (31014) freeze: p1 1 = freeze the vehicle where it is (physics and failsa
     Lockstep: p1 0 with p2 = T > 0 resumes for T simulated seconds, after which the vehicle
     freezes by itself (however late the next command comes); result_param2 = the simulated
     time it freezes at, in ms (time_boot_ms). p2 0 or NaN: resume until told otherwise.
-    DENIED for T < 0 or above MAX_RUN_S.
+    p3 = a step number >= 1 (0/NaN: none): a copy with the same number as the last run (a
+    resend after a lost or late ack) is answered with that run's end and runs nothing; a
+    placement (USER_1/USER_2) forgets the number. DENIED for T < 0 or above MAX_RUN_S.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ class SimTarget(Protocol):
     def reset_crash_count(self) -> None: ...
     def sim_text(self, text: str) -> None: ...
     def report_messages(self, now_s: float) -> list: ...
-    def run_for(self, duration_s: float, now_s: float) -> float: ...
+    def run_for(self, duration_s: float, now_s: float, step_id: float | None = None) -> float: ...
 
 
 def _given(v: float) -> bool:
@@ -104,7 +106,8 @@ def handle_sim_command(cmd: Command, sim: SimTarget, enabled: bool, now_s: float
             if not 0.0 < run_s <= MAX_RUN_S:
                 sim.sim_text(f"Sim control: run for {run_s:g} s is outside (0, {MAX_RUN_S:g}] s")
                 return Outcome(DENIED)
-            return Outcome(ACCEPTED, int(round(sim.run_for(run_s, now_s) * 1000.0)))
+            step_id = cmd.p(3) if _given(cmd.p(3)) and cmd.p(3) != 0.0 else None
+            return Outcome(ACCEPTED, int(round(sim.run_for(run_s, now_s, step_id) * 1000.0)))
         sim.frozen = freeze
         return Outcome(ACCEPTED, int(sim.frozen))
     return Outcome(UNSUPPORTED)

@@ -142,19 +142,23 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
     try:
         pts = env.rooms[0].scenario.points_ne_m
         start = int(np.argmax(pts[:, 0]))  # (27, 3): 24 m of room to the south
-        _, info = env.reset(seed=0, options={"start_index": start, "goal_index": 0,
-                                             "yaw_rad": math.pi})
-        prev = info["pos_ne_m"]
+        env.reset(seed=0, options={"start_index": start, "goal_index": 0, "yaw_rad": math.pi})
+
+        def reported_ne():  # the simulator's own LOCAL_POSITION_NED, sent while frozen
+            lp = env._link.latest("LOCAL_POSITION_NED")
+            return np.array([lp.x, lp.y])
+
+        prev = reported_ne()
         moved = []
         for _ in range(6):
             time.sleep(0.3)  # an agent thinking for 3 simulated seconds at 10x
             _, _, term, trunc, info = env.step(2)  # 1 m/s straight ahead
             assert not (term or trunc) and not info["late"]
-            moved.append(float(np.hypot(*(info["pos_ne_m"] - prev))))
-            prev = info["pos_ne_m"]
-        # from rest the vehicle accelerates to 1 m/s; a step covers at most 0.5 m (+ noise)
+            moved.append(float(np.hypot(*(reported_ne() - prev))))
+            prev = reported_ne()
+        # from rest the vehicle accelerates towards 1 m/s; a step covers at most 0.5 m
         # however long the agent took, where a free-running vehicle would fly 3 m
-        assert max(moved) < 0.65 and moved[-1] > 0.35, moved
+        assert max(moved) < 0.6 and moved[-1] > 0.25, moved
     finally:
         env.close()
 

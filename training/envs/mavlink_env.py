@@ -259,6 +259,7 @@ class MavlinkNavEnv(gym.Env):
         self.shield = SafetyShield(self.link_config.shield) if self.link_config.shield else None
         self.late_steps = 0
         self.offboard_recoveries = 0
+        self._lockstep_step = 0  # USER_5 run number (the simulator forgets it at each reset)
         self.reset_retries = 0
         self._sim: Any = None
         self._link: Any = None
@@ -463,7 +464,10 @@ class MavlinkNavEnv(gym.Env):
         if pause:
             # lockstep: the simulator flies exactly one period, then freezes by itself, so a
             # slow agent or a loaded machine cannot stretch the step
+            # numbered, so that a resend after a late ack does not run the step twice
+            self._lockstep_step += 1
             ack = await link.command_long(USER_FREEZE, 0.0, self.period_s,
+                                          float(self._lockstep_step),
                                           what="sim control run one step (MAV_CMD_USER_5)")
             deadline = ack.result_param2 / 1000.0
         else:

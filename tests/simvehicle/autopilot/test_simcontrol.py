@@ -147,6 +147,20 @@ def test_run_for_steps_exactly_that_long_then_freezes_by_itself():
     pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 2.0)
     assert pair.ap.flight.counters.steps - steps1 == pytest.approx(stepped, abs=1)
     at = pair.ap.position
+    # a numbered run sent again (its ack was late) is answered with the same end, runs nothing
+    pair.command(FREEZE, 0, 0.5, 7)
+    end7 = pair.last_ack(FREEZE).result_param2
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 2.0)
+    at = pair.ap.position
+    pair.command(FREEZE, 0, 0.5, 7, confirmation=1)
+    assert pair.last_ack(FREEZE).result_param2 == end7
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 2.0)
+    assert pair.ap.frozen and pair.ap.position == at
+    pair.command(FREEZE, 0, 0.5, 8)  # the next number is the next step
+    assert pair.last_ack(FREEZE).result_param2 > end7
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 2.0)
+    assert pair.ap.position != at
+    at = pair.ap.position
     # a freeze (or a plain resume) cancels a pending run; bad durations are refused
     pair.command(FREEZE, 0, 10.0)
     pair.command(FREEZE, 1)
