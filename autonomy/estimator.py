@@ -95,11 +95,11 @@ class EstimatorConfig:
     reset_settle_s: ``health`` stays unhealthy this long after a re-init.
     sigma_alpha/beta/kappa: Merwe scaled sigma points.
     attitude_fusion_interval_s: ATTITUDE messages closer than this (vehicle seconds) to the
-        last one fused are counted as ``decimated`` and skipped; 0 fuses every one. PX4's
-        API link sends ATTITUDE at 100 Hz, its EKF2 output: consecutive samples are nearly
-        the same estimate, not independent measurements, and fusing every one costs a UKF
-        update each (about 1.4 ms here) — at a simulator speed factor of 5 that alone is most
-        of a core. 0.04 s (25 Hz) is still 12x the policy's 2 Hz decision rate.
+        last one taken in (fused or gated) are counted as ``decimated`` and skipped; 0 fuses
+        every one. PX4's API link sends ATTITUDE at 100 Hz, its EKF2 output: consecutive
+        samples are nearly the same estimate, not independent measurements, and each costs a
+        UKF update (bench/estimator.py: about 1.1 ms). 0.04 s (25 Hz) is still 12x the
+        policy's 2 Hz decision rate.
     """
 
     accel_psd_m2_s3: float = 0.1
@@ -217,7 +217,7 @@ class UpdateResult:
     status: "fused", "gated" (rejected by the NIS gate), "late_fused" (out of order, fused
     by replay), "late_dropped", "reset" (re-initialised from it), "initialised", "waiting"
     (kept until the filter can start), "invalid" (no finite value in it), "decimated"
-    (ATTITUDE within ``attitude_fusion_interval_s`` of the last one fused; skipped).
+    (ATTITUDE within ``attitude_fusion_interval_s`` of the last one taken in; skipped).
     nis: normalised innovation squared (NaN when not computed); gate: its threshold.
     """
 

@@ -179,7 +179,7 @@ def _eval(args: argparse.Namespace) -> int:
                                         pause_between_steps=args.pause_between_steps)
                 res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
                                        keep_trajectories=keep, progress=not args.json)
-                _warn_late_steps(res.details, args)
+                _warn_late_steps(res.details, args.speed_factor)
             results["shield_on" if on else "shield_off"] = res
     except (PolicyBundleError, ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -255,13 +255,13 @@ LATE_STEP_WARNING_RATE = 0.01
 """In-the-loop evaluation warns when more than this share of steps came late."""
 
 
-def _warn_late_steps(details: dict, args: argparse.Namespace) -> None:
+def _warn_late_steps(details: dict, speed_factor: float) -> None:
     """Say so on stderr when the machine did not keep up with the simulator's speed factor:
     late decisions fly on stale data, so the rates then measure the machine, not the policy."""
     late, steps = details.get("late_steps", 0), details.get("steps", 0)
     if steps and late / steps > LATE_STEP_WARNING_RATE:
         print(f"warning: {late} of {steps} steps ({late / steps:.1%}) came late: this machine "
-              f"did not keep up with --speed-factor {args.speed_factor:g}; lower it or add "
+              f"did not keep up with --speed-factor {speed_factor:g}; lower it or add "
               "--pause-between-steps", file=sys.stderr)
 
 

@@ -41,13 +41,11 @@ def test_eval_mode_mavlink_json_keys(tmp_path):
 
 
 def test_late_steps_are_warned_about(capsys):
-    from training.cli import _warn_late_steps, build_parser
+    from training.cli import _warn_late_steps
 
-    args = build_parser().parse_args(["eval", "default", "--mode", "mavlink",
-                                      "--speed-factor", "40"])
-    _warn_late_steps({"steps": 200, "late_steps": 2}, args)
+    _warn_late_steps({"steps": 200, "late_steps": 2}, 40.0)
     assert capsys.readouterr().err == ""  # 1 % is within the allowance
-    _warn_late_steps({"steps": 200, "late_steps": 30}, args)
+    _warn_late_steps({"steps": 200, "late_steps": 30}, 40.0)
     err = capsys.readouterr().err
     assert "30 of 200 steps (15.0%) came late" in err and "--speed-factor 40" in err
     assert "--pause-between-steps" in err

@@ -463,8 +463,8 @@ class MavlinkNavEnv(gym.Env):
         pause = self.link_config.pause_between_steps
         if pause:
             # lockstep: the simulator flies exactly one period, then freezes by itself, so a
-            # slow agent or a loaded machine cannot stretch the step
-            # numbered, so that a resend after a late ack does not run the step twice
+            # slow agent or a loaded machine cannot stretch the step; numbered, so that a
+            # resend after a late ack does not run the step twice
             self._lockstep_step += 1
             ack = await link.command_long(USER_FREEZE, 0.0, self.period_s,
                                           float(self._lockstep_step),
