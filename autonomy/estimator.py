@@ -10,6 +10,15 @@ body-frame velocity + yaw-rate setpoints, so its NE velocity vector turns with t
 accelerations (``accel_psd_m2_s3`` per horizontal axis, ``yaw_accel_psd_rad2_s3`` on yaw)
 cover speed and turn-rate changes. With ``coordinated_turn=False`` velocity is constant.
 
+The position source's velocity error (``reported_velocity_error_std_m_s`` > 0, the default):
+an autopilot's LOCAL_POSITION_NED / ODOMETRY are its own EKF's output, and PX4's reported
+velocity disagrees with the derivative of its reported position by a slowly varying error
+(recorded PX4 SITL flight: about 0.18 m/s per axis, correlation time about 2.5 s). The filter
+carries that error as two more internal states ``b = [b_n, b_e]``, first-order Gauss-Markov
+(``b' = exp(-dt/tau) b`` plus noise keeping its variance at std^2): the reported velocity is
+``v + b``, the reported position is the position. ``StateEstimate`` still gives the six
+navigation states; ``velocity_error_ne_m_s`` gives ``b``. Std 0 gives the six-state filter.
+
 Measurements arrive asynchronously, each with its own time (seconds on the vehicle clock,
 e.g. ``time_boot_ms / 1000``); nothing here reads a clock or a socket:
 
@@ -48,6 +57,9 @@ from autonomy.observation import distance_to_goal_m, heading_to_goal_rad
 STATE_DIM = 6
 IDX_N, IDX_E, IDX_VN, IDX_VE, IDX_YAW, IDX_YAW_RATE = range(STATE_DIM)
 STATE_NAMES = ("north_m", "east_m", "v_north_m_s", "v_east_m_s", "yaw_rad", "yaw_rate_rad_s")
+# Internal states 6, 7 (when ``EstimatorConfig.reported_velocity_error_std_m_s > 0``): the
+# north/east error of the velocity the position source reports (m/s), a Gauss-Markov process.
+IDX_BN, IDX_BE = 6, 7
 
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_FRD = 12
@@ -94,6 +106,12 @@ class EstimatorConfig:
         spread over a large part of the circle no longer average meaningfully.
     reset_settle_s: ``health`` stays unhealthy this long after a re-init.
     sigma_alpha/beta/kappa: Merwe scaled sigma points.
+    reported_velocity_error_std_m_s, reported_velocity_error_tau_s: stationary std (m/s, per
+        horizontal axis) and correlation time (s) of the error of the velocity the position
+        source reports, relative to the derivative of its position (see the module
+        docstring). The defaults are measured on a PX4 SITL flight (docs/estimator.md);
+        std 0 drops the two states (for a source whose velocity is a white-noise
+        measurement of the same motion as its position, e.g. the Monte-Carlo tests).
     attitude_fusion_interval_s: ATTITUDE messages closer than this (vehicle seconds) to the
         last one taken in (fused or gated) are counted as ``decimated`` and skipped; 0 fuses
         every one. PX4's API link sends ATTITUDE at 100 Hz, its EKF2 output: consecutive
@@ -124,19 +142,27 @@ class EstimatorConfig:
     sigma_beta: float = 2.0
     sigma_kappa: float = 0.0
     attitude_fusion_interval_s: float = 0.04
+    reported_velocity_error_std_m_s: float = 0.18
+    reported_velocity_error_tau_s: float = 2.5
+
+    @property
+    def state_dim(self) -> int:
+        """Filter dimension: 6 navigation states, + 2 velocity-error states when modelled."""
+        return STATE_DIM + 2 if self.reported_velocity_error_std_m_s > 0.0 else STATE_DIM
 
     def __post_init__(self) -> None:
         positive = (
             "accel_psd_m2_s3", "yaw_accel_psd_rad2_s3", "position_std_m", "velocity_std_m_s",
             "yaw_std_rad", "yaw_rate_std_rad_s", "clock_reset_s", "max_position_age_s",
             "max_attitude_age_s", "max_position_sigma_m", "max_yaw_sigma_rad",
-            "reacquire_yaw_sigma_rad", "sigma_alpha",
+            "reacquire_yaw_sigma_rad", "sigma_alpha", "reported_velocity_error_tau_s",
         )
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"EstimatorConfig.{name} must be a positive number, got {value!r}")
-        for name in ("reorder_window_s", "reset_settle_s", "attitude_fusion_interval_s"):
+        for name in ("reorder_window_s", "reset_settle_s", "attitude_fusion_interval_s",
+                     "reported_velocity_error_std_m_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"EstimatorConfig.{name} must be >= 0, got {value!r}")
@@ -154,11 +180,22 @@ class EstimatorConfig:
 
 @dataclass(frozen=True)
 class StateEstimate:
-    """Mean ``x`` (6,) and covariance ``P`` (6, 6) at ``t_s``; layout in ``STATE_NAMES``."""
+    """Mean ``x`` (6,) and covariance ``P`` (6, 6) at ``t_s``; layout in ``STATE_NAMES``.
+
+    velocity_error_ne_m_s: the estimated error (2,) of the source's reported north/east
+    velocity (reported = x[2:4] + this), None when the filter does not model it.
+    """
 
     t_s: float
     x: np.ndarray
     P: np.ndarray
+    velocity_error_ne_m_s: np.ndarray | None = None
+
+    @classmethod
+    def from_filter(cls, t_s: float, x: np.ndarray, P: np.ndarray) -> StateEstimate:
+        """Split a filter state (6 or 8 states) into the navigation estimate."""
+        bias = x[IDX_BN : IDX_BE + 1].copy() if x.shape[0] > STATE_DIM else None
+        return cls(float(t_s), x[:STATE_DIM].copy(), P[:STATE_DIM, :STATE_DIM].copy(), bias)
 
     @property
     def pos_ne_m(self) -> np.ndarray:
@@ -260,6 +297,7 @@ class _Measurement:
     idx: tuple[int, ...]
     body_velocity: bool = False
     reset_counter: int | None = None
+    velocity_error: bool = False
     angle_pos: tuple[int, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -273,9 +311,19 @@ class _Measurement:
 
     def hx(self, x: np.ndarray) -> np.ndarray:
         h = x[list(self.idx)].astype(np.float64)
-        if self.body_velocity:
+        if not (self.body_velocity or self.velocity_error):
+            return h
+        vn, ve = x[IDX_VN], x[IDX_VE]
+        if self.velocity_error:  # the source reports v + b
+            vn, ve = vn + x[IDX_BN], ve + x[IDX_BE]
+        if not self.body_velocity:
+            for k, i in enumerate(self.idx):
+                if i == IDX_VN:
+                    h[k] = vn
+                elif i == IDX_VE:
+                    h[k] = ve
+        else:
             c, s = math.cos(x[IDX_YAW]), math.sin(x[IDX_YAW])
-            vn, ve = x[IDX_VN], x[IDX_VE]
             for k, i in enumerate(self.idx):
                 if i == IDX_VN:
                     h[k] = c * vn + s * ve  # forward
@@ -379,11 +427,12 @@ class VehicleEstimator:
         cfg = self.config
         # Sigma points may carry yaw outside [-pi, pi): every residual and mean used on
         # them wraps / averages angles on the circle, and fx wraps its output.
+        self._dim = cfg.state_dim
         self._points = MerweScaledSigmaPoints(
-            STATE_DIM, alpha=cfg.sigma_alpha, beta=cfg.sigma_beta, kappa=cfg.sigma_kappa
+            self._dim, alpha=cfg.sigma_alpha, beta=cfg.sigma_beta, kappa=cfg.sigma_kappa
         )
         self.ukf = _BatchUKF(
-            dim_x=STATE_DIM, dim_z=2, dt=0.0, hx=lambda x: x[:2], fx=self.fx,
+            dim_x=self._dim, dim_z=2, dt=0.0, hx=lambda x: x[:2], fx=self.fx,
             points=self._points, x_mean_fn=_state_mean, residual_x=_state_residual,
             state_add=_state_add,
         )
@@ -403,8 +452,8 @@ class VehicleEstimator:
         self._last_attitude_seen_t: float | None = None
         self._last_reset_t = -math.inf
         self._reset_counter: int | None = None
-        self.ukf.x = np.zeros(STATE_DIM)
-        self.ukf.P = np.eye(STATE_DIM)
+        self.ukf.x = np.zeros(self._dim)
+        self.ukf.P = np.eye(self._dim)
 
     def reset(self) -> None:
         """Forget the estimate (counters are kept); the next messages initialise again."""
@@ -427,7 +476,12 @@ class VehicleEstimator:
     def state(self) -> StateEstimate:
         """The estimate at ``time_s`` (copies)."""
         self._require_initialised()
-        return StateEstimate(float(self._t), self.ukf.x.copy(), self.ukf.P.copy())
+        return StateEstimate.from_filter(float(self._t), self.ukf.x, self.ukf.P)
+
+    @property
+    def models_velocity_error(self) -> bool:
+        """True when the filter carries the source's velocity error (states 6, 7)."""
+        return self._dim > STATE_DIM
 
     def _require_initialised(self) -> None:
         if self._t is None:
@@ -443,10 +497,12 @@ class VehicleEstimator:
 
     # ----------------------------------------------------------------- model
     def fx(self, x: np.ndarray, dt: float) -> np.ndarray:
-        """Process model for one state (6,) or a stack of sigma points (K, 6) over dt s."""
+        """Process model for one filter state (dim,) or a stack of sigma points (K, dim)."""
         x = np.asarray(x, dtype=np.float64)
         n, e, vn, ve, yaw, rate = (x[..., i] for i in range(STATE_DIM))
         out = np.empty_like(x)
+        if x.shape[-1] > STATE_DIM:
+            out[..., IDX_BN : IDX_BE + 1] = x[..., IDX_BN : IDX_BE + 1] * self._error_decay(dt)
         th = rate * dt
         if self.config.coordinated_turn:
             small = np.abs(th) < 1e-4
@@ -469,9 +525,14 @@ class VehicleEstimator:
         return out
 
     def process_noise(self, dt: float) -> np.ndarray:
-        """Discrete white-noise-acceleration Q (6, 6) for a step of ``dt`` seconds."""
+        """Discrete process noise Q (dim, dim) for a step of ``dt`` seconds: white
+        acceleration on (position, velocity) and (yaw, yaw rate); the velocity-error states
+        get std^2 (1 - exp(-2 dt / tau)), which keeps their variance stationary."""
         dt = max(0.0, float(dt))
-        q = np.zeros((STATE_DIM, STATE_DIM))
+        q = np.zeros((self._dim, self._dim))
+        if self._dim > STATE_DIM:
+            var = self.config.reported_velocity_error_std_m_s**2 * (1.0 - self._error_decay(dt) ** 2)
+            q[IDX_BN, IDX_BN] = q[IDX_BE, IDX_BE] = var
         blocks = (
             (IDX_N, IDX_VN, self.config.accel_psd_m2_s3),
             (IDX_E, IDX_VE, self.config.accel_psd_m2_s3),
@@ -482,6 +543,9 @@ class VehicleEstimator:
             q[p, v] = q[v, p] = psd * dt**2 / 2.0
             q[v, v] = psd * dt
         return q
+
+    def _error_decay(self, dt: float) -> float:
+        return math.exp(-max(0.0, float(dt)) / self.config.reported_velocity_error_tau_s)
 
     def _propagate(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Unscented prediction of (x, P) by dt, without touching the filter."""
@@ -513,7 +577,7 @@ class VehicleEstimator:
             (IDX_VN, v_north_m_s, cfg.velocity_std_m_s**2),
             (IDX_VE, v_east_m_s, cfg.velocity_std_m_s**2),
         ]
-        return self._ingest("local_position", t_s, comps)
+        return self._ingest("local_position", t_s, comps, velocity_error=self.models_velocity_error)
 
     def update_attitude(self, t_s: float, yaw_rad: float, yaw_rate_rad_s: float) -> UpdateResult:
         """ATTITUDE (yaw, yawspeed; time_boot_ms / 1000). Yaw is wrapped to [-pi, pi).
@@ -588,7 +652,10 @@ class VehicleEstimator:
         body = velocity_frame == MAV_FRAME_BODY_FRD
         if body and not (math.isfinite(vx_m_s) and math.isfinite(vy_m_s)):
             comps = [c for c in comps if c[0] not in (IDX_VN, IDX_VE)]
-        return self._ingest("odometry", t_s, comps, body_velocity=body, reset_counter=reset_counter)
+        return self._ingest(
+            "odometry", t_s, comps, body_velocity=body, reset_counter=reset_counter,
+            velocity_error=self.models_velocity_error,
+        )
 
     # ----------------------------------------------------------------- ingestion
     def _ingest(
@@ -598,6 +665,7 @@ class VehicleEstimator:
         comps: list[tuple[int, float, float]],
         body_velocity: bool = False,
         reset_counter: int | None = None,
+        velocity_error: bool = False,
     ) -> UpdateResult:
         try:
             t = float(t_s)
@@ -613,6 +681,7 @@ class VehicleEstimator:
             kind=kind, t_s=t, z=np.array([g[1] for g in good]),
             variances=np.array([g[2] for g in good]), idx=tuple(g[0] for g in good),
             body_velocity=body_velocity, reset_counter=reset_counter,
+            velocity_error=velocity_error and any(g[0] in (IDX_VN, IDX_VE) for g in good),
         )
         if self._t is not None and t < self._t - self.config.clock_reset_s:
             self._counts["clock_resets"] += 1
@@ -680,11 +749,14 @@ class VehicleEstimator:
         lag = t0 - pos_m.t_s
         n, n_var = vals[IDX_N]
         e, e_var = vals[IDX_E]
-        self.ukf.x = np.array([n + vn * lag, e + ve * lag, vn, ve, yaw, rate])
-        self.ukf.P = np.diag([
+        x0 = np.zeros(self._dim)
+        x0[:STATE_DIM] = [n + vn * lag, e + ve * lag, vn, ve, yaw, rate]
+        self.ukf.x = x0
+        self.ukf.P = np.diag(np.concatenate([[
             n_var + vn_var * lag**2, e_var + ve_var * lag**2, vn_var, ve_var,
             yaw_var + rate_var * (t0 - yaw_m.t_s) ** 2, rate_var,
-        ])
+        ], np.full(self._dim - STATE_DIM, self.config.reported_velocity_error_std_m_s**2)]))
+        self._start_velocity_error(pos_m)
         self._t = t0
         self._last_position_t = pos_m.t_s
         self._last_attitude_t = yaw_m.t_s
@@ -701,8 +773,24 @@ class VehicleEstimator:
             self.ukf.P[i, :] = 0.0
             self.ukf.P[:, i] = 0.0
             self.ukf.P[i, i] = variance
+        self._start_velocity_error(meas)
         self._last_reset_t = meas.t_s
         self._mark_accepted(meas)
+
+    def _start_velocity_error(self, meas: _Measurement) -> None:
+        """After (re)starting velocity from a reported one: b = 0 with its stationary
+        variance, and the velocity correlated with it (true = reported - b)."""
+        if not meas.velocity_error:
+            return
+        var_b = self.config.reported_velocity_error_std_m_s**2
+        P = self.ukf.P
+        for v, b in ((IDX_VN, IDX_BN), (IDX_VE, IDX_BE)):
+            self.ukf.x[b] = 0.0
+            P[b, :] = 0.0
+            P[:, b] = 0.0
+            P[b, b] = var_b
+            P[v, v] += var_b
+            P[v, b] = P[b, v] = -var_b
 
     def _mark_accepted(self, meas: _Measurement) -> None:
         if IDX_N in meas.idx:
@@ -782,7 +870,7 @@ class VehicleEstimator:
         if dt == 0.0:
             return self.state
         x, P = self._propagate(self.ukf.x, self.ukf.P, dt)
-        return StateEstimate(t, x, P)
+        return StateEstimate.from_filter(t, x, P)
 
     def goal(self, goal_ne_m: Any, t_s: float | None = None) -> GoalEstimate:
         """Heading and distance from the (predicted) vehicle to ``goal_ne_m`` [n, e] (m).

@@ -32,6 +32,8 @@ POS_HZ, ATT_HZ = 30.0, 100.0
 POS_STD_M, VEL_STD_M_S, YAW_STD_RAD, RATE_STD_RAD_S = 0.1, 0.1, 0.03, 0.02
 Q_ACC, Q_YAW = 0.05, 0.005  # truth disturbance PSDs = the filter's process noise
 MC_RUNS, MC_DURATION_S, BURN_IN_S = 20, 12.0, 2.0
+# PX4-like error of the reported velocity (docs/estimator.md: measured on a PX4 SITL flight)
+VEL_ERR_STD_M_S, VEL_ERR_TAU_S = 0.18, 2.5
 
 # (start s, forward speed m/s, yaw rate rad/s): straight, turn right, straight, slow left
 # turn, turn in place. Changes are ramped at 0.5 m/s^2 and 0.2 rad/s^2.
@@ -49,6 +51,9 @@ def _config(**overrides) -> EstimatorConfig:
         accel_psd_m2_s3=Q_ACC, yaw_accel_psd_rad2_s3=Q_YAW, position_std_m=POS_STD_M,
         velocity_std_m_s=VEL_STD_M_S, yaw_std_rad=YAW_STD_RAD, yaw_rate_std_rad_s=RATE_STD_RAD_S,
         attitude_fusion_interval_s=0.0,  # the consistency tests fuse every (independent) sample
+        # the truth's velocity measurements are white noise around the true velocity: the
+        # six-state filter (the velocity-error model has its own Monte-Carlo below)
+        reported_velocity_error_std_m_s=0.0,
     )
     base.update(overrides)
     return EstimatorConfig(**base)
@@ -105,9 +110,11 @@ def _events(rng: np.random.Generator, duration_s: float, extra=()) -> list[tuple
     return sorted(ev)
 
 
-def _feed(est: VehicleEstimator, kind: str, t: float, xt: np.ndarray, rng: np.random.Generator):
+def _feed(est: VehicleEstimator, kind: str, t: float, xt: np.ndarray, rng: np.random.Generator,
+          velocity_error=(0.0, 0.0)):
     if kind == "pos":
         z = xt[:4] + rng.standard_normal(4) * [POS_STD_M, POS_STD_M, VEL_STD_M_S, VEL_STD_M_S]
+        z[2:4] += velocity_error
         return z, est.update_local_position(t, *z)
     z = xt[4:] + rng.standard_normal(2) * [YAW_STD_RAD, RATE_STD_RAD_S]
     return z, est.update_attitude(t, *z)
@@ -126,16 +133,38 @@ class MonteCarlo:
     gated: int
 
 
-def run_monte_carlo() -> MonteCarlo:
-    """The seeded Monte-Carlo experiment shared by the consistency tests."""
-    truth = simulate_truth(MC_RUNS, MC_DURATION_S, seed=11)
+class _GaussMarkov:
+    """A 2-D first-order Gauss-Markov process sampled exactly at increasing times."""
+
+    def __init__(self, std: float, tau_s: float, rng: np.random.Generator) -> None:
+        self.std, self.tau_s, self.rng = std, tau_s, rng
+        self.t: float | None = None
+        self.value = rng.standard_normal(2) * std
+
+    def at(self, t: float) -> np.ndarray:
+        if self.t is not None and self.std > 0.0:
+            phi = math.exp(-(t - self.t) / self.tau_s)
+            self.value = phi * self.value + self.rng.standard_normal(2) * self.std * math.sqrt(1 - phi**2)
+        self.t = t
+        return self.value
+
+
+def run_monte_carlo(runs: int = MC_RUNS, velocity_error_std_m_s: float = 0.0,
+                    **config) -> MonteCarlo:
+    """The seeded Monte-Carlo experiment shared by the consistency tests.
+
+    ``velocity_error_std_m_s`` > 0 adds a Gauss-Markov error (tau VEL_ERR_TAU_S) to the
+    reported velocity, as PX4's EKF output has; ``config`` overrides the filter's.
+    """
+    truth = simulate_truth(runs, MC_DURATION_S, seed=11)
     rng = np.random.default_rng(12)
     eval_t = np.arange(BURN_IN_S, MC_DURATION_S - 1e-9, 0.1)
-    nees = np.zeros((MC_RUNS, eval_t.size))
+    nees = np.zeros((runs, eval_t.size))
     nis_pos, nis_att, err, raw_pos, raw_yaw, raw_vel, goal_z2 = [], [], [], [], [], [], []
     gated = 0
-    for run in range(MC_RUNS):
-        est = VehicleEstimator(_config())
+    for run in range(runs):
+        est = VehicleEstimator(_config(**config))
+        velocity_error = _GaussMarkov(velocity_error_std_m_s, VEL_ERR_TAU_S, rng)
         goal = rng.uniform(0.0, 30.0, 2)
         k = 0
         for t, kind in _events(rng, MC_DURATION_S, eval_t):
@@ -154,8 +183,9 @@ def run_monte_carlo() -> MonteCarlo:
                     goal_z2.append([(h_err / g.sigma_heading_rad) ** 2, (d_err / g.sigma_distance_m) ** 2])
                 k += 1
                 continue
-            z, res = _feed(est, kind, t, xt, rng)
-            gated += res.status == "gated"
+            z, res = _feed(est, kind, t, xt, rng,
+                           velocity_error.at(t) if kind == "pos" else (0.0, 0.0))
+            gated += res.status in ("gated", "reset")
             if t < BURN_IN_S:
                 continue
             (nis_pos if kind == "pos" else nis_att).append(res.nis)
@@ -198,6 +228,37 @@ def test_nis_within_chi_square_bounds(mc):
         assert lo < nis.mean() < hi, (dim, nis.mean(), lo, hi)
     # the gate (p = 0.999) rejects about 0.1 % of good measurements, not more
     assert mc.gated <= 0.003 * (mc.nis_pos.size + mc.nis_att.size)
+
+
+@pytest.fixture(scope="module")
+def mc_velocity_error() -> MonteCarlo:
+    """Reported velocities carry a PX4-like Gauss-Markov error; the filter models it."""
+    return run_monte_carlo(
+        velocity_error_std_m_s=VEL_ERR_STD_M_S, reported_velocity_error_std_m_s=VEL_ERR_STD_M_S,
+        reported_velocity_error_tau_s=VEL_ERR_TAU_S,
+    )
+
+
+def test_velocity_error_model_is_consistent_on_px4_like_velocities(mc_velocity_error):
+    mc = mc_velocity_error
+    lo, hi = _bounds(6, MC_RUNS)
+    per_time = mc.nees.mean(axis=0)
+    assert lo < mc.nees.mean() < hi, (mc.nees.mean(), lo, hi)
+    assert np.mean((per_time > lo) & (per_time < hi)) >= 0.85
+    for nis, dim in ((mc.nis_pos, 4), (mc.nis_att, 2)):
+        lo, hi = _bounds(dim, nis.size)
+        assert lo < nis.mean() < hi, (dim, nis.mean(), lo, hi)
+    assert mc.gated <= 0.003 * (mc.nis_pos.size + mc.nis_att.size)
+    pos_rmse = np.sqrt(np.mean(np.sum(mc.err[:, :2] ** 2, axis=1)))
+    assert pos_rmse < 0.5 * np.sqrt(np.mean(np.sum(mc.raw_pos_err**2, axis=1)))
+
+
+def test_six_state_filter_is_inconsistent_on_px4_like_velocities():
+    """Why the velocity-error states exist: without them the same data is overconfident."""
+    mc = run_monte_carlo(runs=5, velocity_error_std_m_s=VEL_ERR_STD_M_S)
+    lo, hi = _bounds(4, mc.nis_pos.size)
+    assert mc.nis_pos.mean() > 1.5 * hi, mc.nis_pos.mean()
+    assert mc.nees.mean() > 2 * _bounds(6, 5)[1], mc.nees.mean()
 
 
 def test_estimate_is_more_accurate_than_the_raw_measurements(mc):
