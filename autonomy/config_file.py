@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from autonomy.policy import INFERENCE_BACKENDS as INFERENCE_CHOICES
+from autonomy.runtime import RuntimeConfig
 from autonomy.safety import SafetyConfig
 
 DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
@@ -70,8 +71,8 @@ class FlyConfig:
     mission_file: Path | None = None
     takeoff: bool = False
     land_at_end: bool = False
-    goal_radius_m: float = 1.0
-    max_flight_s: float = 600.0
+    goal_radius_m: float = RuntimeConfig.goal_radius_m
+    max_flight_s: float = RuntimeConfig.max_flight_s
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     log_dir: Path | None = None
     log_per_flight: bool = True

@@ -25,7 +25,7 @@ import tomllib
 from pathlib import Path
 
 from autonomy.actions import PAPER_ACTIONS
-from autonomy.config_file import INFERENCE_CHOICES, ConfigError, merge_fly_args
+from autonomy.config_file import INFERENCE_CHOICES, ConfigError, FlyConfig, merge_fly_args
 from autonomy.link import BACKENDS, LinkError, check_url, open_link
 from autonomy.observation import ObservationSpec
 from autonomy.policy import Policy, PolicyBundleError, choose_backend
@@ -35,7 +35,7 @@ from autonomy.safety import SafetyShield
 DEFAULT_BUNDLE = Path(__file__).resolve().parents[1] / "training" / "bundled" / "default"
 
 
-def _goal(text: str) -> tuple[float, float]:
+def goal_arg(text: str) -> tuple[float, float]:
     try:
         n, e = (float(v) for v in text.split(","))
     except ValueError:
@@ -58,6 +58,8 @@ def _fence(text: str) -> tuple[float, float, float, float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags; every default in the help text is read from :class:`FlyConfig`."""
+    d = FlyConfig()
     parser.add_argument("bundle", nargs="?",
                         help="policy bundle directory, or 'default' (else [policy] bundle of "
                              "--config)")
@@ -69,8 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "else onnx for an exported bundle, else numpy)")
     parser.add_argument("--connect",
                         help="udpin://HOST:PORT, udpout://HOST:PORT or serial://DEVICE:BAUD "
-                             "(default udpin://0.0.0.0:14540, PX4 SITL's offboard port)")
-    parser.add_argument("--goal", type=_goal, action="append", default=[], metavar="N,E",
+                             f"(default {d.connect}, PX4 SITL's offboard port)")
+    parser.add_argument("--goal", type=goal_arg, action="append", default=[], metavar="N,E",
                         help="goal in the local NED frame (m); repeat for several, flown in order")
     parser.add_argument("--mission", type=Path, metavar="FILE",
                         help="TOML or JSON file with goals = [[N, E], ...] (after any --goal)")
@@ -83,21 +85,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=BACKENDS, default="pymavlink",
                         help="vehicle link: pymavlink (default) or mavsdk (MAVSDK native binding; "
                              "no signing)")
-    parser.add_argument("--goal-radius", type=float, metavar="M", help="default 0.5")
+    parser.add_argument("--goal-radius", type=float, metavar="M",
+                        help=f"goal reached within this distance (default {d.goal_radius_m:g})")
     parser.add_argument("--stop-distance", type=float, metavar="M",
-                        help="shield: stop forward motion below this range ahead (default 0.7)")
+                        help="shield: stop forward motion below this range ahead "
+                             f"(default {d.safety.stop_distance_m:g})")
     parser.add_argument("--geofence", type=_fence, metavar="N_MIN,N_MAX,E_MIN,E_MAX",
                         help="room bounds in metres (local NED)")
     parser.add_argument("--link-loss-action", choices=("hold", "land"),
-                        help="default hold")
+                        help=f"default {d.safety.link_loss_action}")
     parser.add_argument("--max-flight", type=float, metavar="S",
-                        help="give up after this many vehicle seconds (default 600)")
+                        help=f"give up after this many vehicle seconds (default {d.max_flight_s:g})")
     parser.add_argument("--decision-period", type=float, metavar="S",
                         help="refuse the bundle unless it was trained with this period")
     parser.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
     parser.add_argument("--signing-key-file", type=Path, metavar="FILE",
                         help="file holding the signing key as 64 hex digits")
-    parser.add_argument("--connect-timeout", type=float, metavar="S", help="default 10")
+    parser.add_argument("--connect-timeout", type=float, metavar="S",
+                        help=f"wall seconds to wait for a heartbeat (default {d.connect_timeout_s:g})")
 
 
 def load_goals(args: argparse.Namespace) -> list[tuple[float, float]]:
