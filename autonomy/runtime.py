@@ -262,7 +262,7 @@ class PolicyRuntime:
             await self.wait_ready()
             self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
             await self.link.start_offboard()
-            self.event("offboard started")
+            self.event("offboard started", goals_ne_m=[list(g) for g in self.goals])
             status = await self.fly()
             if status == "link_lost":
                 await self._failsafe()

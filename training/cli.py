@@ -290,6 +290,15 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
     f.set_defaults(handler=fly_cli.run)
 
 
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    from autonomy import replay_cli
+
+    r = sub.add_parser("replay", help="replay a recorded flight (.tlog) through the runtime's "
+                       "pipeline offline: estimator, decisions, against the autopilot's own")
+    replay_cli.add_arguments(r)
+    r.set_defaults(handler=replay_cli.run)
+
+
 def _export(args: argparse.Namespace) -> int:
     from autonomy.policy import PolicyBundleError
     from training.export import export_bundle
@@ -349,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval(sub)
     _add_demo(sub)
     _add_fly(sub)
+    _add_replay(sub)
     _add_export(sub)
     _add_report(sub)
     return parser
