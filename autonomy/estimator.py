@@ -439,6 +439,7 @@ class VehicleEstimator:
         self.ukf.fx_batch = self.fx
         self._gates: dict[int, float] = {}
         self._counts = {name: 0 for name in EstimatorStats.__dataclass_fields__}
+        self._started_before = False  # a later initialisation is a restart: it settles
         self._clear()
 
     # ----------------------------------------------------------------- bookkeeping
@@ -456,7 +457,9 @@ class VehicleEstimator:
         self.ukf.P = np.eye(self._dim)
 
     def reset(self) -> None:
-        """Forget the estimate (counters are kept); the next messages initialise again."""
+        """Forget the estimate (counters are kept); the next messages initialise again, and
+        ``health`` reports the new estimate as settling for ``reset_settle_s``, as after a
+        re-initialisation (the first start of a filter is healthy at once)."""
         self._clear()
 
     @property
@@ -761,6 +764,9 @@ class VehicleEstimator:
         self._last_position_t = pos_m.t_s
         self._last_attitude_t = yaw_m.t_s
         self._reset_counter = pos_m.reset_counter
+        if self._started_before:  # reset(), a reboot: the new estimate settles first
+            self._last_reset_t = t0
+        self._started_before = True
         self._pending.clear()
         self._history.clear()
         return UpdateResult("initialised", dim_z=meas.dim)

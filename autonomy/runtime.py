@@ -373,12 +373,14 @@ class PolicyRuntime:
             t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
             pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
             estimator_reason=health.reason if health is not None else "not initialised"))
-        self.link.set_velocity_body(decision.forward_m_s, 0.0, 0.0, decision.yaw_rate_rad_s)
+        self.link.set_velocity_body(decision.forward_m_s, decision.right_m_s, 0.0,
+                                    decision.yaw_rate_rad_s)
         self.decisions += 1
         record.update({
             "observation": None if obs is None else [float(v) for v in obs],
             "action": action, "policy_setpoint": [fwd, rate],
             "setpoint": [decision.forward_m_s, decision.yaw_rate_rad_s],
+            "right_m_s": decision.right_m_s,
             "safety_action": decision.action,
             "interventions": list(decision.interventions)
             + (["stall_recovery"] if obs is not None and stochastic else []),

@@ -2,11 +2,21 @@
 
 ``SafetyShield.filter`` takes the policy's setpoint (body forward velocity m/s, yaw rate
 rad/s, positive = clockwise seen from above) and the situation, and returns what may be
-flown. It may only slow down or stop, never add motion:
+flown. It may only slow down or stop, never add motion, with one exception that moves
+only away from what the scan shows (the hold backoff below):
 
 * **link loss** — no telemetry for ``link_loss_timeout_s`` wall seconds: action
   ``link_loss_action`` ("hold" default, or "land"), zero setpoint;
-* **estimator unhealthy** — action "hold", zero setpoint;
+* **estimator unhealthy** — action "hold": the vehicle brakes (zero setpoint), and the
+  range shield stays in force on the raw scan, which needs no estimate: when a fresh scan
+  shows an obstacle closer than ``hold_clearance_m`` in any direction, the hold backs away
+  from it (body frame, no yaw; intervention ``hold_backoff``) at ``hold_backoff_gain_per_s``
+  times the intrusion (clearance minus the nearest range), at most ``hold_backoff_m_s``,
+  provided the way out (``±forward_half_angle_deg`` around it) is clear for
+  ``hold_clearance_m``. An autopilot's zero-velocity hold drifts with its own velocity
+  error (PX4 SITL: up to 0.3 m/s for seconds, docs/estimator.md), so "brake and wait" alone
+  can drift into a wall while the estimate re-initialises; the range feedback closes that
+  loop without the estimate (a drift b settles at b / gain inside the clearance);
 * **shield** — forward speed -> 0 when the nearest reading in the forward sector
   (``±forward_half_angle_deg`` around body forward) is below ``stop_distance_m``, when that
   sector has no data, or when the range data is older than ``range_timeout_s`` (vehicle
@@ -34,8 +44,8 @@ from autonomy.observation import UINT16_UNKNOWN
 
 log = logging.getLogger("uavnav.safety")
 
-INTERVENTIONS = ("link_loss", "estimator_unhealthy", "obstacle_stop", "no_range_data",
-                 "stale_range_data", "geofence")
+INTERVENTIONS = ("link_loss", "estimator_unhealthy", "hold_backoff", "obstacle_stop",
+                 "no_range_data", "stale_range_data", "geofence")
 
 
 @dataclass(frozen=True)
@@ -46,7 +56,9 @@ class SafetyConfig:
     geofence_margin_m: keep this far inside the fence. geofence_lookahead_s: look ahead this
     long at the commanded forward speed. link_loss_timeout_s: wall seconds without telemetry.
     link_loss_action: "hold" or "land". range_timeout_s: vehicle seconds a range reading
-    stays valid.
+    stays valid. hold_clearance_m, hold_backoff_gain_per_s, hold_backoff_m_s: during an
+    estimator hold, back away from obstacles the raw scan shows closer than the clearance,
+    at gain x intrusion, at most hold_backoff_m_s (0: brake only).
     """
 
     stop_distance_m: float = 0.7
@@ -60,6 +72,9 @@ class SafetyConfig:
     geofence_lookahead_s: float = 1.0
     link_loss_timeout_s: float = 0.5
     link_loss_action: str = "hold"
+    hold_clearance_m: float = 0.7
+    hold_backoff_gain_per_s: float = 1.5
+    hold_backoff_m_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("stop_distance_m", "forward_half_angle_deg", "range_timeout_s",
@@ -71,6 +86,10 @@ class SafetyConfig:
             raise ValueError("SafetyConfig.forward_half_angle_deg must be in (0, 180]")
         if not (math.isfinite(self.geofence_margin_m) and self.geofence_margin_m >= 0):
             raise ValueError("SafetyConfig.geofence_margin_m must be >= 0")
+        for name in ("hold_clearance_m", "hold_backoff_gain_per_s", "hold_backoff_m_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v <= 2.0):
+                raise ValueError(f"SafetyConfig.{name} must be a number in [0, 2], got {v!r}")
         if self.link_loss_action not in ("hold", "land"):
             raise ValueError(
                 f"SafetyConfig.link_loss_action must be 'hold' or 'land', got {self.link_loss_action!r}")
@@ -113,12 +132,16 @@ class RangeScan:
         return cls(np.asarray(msg.distances, dtype=np.uint16), inc,
                    float(getattr(msg, "angle_offset", 0.0)), float(msg.max_distance), float(t_s))
 
-    def sector_min_m(self, half_angle_deg: float) -> float:
-        """Nearest known reading (m) within ±half_angle of forward; inf if all free, NaN if
-        no known reading lies there."""
+    def bearings_deg(self) -> np.ndarray:
+        """Centre bearing of each element (deg, clockwise from body forward, [0, 360))."""
+        return np.mod(self.angle_offset_deg + self.increment_deg * np.arange(
+            np.asarray(self.distances_cm).size), 360.0)
+
+    def sector_min_m(self, half_angle_deg: float, centre_deg: float = 0.0) -> float:
+        """Nearest known reading (m) within ±half_angle of ``centre_deg`` (clockwise from
+        forward); inf if all free, NaN if no known reading lies there."""
         d = np.asarray(self.distances_cm)
-        centres = np.mod(self.angle_offset_deg + self.increment_deg * np.arange(d.size), 360.0)
-        diff = np.abs(np.mod(centres + 180.0, 360.0) - 180.0)
+        diff = np.abs(np.mod(self.bearings_deg() - centre_deg + 180.0, 360.0) - 180.0)
         sel = d[diff <= half_angle_deg + 1e-9]
         known = sel[sel < UINT16_UNKNOWN]
         if known.size == 0:
@@ -143,13 +166,16 @@ class SafetyInput:
 
 @dataclass(frozen=True)
 class SafetyDecision:
-    """What may be flown: ``action`` "fly" (send the setpoint), "hold" or "land"."""
+    """What may be flown: ``action`` "fly" (send the setpoint), "hold" or "land".
+    Body-frame velocity (forward, right m/s) and yaw rate (rad/s); ``right_m_s`` is only
+    non-zero when a hold backs away from an obstacle."""
 
     action: str
     forward_m_s: float
     yaw_rate_rad_s: float
     interventions: tuple[str, ...] = ()
     reasons: tuple[str, ...] = ()
+    right_m_s: float = 0.0
 
 
 @dataclass
@@ -171,8 +197,14 @@ class SafetyShield:
         elif not s.estimator_healthy:
             found.append(("estimator_unhealthy", s.estimator_reason))
             action = "hold"
+        right = 0.0
         if action != "fly":
             fwd, rate = 0.0, 0.0
+            if action == "hold" and s.telemetry_age_s <= cfg.link_loss_timeout_s:
+                backoff = self._backoff(s)
+                if backoff is not None:
+                    fwd, right, why = backoff
+                    found.append(("hold_backoff", why))
         elif fwd > 0.0:
             scan = s.scan
             if scan is None or s.t_s - scan.t_s > cfg.range_timeout_s:
@@ -197,7 +229,36 @@ class SafetyShield:
             if name not in self._active:
                 log.warning("safety intervention %s at t=%.2f s: %s", name, s.t_s, reason)
         self._active = frozenset(names)
-        return SafetyDecision(action, fwd, rate, names, tuple(r for _, r in found))
+        return SafetyDecision(action, fwd, rate, names, tuple(r for _, r in found), right)
+
+    def _backoff(self, s: SafetyInput) -> tuple[float, float, str] | None:
+        """(forward, right, reason) away from obstacles nearer than hold_clearance_m on a
+        fresh raw scan, or None (brake only)."""
+        cfg = self.config
+        scan = s.scan
+        if cfg.hold_backoff_m_s <= 0 or scan is None or s.t_s - scan.t_s > cfg.range_timeout_s:
+            return None
+        d_cm = np.asarray(scan.distances_cm, dtype=np.float64)
+        near = (d_cm < UINT16_UNKNOWN) & (d_cm <= scan.max_distance_cm) \
+            & (d_cm / 100.0 < cfg.hold_clearance_m)
+        if not near.any():
+            return None
+        bearing = np.radians(scan.bearings_deg()[near])
+        weight = cfg.hold_clearance_m - d_cm[near] / 100.0
+        push = -np.array([weight @ np.cos(bearing), weight @ np.sin(bearing)])
+        if float(np.hypot(*push)) < 1e-6:
+            return None  # boxed in evenly: stay put
+        away_deg = math.degrees(math.atan2(push[1], push[0]))
+        ahead = scan.sector_min_m(cfg.forward_half_angle_deg, away_deg)
+        if math.isnan(ahead) or ahead < cfg.hold_clearance_m:
+            return None  # the way out is not clear either
+        unit = push / float(np.hypot(*push))
+        nearest = float(d_cm[near].min()) / 100.0
+        speed = min(cfg.hold_backoff_m_s,
+                    cfg.hold_backoff_gain_per_s * (cfg.hold_clearance_m - nearest))
+        fwd, right = (float(v) for v in speed * unit)
+        return fwd, right, (f"obstacle {nearest:.2f} m < {cfg.hold_clearance_m} m on the raw "
+                            f"scan: backing away towards {away_deg:.0f} deg at {speed:.2f} m/s")
 
     def _geofence(self, fwd: float, pos: tuple[float, float], yaw: float) -> str | None:
         cfg = self.config

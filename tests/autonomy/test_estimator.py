@@ -139,7 +139,8 @@ class _GaussMarkov:
     def __init__(self, std: float, tau_s: float, rng: np.random.Generator) -> None:
         self.std, self.tau_s, self.rng = std, tau_s, rng
         self.t: float | None = None
-        self.value = rng.standard_normal(2) * std
+        # no draw without an error: the six-state experiment keeps its random stream
+        self.value = rng.standard_normal(2) * std if std > 0.0 else np.zeros(2)
 
     def at(self, t: float) -> np.ndarray:
         if self.t is not None and self.std > 0.0:

@@ -87,7 +87,10 @@ TRIMMED_STREAMS_HZ: tuple[tuple[str, float], ...] = (
     ("EXTENDED_SYS_STATE", 2.0), ("ATTITUDE_QUATERNION", 0.0), ("ODOMETRY", 0.0),
     ("GLOBAL_POSITION_INT", 0.0), ("DISTANCE_SENSOR", 0.0), ("POSITION_TARGET_LOCAL_NED", 0.0),
     ("TIMESYNC", 0.0), ("SYSTEM_TIME", 0.0), ("BATTERY_STATUS", 0.0), ("HOME_POSITION", 0.0),
-    ("GPS_GLOBAL_ORIGIN", 0.0),
+    ("GPS_GLOBAL_ORIGIN", 0.0), ("ESTIMATOR_STATUS", 0.0), ("ATTITUDE_TARGET", 0.0),
+    ("GPS_RAW_INT", 0.0), ("SERVO_OUTPUT_RAW", 0.0), ("SCALED_PRESSURE", 0.0),
+    ("VIBRATION", 0.0), ("MISSION_CURRENT", 0.0), ("PING", 0.0),
+    ("POSITION_TARGET_GLOBAL_INT", 0.0),
 )
 """Stream rates (Hz of vehicle time, 0 = off) the env asks for: what the pipeline reads.
 OBSTACLE_DISTANCE keeps PX4's 10 Hz. PX4's onboard defaults (ATTITUDE 100 Hz, ...) times a
@@ -457,8 +460,11 @@ class MavlinkNavEnv(gym.Env):
         out: dict[str, Any] = {"interventions": (), "late": False}
         if self.shield is not None:
             fwd_cmd, rate_cmd = forward_m_s, yaw_rate_rad_s
-            forward_m_s, yaw_rate_rad_s, out["interventions"] = self._shielded(fwd_cmd, rate_cmd)
-        link.set_velocity_body(forward_m_s, 0.0, 0.0, yaw_rate_rad_s)
+            forward_m_s, right_m_s, yaw_rate_rad_s, out["interventions"] = self._shielded(
+                fwd_cmd, rate_cmd)
+        else:
+            right_m_s = 0.0
+        link.set_velocity_body(forward_m_s, right_m_s, 0.0, yaw_rate_rad_s)
         out["setpoint"] = (forward_m_s, yaw_rate_rad_s)
         pause = self.link_config.pause_between_steps
         if pause:
@@ -503,7 +509,8 @@ class MavlinkNavEnv(gym.Env):
         out["t_s"] = link.vehicle_time_s
         return out
 
-    def _shielded(self, fwd: float, rate: float) -> tuple[float, float, tuple[str, ...]]:
+    def _shielded(self, fwd: float, rate: float) -> tuple[float, float, float, tuple[str, ...]]:
+        """(forward m/s, right m/s, yaw rate rad/s, interventions) the shield lets through."""
         t = self._link.vehicle_time_s or 0.0
         est_ok = self.estimator.initialised
         health = self.estimator.health(t) if est_ok else None
@@ -516,7 +523,7 @@ class MavlinkNavEnv(gym.Env):
             t_s=t, telemetry_age_s=self._link.telemetry_age_s,
             estimator_healthy=bool(health and health.healthy), pos_ne_m=pos, yaw_rad=yaw,
             scan=self._scan, estimator_reason=health.reason if health else "not initialised"))
-        return d.forward_m_s, d.yaw_rate_rad_s, d.interventions
+        return d.forward_m_s, d.right_m_s, d.yaw_rate_rad_s, d.interventions
 
     # ------------------------------------------------------------------ observation
     def _pose(self, t: float) -> tuple[np.ndarray, float]:
