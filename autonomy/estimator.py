@@ -116,7 +116,7 @@ class EstimatorConfig:
         last one taken in (fused or gated) are counted as ``decimated`` and skipped; 0 fuses
         every one. PX4's API link sends ATTITUDE at 100 Hz, its EKF2 output: consecutive
         samples are nearly the same estimate, not independent measurements, and each costs a
-        UKF update (bench/estimator.py: about 1.1 ms). 0.04 s (25 Hz) is still 12x the
+        UKF update (bench/estimator.py: 0.7-1.1 ms). 0.04 s (25 Hz) is still 12x the
         policy's 2 Hz decision rate.
     """
 

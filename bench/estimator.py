@@ -55,8 +55,13 @@ def _messages(duration_s: float, seed: int) -> list[tuple[float, str, tuple[floa
     return sorted(out)
 
 
-def run_once(interval_s: float, duration_s: float, seed: int) -> dict:
-    est = VehicleEstimator(EstimatorConfig(attitude_fusion_interval_s=interval_s))
+def run_once(interval_s: float, duration_s: float, seed: int, states: int = 8) -> dict:
+    """``states`` 8: the default filter (velocity-error states); 6: without them."""
+    cfg = EstimatorConfig(attitude_fusion_interval_s=interval_s)
+    if states == 6:
+        cfg = EstimatorConfig(attitude_fusion_interval_s=interval_s,
+                              reported_velocity_error_std_m_s=0.0)
+    est = VehicleEstimator(cfg)
     spent = {"pos": 0.0, "att": 0.0}
     taken = {"pos": 0, "att": 0}
     att_total = 0
@@ -85,10 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     results = []
-    for interval in (0.0, EstimatorConfig().attitude_fusion_interval_s):
-        runs = [run_once(interval, args.duration_s, args.seed + k) for k in range(args.repeats)]
+    for states, interval in ((8, 0.0), (8, EstimatorConfig().attitude_fusion_interval_s),
+                             (6, EstimatorConfig().attitude_fusion_interval_s)):
+        runs = [run_once(interval, args.duration_s, args.seed + k, states)
+                for k in range(args.repeats)]
         results.append({
-            "attitude_fusion_interval_s": interval,
+            "states": states, "attitude_fusion_interval_s": interval,
             "us_per_update": {k: float(np.median([r["us_per_update"][k] for r in runs]))
                               for k in ("pos", "att")},
             "cpu_s_per_sim_s": float(np.median([r["cpu_s_per_sim_s"] for r in runs])),
@@ -99,10 +106,10 @@ def main(argv: list[str] | None = None) -> int:
                           "duration_s": args.duration_s, "repeats": args.repeats,
                           "results": results}))
         return 0
-    print(f"{'interval s':>10} {'us/pos':>8} {'us/att':>8} {'core share at 1x':>17} "
+    print(f"{'states':>6} {'interval s':>10} {'us/pos':>8} {'us/att':>8} {'core share at 1x':>17} "
           f"{'decimated':>10}")
     for r in results:
-        print(f"{r['attitude_fusion_interval_s']:>10.2f} {r['us_per_update']['pos']:>8.0f} "
+        print(f"{r['states']:>6} {r['attitude_fusion_interval_s']:>10.2f} {r['us_per_update']['pos']:>8.0f} "
               f"{r['us_per_update']['att']:>8.0f} {r['cpu_s_per_sim_s']:>17.3f} "
               f"{r['decimated_share']:>10.1%}")
     return 0
