@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from simvehicle.autopilot.estimate import PRESETS, EstimateErrorConfig
 from simvehicle.endpoint import (
     LINK_API,
     LINK_GCS,
@@ -48,6 +49,8 @@ class SimSettings:
     duration_s: stop after this many wall seconds (None: run until a signal).
     bridge_url: follow another autopilot instead of simulating vehicles (see
     :mod:`simvehicle.bridge`).
+    estimate_error: the reported estimate's error (PX4-like by default; see
+    :mod:`simvehicle.autopilot.estimate`).
     """
 
     scenario: str = "paper-room"
@@ -64,6 +67,7 @@ class SimSettings:
     bridge_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     bridge_proxy: bool = False
     bridge_relay: bool = True
+    estimate_error: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.instances, int) and 1 <= self.instances <= 64):
@@ -116,14 +120,37 @@ def _origin(text: str) -> tuple[float, float, float]:
     return (v[0], v[1], math.radians(v[2]) if len(v) == 3 else 0.0)
 
 
-def _positive(text: str) -> float:
+def _finite(text: str, strictly_positive: bool) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    if not (math.isfinite(v) and (v > 0 if strictly_positive else v >= 0)):
+        bound = "> 0" if strictly_positive else ">= 0"
+        raise argparse.ArgumentTypeError(f"expected a number {bound}, got {text!r}")
     return v
+
+
+def _positive(text: str) -> float:
+    return _finite(text, True)
+
+
+def _non_negative(text: str) -> float:
+    return _finite(text, False)
+
+
+def estimate_error_from_args(args: argparse.Namespace) -> EstimateErrorConfig:
+    """The preset of ``--estimate-error`` with ``--estimate-vel-std/-tau`` applied."""
+    from dataclasses import replace
+
+    cfg = EstimateErrorConfig.preset(getattr(args, "estimate_error", "px4"))
+    std = getattr(args, "estimate_vel_std", None)
+    tau = getattr(args, "estimate_vel_tau", None)
+    if std is not None:
+        cfg = replace(cfg, vel_std_m_s=std)
+    if tau is not None:
+        cfg = replace(cfg, vel_tau_s=tau)
+    return cfg
 
 
 def _pct(text: str) -> float:
@@ -184,6 +211,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "SITL)")
     p.add_argument("--duration", type=_positive, default=None, metavar="SECONDS",
                    help="exit after this many wall seconds (default: run until Ctrl-C)")
+    est = p.add_argument_group(
+        "estimate error (what PX4's EKF2 reports differs from the truth; docs/mavlink.md)")
+    est.add_argument("--estimate-error", choices=PRESETS, default="px4",
+                     help="px4: the velocity error of a PX4 SITL (Gauss-Markov, 0.18 m/s, "
+                          "2.5 s), followed by the velocity control as PX4's is; off: the "
+                          "telemetry is the true state (default px4)")
+    est.add_argument("--estimate-vel-std", type=_non_negative, default=None, metavar="M_S",
+                     help="horizontal velocity error std per axis (m/s; default 0.18)")
+    est.add_argument("--estimate-vel-tau", type=_positive, default=None, metavar="S",
+                     help="its correlation time (s; default 2.5)")
     p.add_argument("--max-lag", type=_positive, default=0.1, metavar="SECONDS",
                    help="wall seconds the simulation may fall behind before its clock slips "
                         "(runs slower than asked instead of skipping time; default 0.1)")
@@ -284,6 +321,7 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         bridge_origin=args.bridge_origin,
         bridge_proxy=args.bridge_proxy,
         bridge_relay=not args.bridge_no_relay,
+        estimate_error=estimate_error_from_args(args),
     )
 
 
@@ -326,6 +364,7 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         # MAVSDK retries after 0.5 wall seconds, i.e. 0.5 F simulated seconds apart.
         command_retry_window_s=max(3.0, 2.0 * ep.speed_factor),
         unix_time_at_boot_s=time.time(),
+        estimate_error=settings.estimate_error,
     )
     return Autopilot(scenario, config, seed=settings.seed + instance)
 

@@ -6,6 +6,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from simvehicle.autopilot.estimate import EstimateErrorConfig
 from simvehicle.autopilot.streams import check_rates
 from simvehicle.disturbance import DisturbanceConfig
 from simvehicle.lidar import LidarConfig
@@ -35,6 +36,10 @@ class AutopilotConfig:
       (api link) / normal (gcs link) default rates; 0 disables a stream.
     links: the link names the transport serves; telemetry streams run on each.
     dynamics / disturbance: the physics' response model and its gusts / sensor noise.
+    estimate_error: how the reported estimate differs from the truth, PX4-like by default
+      (velocity error as a Gauss-Markov process that the velocity control also follows;
+      see :mod:`simvehicle.autopilot.estimate`); ``EstimateErrorConfig.preset("off")``
+      reports the true state.
     command_retry_window_s: how long (simulated s) an identical command copy counts as a
       retry (see :mod:`simvehicle.autopilot.commands`); a transport running F x real time
       against MAVSDK's 0.5 s wall-clock retries may want about 2 F.
@@ -56,6 +61,7 @@ class AutopilotConfig:
     links: tuple[str, ...] = (LINK_API, LINK_GCS)
     dynamics: DynamicsConfig = DynamicsConfig()
     disturbance: DisturbanceConfig = DisturbanceConfig()
+    estimate_error: EstimateErrorConfig = EstimateErrorConfig()
     command_retry_window_s: float = 3.0
     unix_time_at_boot_s: float | None = None
     params: Mapping[str, float] | None = None
@@ -88,6 +94,9 @@ class AutopilotConfig:
                             (self.gcs_stream_rates_hz, "gcs_stream_rates_hz")):
             if rates is not None:
                 check_rates(rates, what)
+        if not isinstance(self.estimate_error, EstimateErrorConfig):
+            raise TypeError("estimate_error must be an EstimateErrorConfig, got "
+                            f"{type(self.estimate_error).__name__}")
         if not (math.isfinite(self.command_retry_window_s) and self.command_retry_window_s >= 0):
             raise ValueError(
                 f"command_retry_window_s must be >= 0 s, got {self.command_retry_window_s!r}"

@@ -38,6 +38,7 @@ from simvehicle.autopilot.commands import (
     command_from_message,
 )
 from simvehicle.autopilot.config import LINK_API, LINK_GCS, AutopilotConfig
+from simvehicle.autopilot.estimate import Jitter
 from simvehicle.autopilot.flight import Flight
 from simvehicle.autopilot.modes import FlightMode, LandedState, mode_from_set_mode
 from simvehicle.autopilot.offboard import decode_setpoint
@@ -102,7 +103,9 @@ class Autopilot:
             raise TypeError(f"config must be an AutopilotConfig, got {type(config).__name__}")
         scenario = load_scenario(scenario)
         self.config = config
-        seeds = np.random.SeedSequence(int(seed)).spawn(2)
+        # Children 0 and 1 are the physics' and the reports' generators (as before the
+        # estimate error existed, so their draws are unchanged); 2 and 3 the estimate's.
+        seeds = np.random.SeedSequence(int(seed)).spawn(4)
         self._codec = mavlink2.MAVLink(None, srcSystem=config.system_id,
                                        srcComponent=config.component_id)
         lid = config.lidar
@@ -123,6 +126,7 @@ class Autopilot:
             rng=np.random.default_rng(seeds[0]),
             start_ne_m=(float(start_pos_ne_m[0]), float(start_pos_ne_m[1])),
             start_yaw_rad=float(start_yaw_rad),
+            estimate=config.estimate_error, estimate_rng=np.random.default_rng(seeds[2]),
         )
         self._telemetry = Telemetry(
             self._codec, system_id=config.system_id, home_lat_deg=config.home_lat_deg,
@@ -134,6 +138,7 @@ class Autopilot:
             orientations=config.distance_sensor_orientations,
             sensor_noise=config.disturbance.has_sensor_noise,
             rng=np.random.default_rng(seeds[1]),
+            jitter=Jitter(config.estimate_error, np.random.default_rng(seeds[3])),
         )
         self._streams: dict[str, StreamScheduler] = {}
         for link in config.links:
@@ -508,8 +513,7 @@ class Autopilot:
             was_armed = com.armed
             result = com.arm(now, forced, self.flight.prearm_failures(now), "external command")
             if result == ACCEPTED and not was_armed:
-                n, e, d = self.flight.pos
-                self.flight.home_ned = (n, e, d)  # PX4 sets home when arming
+                self.flight.set_home(now)  # PX4 sets home when arming
             return Outcome(result)
         return Outcome(com.disarm(now, forced, "external command"))
 

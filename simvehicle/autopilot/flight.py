@@ -4,7 +4,10 @@ Every step (``physics_rate_hz``): the commander's timers run (failsafes, auto-di
 mode's behaviour (offboard follower or navigator) gives an NED velocity + yaw-rate command,
 limited by the PX4 parameters; it is rotated into body FRD by the current yaw and given to
 :class:`simvehicle.physics.BatchedMulticopter`, which answers with the vehicle's motion and
-any collision. Then landing, takeoff and crashes are detected:
+any collision. In the air the command is first reduced by the estimate's velocity error
+b (:mod:`simvehicle.autopilot.estimate`): PX4's velocity controller tracks its estimated
+velocity, so the true vehicle flies setpoint - b. Then landing, takeoff and crashes are
+detected:
 
 * On the ground (z = 0) an armed vehicle stays put until its command climbs (like PX4,
   which keeps the motors at idle until a climb setpoint); it counts as taken off once it
@@ -28,6 +31,7 @@ import numpy as np
 
 from simvehicle.autopilot.commander import Commander
 from simvehicle.autopilot.control import Limits, ned_to_body
+from simvehicle.autopilot.estimate import EstimateErrorConfig, VelocityBias
 from simvehicle.autopilot.modes import FlightMode
 from simvehicle.autopilot.navigator import Navigator, NavParams
 from simvehicle.autopilot.offboard import Gains, OffboardFollower, OffboardSignal, Setpoint
@@ -69,6 +73,8 @@ class Flight:
         rng: np.random.Generator,
         start_ne_m: tuple[float, float],
         start_yaw_rad: float,
+        estimate: EstimateErrorConfig | None = None,
+        estimate_rng: np.random.Generator | None = None,
     ) -> None:
         self.params = params
         self.commander = commander
@@ -85,6 +91,9 @@ class Flight:
         self.run_until_s: float | None = None
         """Lockstep: the vehicle steps up to this simulated time, then freezes itself."""
         self.counters = FlightCounters()
+        self.bias = VelocityBias(estimate or EstimateErrorConfig.preset("off"),
+                                 estimate_rng or np.random.default_rng(0))
+        """The estimate's velocity error (NED m/s), stepped with the physics."""
         self.takeoff_alt_override_m: float | None = None
         self._nav_serial = -1
         self._hold_after_takeoff: tuple[float, float, float] | None = None
@@ -97,6 +106,13 @@ class Flight:
             raise ValueError(f"start position {start_ne_m}: {problem}")
         self.physics.reset(0, np.array([start_ne_m[0], start_ne_m[1], 0.0]), start_yaw_rad)
         self.home_ned = (float(start_ne_m[0]), float(start_ne_m[1]), 0.0)
+        self.home_time_s = 0.0
+        """When home was last set (HOME_POSITION.time_usec, as PX4)."""
+
+    def set_home(self, t_s: float) -> None:
+        """Home = the current position (PX4 sets it when arming)."""
+        self.home_ned = self.pos
+        self.home_time_s = float(t_s)
 
     # ------------------------------------------------------------------ setup
     def _make_physics(self, scenario: Scenario) -> BatchedMulticopter:
@@ -152,6 +168,13 @@ class Flight:
     def vel(self) -> tuple[float, float, float]:
         v = self.physics.state.vel_ned_m_s[0]
         return float(v[0]), float(v[1]), float(v[2])
+
+    @property
+    def est_vel(self) -> tuple[float, float, float]:
+        """The velocity the autopilot believes (true + the estimate's error)."""
+        v = self.physics.state.vel_ned_m_s[0]
+        b = self.bias.value
+        return float(v[0]) + b[0], float(v[1]) + b[1], float(v[2]) + b[2]
 
     @property
     def yaw(self) -> float:
@@ -238,6 +261,7 @@ class Flight:
         p = self.params.get
         c.update(t_s, self.offboard_fresh(t_s), int(p("COM_OBL_RC_ACT")),
                  p("COM_DISARM_LAND"), p("COM_DISARM_PRFLT"))
+        self.bias.step(dt_s, not c.landed)
         self._battery(dt_s)
         if c.mode_serial != self._nav_serial:
             self._enter_mode()
@@ -251,9 +275,9 @@ class Flight:
         vn, ve, vd, rate = cmd
         if c.landed and vd >= -CLIMB_CMD_M_S:
             return  # idle on the floor
-        yaw = self.yaw
-        fwd, right = ned_to_body(yaw, vn, ve)
-        result = self.physics.step(np.array([[fwd, right, vd, rate]]), dt_s)
+        bn, be, bd = self.bias.value  # (0, 0, 0) on the ground and with the error off
+        fwd, right = ned_to_body(self.yaw, vn - bn, ve - be)
+        result = self.physics.step(np.array([[fwd, right, vd - bd, rate]]), dt_s)
         n, e, d = self.pos
         if bool(result.collided[0]):
             self.counters.collisions += 1
@@ -282,7 +306,7 @@ class Flight:
         self.takeoff_alt_override_m = None
         hold = self._hold_after_takeoff if c.mode is FlightMode.AUTO_LOITER else None
         self._hold_after_takeoff = None
-        self.nav.enter(c.mode, self.pos, self.vel, self.yaw, nav,
+        self.nav.enter(c.mode, self.pos, self.est_vel, self.yaw, nav,
                        home_ne=(self.home_ned[0], self.home_ned[1]), takeoff_alt_m=alt,
                        hold_target=hold)
         self.follower = OffboardFollower()
@@ -344,6 +368,8 @@ class Flight:
                 mode = FlightMode.AUTO_LOITER
             c.reset_flight(armed=False, landed=True, mode=mode, now_s=t_s)
         self.home_ned = (float(north_m), float(east_m), 0.0)
+        self.home_time_s = float(t_s)
+        self.bias.reset()
         self._nav_serial = -1
         state = "hovering" if hovering else "landed"
         c.sink.event(f"placed at N {north_m:.2f} m E {east_m:.2f} m ({state})")

@@ -1,11 +1,17 @@
 """Snapshots of the vehicle and the stream / requested messages built from them.
 
-One :class:`VehicleView` is taken per instant (cached until time moves on): the last
-physics step's state moved on to the current time with its velocity and yaw rate, so pose
-messages between steps are smooth and every one carries its own ``time_boot_ms``. The
-lidar is cast at that pose once per instant (OBSTACLE_DISTANCE and DISTANCE_SENSOR share
-the scan). With sensor noise configured, the state comes from the physics' noisy
-``measured()``.
+One :class:`VehicleView` is taken per sample time (cached until time moves on): the last
+physics step's state moved on to that time with its velocity and yaw rate, so pose
+messages between steps are smooth and every one carries its own time. Sample times are
+PX4's: the newest estimator output at or before now, on PX4 SITL's 4 ms (250 Hz) grid
+(``telemetry.estimate_time``); ODOMETRY carries the sample one output earlier (PX4 sends
+its ``timestamp_sample``: 4 ms before LOCAL_POSITION_NED's time, the recording's median),
+each message its own pose at its own time. The lidar is cast at the true pose once per
+sample time (OBSTACLE_DISTANCE and DISTANCE_SENSOR share the scan). With sensor noise
+configured, the state comes from the physics' noisy ``measured()``. In the air the pose
+messages report the estimate (:mod:`simvehicle.autopilot.estimate`): the position plus
+white jitter, the velocity plus the flight's velocity error b and jitter; on the ground
+the estimate is exact.
 """
 
 from __future__ import annotations
@@ -17,10 +23,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle import lidar as lidar_mod
 from simvehicle.autopilot.commander import Commander
+from simvehicle.autopilot.estimate import Jitter
 from simvehicle.autopilot.flight import Flight
+from simvehicle.autopilot.modes import FlightMode
 from simvehicle.autopilot.params import ParamStore
 from simvehicle.autopilot.streams import STREAM_NAMES
-from simvehicle.autopilot.telemetry import Telemetry, VehicleView
+from simvehicle.autopilot.telemetry import EKF_PERIOD_S, Telemetry, VehicleView, estimate_time
 from simvehicle.lidar import LidarConfig
 
 
@@ -30,7 +38,7 @@ class Reporter:
     def __init__(self, flight: Flight, commander: Commander, params: ParamStore,
                  telemetry: Telemetry, *, lidar: LidarConfig,
                  orientations: tuple[int, ...], sensor_noise: bool,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, jitter: Jitter | None = None) -> None:
         self.flight = flight
         self.commander = commander
         self.params = params
@@ -39,34 +47,56 @@ class Reporter:
         self.orientations = orientations
         self.sensor_noise = sensor_noise
         self.rng = rng
-        self._view: tuple[float, VehicleView] | None = None
-        self._scan: tuple[float, LidarConfig, np.ndarray] | None = None
+        self.jitter = jitter
+        self.reset_counter = 0
+        """ODOMETRY.reset_counter: the estimate jumps when sim control moves the vehicle."""
+        self._ping_seq = 0
+        self._views: dict[float, VehicleView] = {}
+        self._views_at = -1.0
+        self._scan: tuple[tuple, LidarConfig, np.ndarray] | None = None
 
     def invalidate(self) -> None:
         """Forget cached snapshots (the vehicle was moved or the room changed)."""
-        self._view = None
+        self._views = {}
         self._scan = None
+        self.reset_counter += 1
 
-    def view(self, now_s: float, sample_s: float) -> VehicleView:
-        """Snapshot at ``now_s``; ``sample_s`` is the time of the last physics step."""
-        cached = self._view
-        if cached is not None and cached[0] == now_s:
-            return cached[1]
+    def view(self, t_s: float, sample_s: float, now_s: float | None = None) -> VehicleView:
+        """Snapshot at sample time ``t_s`` taken at ``now_s`` (default ``t_s``);
+        ``sample_s`` is the time of the last physics step. Cached while now stays."""
+        now = t_s if now_s is None else now_s
+        if now != self._views_at:
+            self._views = {}
+            self._views_at = now
+        cached = self._views.get(t_s)
+        if cached is not None:
+            return cached
         f = self.flight
         phys = f.physics
         state = phys.measured() if self.sensor_noise else phys.state
         pos = state.pos_ned_m[0]
         vel = state.vel_ned_m_s[0]
         acc = state.acc_ned_m_s2[0]
-        lag = 0.0 if f.frozen or f.idle else now_s - sample_s
+        lag = 0.0 if f.frozen or f.idle else t_s - sample_s
         rate = float(state.yaw_rate_rad_s[0])
         yaw = (float(state.yaw_rad[0]) + rate * lag + math.pi) % (2 * math.pi) - math.pi
         com = self.commander
+        true_pos = (float(pos[0] + vel[0] * lag), float(pos[1] + vel[1] * lag),
+                    min(float(pos[2] + vel[2] * lag), 0.0))
+        true_vel = (float(vel[0]), float(vel[1]), float(vel[2]))
+        in_air = not com.landed
+        b = f.bias.value
+        est_pos, est_vel = true_pos, true_vel
+        if in_air:
+            (jn, je, jd), (wn, we, wd) = (self.jitter.draw() if self.jitter is not None
+                                          else Jitter.ZERO)
+            est_pos = (true_pos[0] + jn, true_pos[1] + je, min(true_pos[2] + jd, 0.0))
+            est_vel = (true_vel[0] + b[0] + wn, true_vel[1] + b[1] + we,
+                       true_vel[2] + b[2] + wd)
         view = VehicleView(
-            time_s=now_s,
-            pos=(float(pos[0] + vel[0] * lag), float(pos[1] + vel[1] * lag),
-                 min(float(pos[2] + vel[2] * lag), 0.0)),
-            vel=(float(vel[0]), float(vel[1]), float(vel[2])),
+            time_s=t_s,
+            pos=est_pos,
+            vel=est_vel,
             acc=(float(acc[0]), float(acc[1]), float(acc[2])),
             yaw=yaw,
             yaw_rate=rate,
@@ -80,9 +110,25 @@ class Reporter:
             home_ned=f.home_ned,
             command=f.command_ned,
             setpoint=f.setpoint,
+            true_pos=true_pos,
+            true_vel=true_vel,
+            vel_bias=b,
+            vel_bias_std=f.bias.config.vel_std_m_s,
+            target_ned=self._target(),
+            in_air=in_air,
+            home_time_s=f.home_time_s,
+            reset_counter=self.reset_counter,
         )
-        self._view = (now_s, view)
+        self._views[t_s] = view
         return view
+
+    def _target(self) -> tuple[float, float, float]:
+        """Where the current mode steers (NaN per axis where it steers no position)."""
+        f = self.flight
+        if self.commander.mode is FlightMode.OFFBOARD:
+            sp = f.setpoint
+            return sp.pos_ned_m if sp is not None else (math.nan, math.nan, math.nan)
+        return f.nav.target_ned
 
     def lidar_config(self) -> LidarConfig:
         """The configured lidar with SIM_LIDAR_NOISE / SIM_LIDAR_DROP applied."""
@@ -96,11 +142,12 @@ class Reporter:
         """Lidar ranges (1, B) at the view's pose, cast once per instant."""
         cfg = self.lidar_config()
         cached = self._scan
-        if cached is not None and cached[0] == view.time_s and cached[1] == cfg:
+        key = (view.time_s, view.true_pos[0], view.true_pos[1], view.yaw)
+        if cached is not None and cached[0] == key and cached[1] == cfg:
             return cached[2], cfg
-        ranges = lidar_mod.cast(self.flight.scenario.geometry, np.array([view.pos[:2]]),
+        ranges = lidar_mod.cast(self.flight.scenario.geometry, np.array([view.true_pos[:2]]),
                                 np.array([view.yaw]), cfg, self.rng)
-        self._scan = (view.time_s, cfg, ranges)
+        self._scan = (key, cfg, ranges)
         return ranges, cfg
 
     def requested(self, msg_id: int, now_s: float, sample_s: float) -> list | None:
@@ -117,7 +164,13 @@ class Reporter:
         t = self.telemetry
         if name == "TIMESYNC":
             return [t.timesync_request(now_s)]
-        v = self.view(now_s, sample_s)
+        if name == "PING":
+            self._ping_seq += 1
+            return [t.ping_request(now_s, self._ping_seq - 1)]
+        stamp = estimate_time(now_s)
+        if name == "ODOMETRY":
+            stamp = max(stamp - EKF_PERIOD_S, 0.0)
+        v = self.view(stamp, sample_s, now_s)
         builder = _SIMPLE.get(name)
         if builder is not None:
             return [builder(t, v)]
@@ -160,4 +213,12 @@ _SIMPLE = {
     "VFR_HUD": Telemetry.vfr_hud,
     "ALTITUDE": Telemetry.altitude,
     "HIGHRES_IMU": Telemetry.highres_imu,
+    "ESTIMATOR_STATUS": Telemetry.estimator_status,
+    "ATTITUDE_TARGET": Telemetry.attitude_target,
+    "GPS_RAW_INT": Telemetry.gps_raw_int,
+    "SCALED_PRESSURE": Telemetry.scaled_pressure,
+    "SERVO_OUTPUT_RAW": Telemetry.servo_output_raw,
+    "VIBRATION": Telemetry.vibration,
+    "MISSION_CURRENT": Telemetry.mission_current,
+    "POSITION_TARGET_GLOBAL_INT": Telemetry.position_target_global_int,
 }

@@ -4,6 +4,9 @@ Default rates are PX4's (mavlink_main.cpp, configure_streams_to_default) for the
 this simulator produces: the API link uses PX4's "onboard" mode (what PX4 SITL runs on its
 offboard API port 14540), the ground-station link PX4's "normal" mode (port 14550).
 HEARTBEAT is always 1 Hz. DISTANCE_SENSOR's rate applies to each configured sensor.
+Where PX4 sends a message only on new data, the rate is the one a PX4 SITL sent (see
+docs/mavlink.md: GPS_RAW_INT, POSITION_TARGET_GLOBAL_INT); MISSION_CURRENT (PX4's mission
+manager) and SCALED_PRESSURE are streamed at the 1 Hz PX4 SITL sent them at.
 
 MAV_CMD_SET_MESSAGE_INTERVAL (param1 message id, param2 interval in us) changes one stream
 on the link the command came from: interval > 0 sets it, -1 stops the stream, 0 restores
@@ -47,6 +50,15 @@ STREAM_IDS: dict[str, int] = {
     "VFR_HUD": mavlink2.MAVLINK_MSG_ID_VFR_HUD,
     "ALTITUDE": mavlink2.MAVLINK_MSG_ID_ALTITUDE,
     "HIGHRES_IMU": mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
+    "ESTIMATOR_STATUS": mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+    "ATTITUDE_TARGET": mavlink2.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    "GPS_RAW_INT": mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+    "SCALED_PRESSURE": mavlink2.MAVLINK_MSG_ID_SCALED_PRESSURE,
+    "SERVO_OUTPUT_RAW": mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    "VIBRATION": mavlink2.MAVLINK_MSG_ID_VIBRATION,
+    "MISSION_CURRENT": mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
+    "PING": mavlink2.MAVLINK_MSG_ID_PING,
+    "POSITION_TARGET_GLOBAL_INT": mavlink2.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT,
 }
 STREAM_NAMES: dict[int, str] = {v: k for k, v in STREAM_IDS.items()}
 
@@ -73,6 +85,18 @@ ONBOARD_RATES_HZ: dict[str, float] = {
     # at high speed factors and nothing in the offboard use case reads it);
     # MAV_CMD_SET_MESSAGE_INTERVAL restores any rate.
     "HIGHRES_IMU": 10.0,
+    "ESTIMATOR_STATUS": 1.0,
+    "ATTITUDE_TARGET": 10.0,
+    # PX4 sends GPS_RAW_INT on every GPS sample ("unlimited"): SITL's GPS gives 8 Hz.
+    "GPS_RAW_INT": 8.0,
+    "SCALED_PRESSURE": 1.0,
+    "SERVO_OUTPUT_RAW": 10.0,
+    "VIBRATION": 0.5,
+    "MISSION_CURRENT": 1.0,
+    "PING": 1.0,
+    # Configured at 10 Hz, but PX4 sends it only when its setpoint triplet changes:
+    # 0.5 Hz in the PX4 SITL recording.
+    "POSITION_TARGET_GLOBAL_INT": 0.5,
 }
 """PX4 "onboard" mode (API link)."""
 
@@ -92,6 +116,14 @@ NORMAL_RATES_HZ: dict[str, float] = {
     "SYS_STATUS": 1.0,
     "VFR_HUD": 4.0,
     "ALTITUDE": 1.0,
+    "ATTITUDE_TARGET": 2.0,
+    "ESTIMATOR_STATUS": 0.5,
+    "GPS_RAW_INT": 1.0,
+    "MISSION_CURRENT": 1.0,
+    "PING": 0.1,
+    "POSITION_TARGET_GLOBAL_INT": 1.0,
+    "SERVO_OUTPUT_RAW": 1.0,
+    "VIBRATION": 0.1,
 }
 """PX4 "normal" mode (ground-station link)."""
 

@@ -9,6 +9,11 @@ acceleration the velocity controller commands (a multicopter tilts into its acce
 pitch = -atan(a_forward / g), roll = atan(a_right / g)).
 Geodetic positions use a flat earth around the local origin, whose latitude, longitude and
 altitude (AMSL) are the configuration's ``home_*`` values (PX4's GPS_GLOBAL_ORIGIN).
+
+A view's ``pos`` / ``vel`` are the autopilot's *estimate* (see
+:mod:`simvehicle.autopilot.estimate`); ``true_pos`` / ``true_vel`` what the sensors see
+(GPS_RAW_INT, the lidar). Constant figures below marked "PX4 SITL" are what a PX4 SITL
+(SIH quadrotor, default parameters) reported in the recording described in docs/mavlink.md.
 """
 
 from __future__ import annotations
@@ -77,6 +82,43 @@ CAPABILITIES = (
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
 """Reported as PX4 v1.15.0 release (major, minor, patch, FIRMWARE_VERSION_TYPE_OFFICIAL)."""
 
+ODOMETRY_POS_VAR_M2 = (0.042, 0.042, 0.0085)
+"""ODOMETRY position variances x, y, z (m^2): PX4 SITL's in-flight medians."""
+ODOMETRY_ATT_VAR_RAD2 = (2.5e-5, 1.7e-5, 0.0018)
+"""ODOMETRY roll, pitch, yaw variances (rad^2): PX4 SITL's medians."""
+ODOMETRY_VEL_VAR_M2_S2 = (0.009, 0.009, 0.0012)
+"""ODOMETRY velocity variances (m^2/s^2): PX4 SITL's medians (EKF2 reports less than
+the velocity error it actually has)."""
+ESTIMATOR_FLAGS = (
+    mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_HORIZ
+    | mavlink2.ESTIMATOR_VELOCITY_VERT | mavlink2.ESTIMATOR_POS_HORIZ_REL
+    | mavlink2.ESTIMATOR_POS_HORIZ_ABS | mavlink2.ESTIMATOR_POS_VERT_ABS
+    | mavlink2.ESTIMATOR_POS_VERT_AGL | mavlink2.ESTIMATOR_PRED_POS_HORIZ_REL
+    | mavlink2.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+"""ESTIMATOR_STATUS.flags (895): attitude, velocity, relative/absolute position and
+height, predicted position all good, as PX4 SITL reports in flight."""
+ESTIMATOR_RATIOS = (0.026, 0.011, 0.087, 0.022)
+"""pos_horiz, pos_vert, mag, hagl innovation test ratios: PX4 SITL's medians."""
+VEL_RATIO_SCALE = 0.13
+"""vel_ratio = this x (b_north^2 + b_east^2) / (2 std^2): 0.09 at the median of the
+error, PX4 SITL's median vel_ratio."""
+HOVER_THRUST = 0.49
+"""Normalised collective thrust in hover (PX4 SITL's ATTITUDE_TARGET.thrust median)."""
+PWM_DISARMED = 900
+PWM_MIN = 1000
+PWM_MAX = 2000
+MOTORS = 4
+VIBRATION_M_S2 = (0.0, 0.1, 1.4)
+"""VIBRATION x, y, z (m/s^2), PX4 SITL's levels."""
+GPS_EPH_EPV = (70, 110)
+"""GPS_RAW_INT HDOP, VDOP x 100 (PX4 SITL)."""
+GPS_ACC_MM = (900, 1780, 400)
+"""GPS_RAW_INT h_acc, v_acc (mm), vel_acc (mm/s) (PX4 SITL)."""
+GPS_SATELLITES = 10
+EKF_PERIOD_S = 0.004
+"""PX4 SITL's estimator output period (250 Hz): pose messages carry times on this grid."""
+
 BATTERY_CELLS = 4
 CELL_EMPTY_V = 3.5
 CELL_FULL_V = 4.05
@@ -87,8 +129,11 @@ UINT16_MAX = 65535
 class VehicleView:
     """What the messages report at one instant. Frames as the module doc says.
 
-    time_s: sample time (simulated s since boot). command: the NED velocity (m/s) and yaw
-    rate (rad/s) in force. setpoint: the offboard setpoint in force (Offboard only).
+    time_s: sample time (simulated s since boot). pos / vel: the estimate; true_pos /
+    true_vel: the vehicle as sensors see it; vel_bias: the estimate's velocity error (NED).
+    command: the NED velocity (m/s) and yaw rate (rad/s) in force. setpoint: the offboard
+    setpoint in force (Offboard only). target_ned: the position the mode steers to (NaN
+    where none). in_air: not landed. reset_counter: estimate resets so far (placements).
     """
 
     time_s: float
@@ -107,6 +152,14 @@ class VehicleView:
     home_ned: tuple[float, float, float]
     command: tuple[float, float, float, float]
     setpoint: Setpoint | None
+    true_pos: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    true_vel: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_bias_std: float = 0.0
+    target_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    in_air: bool = False
+    home_time_s: float = 0.0
+    reset_counter: int = 0
 
     @property
     def roll_pitch(self) -> tuple[float, float]:
@@ -190,14 +243,24 @@ class Telemetry:
         return self.codec.local_position_ned_encode(_ms(v.time_s), *v.pos, *v.vel)
 
     def odometry(self, v: VehicleView):
+        """As PX4 (streams/ODOMETRY.hpp): pose and velocity in local NED (frame_id and
+        child_frame_id LOCAL_NED), time_usec the estimate's sample time, variances on the
+        covariance diagonals (indices 0, 6, 11, 15, 18, 20; 0 elsewhere, as received from
+        PX4 SITL), estimator_type AUTOPILOT, quality 0 (unknown)."""
         roll, pitch = v.roll_pitch
-        fwd, right = ned_to_body(v.yaw, v.vel[0], v.vel[1])
-        unknown = [math.nan] + [0.0] * 20
+        pose_cov = [0.0] * 21
+        vel_cov = [0.0] * 21
+        for k, var in zip((0, 6, 11), ODOMETRY_POS_VAR_M2, strict=True):
+            pose_cov[k] = var
+        for k, var in zip((15, 18, 20), ODOMETRY_ATT_VAR_RAD2, strict=True):
+            pose_cov[k] = var
+        for k, var in zip((0, 6, 11), ODOMETRY_VEL_VAR_M2_S2, strict=True):
+            vel_cov[k] = var
         return self.codec.odometry_encode(
-            _us(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
-            *v.pos, list(euler_to_quaternion(roll, pitch, v.yaw)), fwd, right, v.vel[2],
-            0.0, 0.0, v.yaw_rate, unknown, unknown, 0,
-            mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100,
+            _us(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
+            *v.pos, list(euler_to_quaternion(roll, pitch, v.yaw)), *v.vel,
+            0.0, 0.0, v.yaw_rate, pose_cov, vel_cov, v.reset_counter % 256,
+            mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0,
         )
 
     def global_position_int(self, v: VehicleView):
@@ -212,8 +275,9 @@ class Telemetry:
 
     def home_position(self, v: VehicleView):
         lat, lon, alt = self.to_global(*v.home_ned)
-        return self.codec.home_position_encode(
-            lat, lon, alt, *v.home_ned, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, _us(v.time_s)
+        return self.codec.home_position_encode(  # time_usec: when home was set (as PX4)
+            lat, lon, alt, *v.home_ned, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            _us(v.home_time_s)
         )
 
     def gps_global_origin(self, v: VehicleView):
@@ -270,11 +334,96 @@ class Telemetry:
         fwd, right = ned_to_body(v.yaw, v.acc[0], v.acc[1])
         mag_n, mag_d = 0.2, 0.4
         mag_fwd, mag_right = ned_to_body(v.yaw, mag_n, 0.0)
-        amsl = self.alt0 - v.pos[2]
-        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * amsl) ** 5.25588
+        amsl = self.alt0 - v.true_pos[2]
         return self.codec.highres_imu_encode(
             _us(v.time_s), fwd, right, v.acc[2] - GRAVITY_M_S2, 0.0, 0.0, v.yaw_rate,
-            mag_fwd, mag_right, mag_d, pressure_hpa, 0.0, amsl, 25.0, 0x1FFF, 0)
+            mag_fwd, mag_right, mag_d, pressure_hpa(amsl), 0.0, amsl, 25.0, 0x1FFF, 0)
+
+    def scaled_pressure(self, v: VehicleView):
+        """Barometer: ISA pressure (hPa) and temperature (cdegC) at the true AMSL altitude
+        (15 degC at sea level, -6.5 K/km: 11.8 degC at PX4 SITL's 488 m home, as it
+        reports)."""
+        amsl = self.alt0 - v.true_pos[2]
+        temperature = int(round((15.0 - 0.0065 * amsl) * 100.0))
+        return self.codec.scaled_pressure_encode(_ms(v.time_s), pressure_hpa(amsl), 0.0,
+                                                 temperature, 0)
+
+    def gps_raw_int(self, v: VehicleView):
+        """A 3D fix at the true position and velocity (the GNSS receiver sees the vehicle,
+        not the estimate); accuracies as PX4 SITL's simulated GPS reports them."""
+        lat, lon, alt = self.to_global(*v.true_pos)
+        vn, ve = v.true_vel[0], v.true_vel[1]
+        speed = math.hypot(vn, ve)
+        cog = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000 if speed > 0.0 else 0
+        h_acc, v_acc, vel_acc = GPS_ACC_MM
+        return self.codec.gps_raw_int_encode(
+            _us(v.time_s), mavlink2.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, *GPS_EPH_EPV,
+            int(round(speed * 100.0)), cog, GPS_SATELLITES, alt, h_acc, v_acc, vel_acc, 0, 0)
+
+    def estimator_status(self, v: VehicleView):
+        """EKF2 health: every solution flag good; vel_ratio follows the velocity error
+        (VEL_RATIO_SCALE), the other test ratios are PX4 SITL's medians; accuracies are the
+        square roots of the ODOMETRY position variances (0.29 m, 0.09 m, as PX4 reports)."""
+        b, std = v.vel_bias, v.vel_bias_std
+        vel_ratio = 0.0
+        if std > 0.0:
+            vel_ratio = min(1.0, VEL_RATIO_SCALE * (b[0] ** 2 + b[1] ** 2) / (2.0 * std * std))
+        var_n, var_e, var_d = ODOMETRY_POS_VAR_M2
+        return self.codec.estimator_status_encode(
+            _us(v.time_s), ESTIMATOR_FLAGS, vel_ratio, *ESTIMATOR_RATIOS, math.nan,
+            math.sqrt(var_n + var_e), math.sqrt(var_d))
+
+    def thrust(self, v: VehicleView) -> float:
+        """Normalised collective thrust: hover thrust scaled by the vertical specific
+        force over g (0 disarmed or on the ground)."""
+        if not (v.armed and v.in_air):
+            return 0.0
+        return min(max(HOVER_THRUST * (GRAVITY_M_S2 - v.acc[2]) / GRAVITY_M_S2, 0.0), 1.0)
+
+    def attitude_target(self, v: VehicleView):
+        """The attitude the rate controller is asked for: the reported tilt, the current
+        heading, the commanded yaw rate and the collective thrust (type_mask 0)."""
+        roll, pitch = v.roll_pitch
+        q = euler_to_quaternion(roll, pitch, v.yaw)
+        return self.codec.attitude_target_encode(
+            _ms(v.time_s), 0, list(q), 0.0, 0.0, v.command[3] if v.armed else 0.0,
+            self.thrust(v))
+
+    def servo_output_raw(self, v: VehicleView):
+        """Four motor PWMs (1000 + 1000 x thrust, split by the commanded yaw rate as a
+        quad X mixes yaw: motors 1, 2 spin one way, 3, 4 the other); 900 disarmed and on
+        the unused outputs 5..16, as PX4 SITL."""
+        if not v.armed:
+            pwm = [PWM_DISARMED] * MOTORS
+        else:
+            base = PWM_MIN + (PWM_MAX - PWM_MIN) * max(self.thrust(v), 0.1)
+            split = 20.0 * max(min(v.command[3], 1.0), -1.0)
+            pwm = [int(round(min(max(base + d, PWM_MIN), PWM_MAX)))
+                   for d in (split, split, -split, -split)]
+        return self.codec.servo_output_raw_encode(_us(v.time_s), 0, *pwm,
+                                                  *([PWM_DISARMED] * 12))
+
+    def vibration(self, v: VehicleView):
+        return self.codec.vibration_encode(_us(v.time_s), *VIBRATION_M_S2, 0, 0, 0)
+
+    def mission_current(self, v: VehicleView):
+        """No missions here: item 0 of 0, MISSION_STATE_NO_MISSION."""
+        return self.codec.mission_current_encode(0, 0, mavlink2.MISSION_STATE_NO_MISSION, 0)
+
+    def position_target_global_int(self, v: VehicleView):
+        """The position the mode steers to (GLOBAL_INT, AMSL; the vehicle's own position
+        where it has none), with the commanded velocity and yaw rate."""
+        target = tuple(t if math.isfinite(t) else p for t, p in zip(v.target_ned, v.pos,
+                                                                      strict=True))
+        lat, lon, alt_mm = self.to_global(*target)
+        vn, ve, vd, rate = v.command
+        return self.codec.position_target_global_int_encode(
+            _ms(v.time_s), mavlink2.MAV_FRAME_GLOBAL_INT, 0, lat, lon, alt_mm / 1000.0,
+            vn, ve, vd, 0.0, 0.0, 0.0, v.yaw, rate)
+
+    def ping_request(self, now_s: float, seq: int):
+        """PX4 pings every link once a second (target 0/0: a request)."""
+        return self.codec.ping_encode(_us(now_s), seq & 0xFFFFFFFF, 0, 0)
 
     def position_target_local_ned(self, v: VehicleView):
         sp = v.setpoint
@@ -349,6 +498,16 @@ class Telemetry:
     def named_value_float(self, now_s: float, name: str, value: float):
         return self.codec.named_value_float_encode(_ms(now_s), name.encode("ascii")[:10],
                                                    float(value))
+
+
+def pressure_hpa(amsl_m: float) -> float:
+    """ISA static pressure (hPa) at an altitude AMSL (m)."""
+    return 1013.25 * (1.0 - 2.25577e-5 * amsl_m) ** 5.25588
+
+
+def estimate_time(now_s: float) -> float:
+    """The newest estimator output time at or before ``now_s`` (EKF_PERIOD_S grid)."""
+    return math.floor(now_s / EKF_PERIOD_S + 1e-6) * EKF_PERIOD_S
 
 
 def _ms(t_s: float) -> int:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from simvehicle.autopilot import Autopilot, AutopilotConfig
+from simvehicle.autopilot import Autopilot, AutopilotConfig, EstimateErrorConfig
 from tests.simvehicle.autopilot.harness import Pair
 
 QUIET_RATES = {
@@ -22,9 +22,16 @@ QUIET_RATES = {
 """Fewer messages for flight tests that only need state and acks (keeps tests fast)."""
 
 
+EXACT = EstimateErrorConfig.preset("off")
+"""The flight and protocol tests check the mode logic to centimetres: they fly with the
+estimate error off (exact telemetry) unless they pass ``estimate_error``; the error model
+has its own tests (test_estimate.py, test_px4_recording.py)."""
+
+
 def make_pair(scenario: str = "empty-room", start=(15.0, 15.0), yaw: float = 0.0,
               quiet: bool = True, roundtrip: bool = True, seed: int = 0, **config) -> Pair:
     config.setdefault("links", ("api",))
+    config.setdefault("estimate_error", EXACT)
     if quiet:  # explicit rates override the quiet ones
         config["stream_rates_hz"] = {**QUIET_RATES, **config.get("stream_rates_hz", {})}
     ap = Autopilot(scenario, AutopilotConfig(**config), seed=seed, start_pos_ne_m=start,

@@ -170,7 +170,7 @@ def test_unsupported_modes_and_arm_params_are_refused(pair):
 
 def test_ping_and_timesync_replies(pair):
     pair.send(pair.client.ping_encode(123456, 7, 0, 0))
-    (ping,) = pair.of_type("PING")
+    (ping,) = [m for m in pair.of_type("PING") if m.target_system != 0]  # not our 1 Hz pings
     assert (ping.time_usec, ping.seq, ping.target_system, ping.target_component) == (
         123456, 7, 245, 190)
     pair.advance(2.0)
@@ -184,7 +184,8 @@ def test_replies_go_to_the_requesting_link_and_foreign_setpoints_are_ignored():
     pair.send(pair.client.ping_encode(1, 2, 0, 0), link="gcs")
     pair.send(pair.client.param_request_read_encode(1, 1, b"SIM_COLLIDE", -1), link="gcs")
     replies = [(r.link, r.msg.get_type()) for r in pair.received
-               if r.msg.get_type() in ("PING", "PARAM_VALUE")]
+               if r.msg.get_type() in ("PING", "PARAM_VALUE")
+               and getattr(r.msg, "target_system", 1) != 0]  # replies, not PING requests
     assert replies == [("gcs", "PING"), ("gcs", "PARAM_VALUE")]
     pair.velocity_body(1.0, 0.0, 0.0, 0.0, target_system=7)
     assert pair.ap.counters.setpoints_accepted == 0

@@ -26,6 +26,8 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
+from simvehicle.autopilot import EstimateErrorConfig  # noqa: E402
+
 pytestmark = [pytest.mark.timeout(150), pytest.mark.mavsdk]
 
 
@@ -139,7 +141,9 @@ async def _is_mode(telemetry, mode) -> bool:
 
 
 def test_unmodified_mavsdk_script_flies_a_square(sim_factory):
-    sim = sim_factory(speed_factor=2.0)
+    # The legs are checked against the heading to 10 deg (frame conventions): exact
+    # telemetry, since PX4's velocity-estimate error drifts a 2 m leg by ~0.5 m.
+    sim = sim_factory(speed_factor=2.0, estimate_error=EstimateErrorConfig.preset("off"))
     log: dict = {}
     asyncio.run(asyncio.wait_for(_mavsdk_script(sim.api_port(), log), 120.0))
 

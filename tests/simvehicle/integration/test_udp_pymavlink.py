@@ -14,6 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle import lidar
+from simvehicle.autopilot import EstimateErrorConfig
 from simvehicle.endpoint import SigningConfig
 from simvehicle.world import load_scenario
 
@@ -94,7 +95,9 @@ def test_identity_streams_and_message_interval(sim_factory, clients):
 
 
 def test_arm_takeoff_and_fly_offboard_body_velocity_and_yaw_rate(sim_factory, clients):
-    sim = sim_factory(speed_factor=2.0)
+    # Body-frame direction to 0.3 m across 4 m (frame conventions): exact telemetry, since
+    # PX4's velocity-estimate error drifts the vehicle by ~0.2 m/s across.
+    sim = sim_factory(speed_factor=2.0, estimate_error=EstimateErrorConfig.preset("off"))
     c = clients(sim.api_port())
     c.connect()
     c.take_off()
