@@ -186,6 +186,46 @@ def test_shield_stops_before_the_wall(sim):
         e.close()
 
 
+def test_estimator_reinitialisation_next_to_a_wall_holds_and_backs_away(sim):
+    """The vehicle's reported position jumps 2.5 m to a point 0.55 m from a wall (a
+    relocalisation, as an EKF reset does): the estimator gates the jump, re-initialises and
+    settles while the shield holds. A zero-velocity hold drifts with the simulator's PX4-like
+    velocity error, with 0.25 m between the vehicle and the wall; the raw-scan shield backs
+    it away instead. No collision."""
+    from autonomy.safety import SafetyConfig
+    from simvehicle.autopilot.simcontrol import USER_PLACE
+
+    e = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"),
+                      MavlinkEnvConfig(url=sim.url, shield=SafetyConfig()))
+    try:
+        pts = e.rooms[0].scenario.points_ne_m
+        start = int(np.argmax(pts[:, 0]))  # (27, 3): the north wall (n = 30) 3 m ahead
+        e.reset(seed=0, options={"start_index": start, "goal_index": 0, "yaw_rad": 0.0})
+        e._call(e._link.command_long(USER_PLACE, 29.45, 3.0, 0.0, 1.0, math.nan,
+                                     what="place beside the wall"), 5.0)
+
+        def nearest_m() -> float:
+            return e._scan.sector_min_m(180.0)
+
+        hover = 12  # the agent asks for no motion
+        holds, backoffs, ranges = 0, 0, []
+        for _ in range(10):  # through the hold (gating, re-init, 1 s settling), then 1 step
+            _, _, term, _, info = e.step(hover)
+            held = "estimator_unhealthy" in info["interventions"]
+            holds += held
+            backoffs += "hold_backoff" in info["interventions"]
+            ranges.append(nearest_m())
+            assert not (term and info["reason"] == "collision"), ranges
+            if holds and not held:
+                break
+        assert e.estimator.stats.resets >= 1, e.estimator.stats
+        assert holds >= 2 and backoffs >= 1, (holds, backoffs, ranges)
+        assert min(ranges) > 0.3 + 0.1, ranges  # vehicle radius 0.3 m: kept clear
+        assert ranges[-1] >= 0.6, ranges  # backed out to about the 0.7 m clearance
+    finally:
+        e.close()
+
+
 def test_registered_with_gymnasium(sim):
     register()
     e = gym.make(ENV_ID, scenario="paper-room", url=sim.url)
