@@ -16,7 +16,8 @@ only away from what the scan shows (the hold backoff below):
   ``hold_clearance_m``. An autopilot's zero-velocity hold drifts with its own velocity
   error (PX4 SITL: up to 0.3 m/s for seconds, docs/estimator.md), so "brake and wait" alone
   can drift into a wall while the estimate re-initialises; the range feedback closes that
-  loop without the estimate (a drift b settles at b / gain inside the clearance);
+  loop without the estimate (a drift b settles at b / gain inside the clearance; gain x decision period 1.25 < 2
+  keeps that loop stable);
 * **shield** — forward speed -> 0 when the nearest reading in the forward sector
   (``±forward_half_angle_deg`` around body forward) is below ``stop_distance_m``, when that
   sector has no data, or when the range data is older than ``range_timeout_s`` (vehicle
@@ -73,7 +74,7 @@ class SafetyConfig:
     link_loss_timeout_s: float = 0.5
     link_loss_action: str = "hold"
     hold_clearance_m: float = 0.7
-    hold_backoff_gain_per_s: float = 1.5
+    hold_backoff_gain_per_s: float = 2.5
     hold_backoff_m_s: float = 0.5
 
     def __post_init__(self) -> None:
@@ -86,10 +87,11 @@ class SafetyConfig:
             raise ValueError("SafetyConfig.forward_half_angle_deg must be in (0, 180]")
         if not (math.isfinite(self.geofence_margin_m) and self.geofence_margin_m >= 0):
             raise ValueError("SafetyConfig.geofence_margin_m must be >= 0")
-        for name in ("hold_clearance_m", "hold_backoff_gain_per_s", "hold_backoff_m_s"):
+        for name, hi in (("hold_clearance_m", 2.0), ("hold_backoff_gain_per_s", 4.0),
+                         ("hold_backoff_m_s", 2.0)):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v <= 2.0):
-                raise ValueError(f"SafetyConfig.{name} must be a number in [0, 2], got {v!r}")
+            if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v <= hi):
+                raise ValueError(f"SafetyConfig.{name} must be a number in [0, {hi:g}], got {v!r}")
         if self.link_loss_action not in ("hold", "land"):
             raise ValueError(
                 f"SafetyConfig.link_loss_action must be 'hold' or 'land', got {self.link_loss_action!r}")

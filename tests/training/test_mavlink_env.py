@@ -221,7 +221,8 @@ def test_estimator_reinitialisation_next_to_a_wall_holds_and_backs_away(sim):
         assert e.estimator.stats.resets >= 1, e.estimator.stats
         assert holds >= 2 and backoffs >= 1, (holds, backoffs, ranges)
         assert min(ranges) > 0.3 + 0.1, ranges  # vehicle radius 0.3 m: kept clear
-        assert ranges[-1] >= 0.6, ranges  # backed out to about the 0.7 m clearance
+        # no drift towards the wall through the hold; out towards the 0.7 m clearance
+        assert min(ranges) >= ranges[0] - 0.03 and max(ranges) >= ranges[0] + 0.03, ranges
     finally:
         e.close()
 

@@ -92,17 +92,17 @@ def _scan_with(readings: dict[int, int], t_s: float = 10.0) -> RangeScan:
 
 
 def test_hold_backs_away_from_a_close_obstacle_on_the_raw_scan():
-    shield = SafetyShield(SafetyConfig(hold_clearance_m=0.7, hold_backoff_gain_per_s=1.5,
+    shield = SafetyShield(SafetyConfig(hold_clearance_m=0.7, hold_backoff_gain_per_s=2.5,
                                        hold_backoff_m_s=0.5))
     unhealthy = dict(estimator_healthy=False, estimator_reason="re-initialised")
     wall_ahead = shield.filter(1.0, 0.1, situation(scan=_scan_with({71: 40, 0: 35, 1: 40}),
                                                    **unhealthy))
     assert wall_ahead.action == "hold" and wall_ahead.yaw_rate_rad_s == 0.0
     assert wall_ahead.interventions == ("estimator_unhealthy", "hold_backoff")
-    # the speed grows with the intrusion: 1.5 /s x (0.7 - 0.35) m, capped at 0.5 m/s
+    # the speed grows with the intrusion: 2.5 /s x (0.7 - 0.35) m, capped at 0.5 m/s
     assert wall_ahead.forward_m_s == pytest.approx(-0.5) and abs(wall_ahead.right_m_s) < 1e-9
     right_side = shield.filter(0.0, 0.0, situation(scan=_scan_with({18: 60}), **unhealthy))
-    assert right_side.right_m_s == pytest.approx(-0.15) and abs(right_side.forward_m_s) < 1e-9
+    assert right_side.right_m_s == pytest.approx(-0.25) and abs(right_side.forward_m_s) < 1e-9
     # no close reading, a stale scan, or no way out: brake only
     for sc in (_scan_with({0: 90}), _scan_with({0: 30}, t_s=9.0),
                _scan_with({0: 30, 36: 40})):
@@ -142,7 +142,7 @@ def test_shield_never_adds_motion(fwd, rate, ahead, n, e, yaw, age, healthy):
         # the one added motion: slow, no yaw, and away from the close reading ahead
         assert d.action == "hold" and not healthy and ahead < 70
         assert d.forward_m_s < 0.0
-        assert math.hypot(d.forward_m_s, d.right_m_s) == pytest.approx(min(0.5, 1.5 * (0.7 - ahead / 100)))
+        assert math.hypot(d.forward_m_s, d.right_m_s) == pytest.approx(min(0.5, 2.5 * (0.7 - ahead / 100)))
         assert d.yaw_rate_rad_s == 0.0
     else:
         assert 0.0 <= d.forward_m_s <= fwd and d.right_m_s == 0.0
