@@ -521,7 +521,9 @@ class MavlinkNavEnv(gym.Env):
             est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
             vel = (float(est.x[2]), float(est.x[3]))
-            if est.velocity_error_ne_m_s is not None:
+            # lockstep: the vehicle clock runs while the vehicle is frozen, so a frozen
+            # vehicle reporting its velocity looks like a velocity error; not trusted then
+            if est.velocity_error_ne_m_s is not None and not self.link_config.pause_between_steps:
                 verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
         assert self.shield is not None
         situation = SafetyInput(
