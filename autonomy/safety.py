@@ -321,7 +321,7 @@ class SafetyShield:
                 why = self._geofence(fwd, s.pos_ne_m, s.yaw_rad)
                 if why:
                     found.append(("geofence", why))
-                    fwd = 0.0
+                    fwd, right = 0.0, 0.0
         names = tuple(n for n, _ in found)
         for name, reason in found:
             self.counts[name] += 1
