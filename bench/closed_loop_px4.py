@@ -46,6 +46,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from autonomy.link.tlog import read_tlog as read_tlog_strict  # noqa: E402
 from simvehicle.physics import (  # noqa: E402
     DynamicsConfig,
     VehicleState,
@@ -109,40 +110,18 @@ class Flight:
         return out
 
 
-def _frames(data: bytes):
-    """(system, component, message id, frame bytes) of each record of a .tlog (8-byte
-    time stamp, then one MAVLink 1 or 2 frame), without decoding the payload."""
-    i, n = 0, len(data)
-    while i + 10 <= n:
-        start = i + 8
-        magic = data[start]
-        if magic == mavlink2.PROTOCOL_MARKER_V2:
-            size = 12 + data[start + 1] + (13 if data[start + 2] & 1 else 0)
-            sysid, compid = data[start + 5], data[start + 6]
-            msgid = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
-        elif magic == mavlink2.PROTOCOL_MARKER_V1:
-            size = 8 + data[start + 1]
-            sysid, compid, msgid = data[start + 3], data[start + 4], data[start + 5]
-        else:
-            raise ValueError(f"not a MAVLink frame at byte {start} of the tlog")
-        yield sysid, compid, msgid, data[start : start + size]
-        i = start + size
-
-
 def read_tlog(path: Path, t_max_s: float | None = None) -> dict[str, list]:
     """PX4's (system 1, component 1) LOCAL_POSITION_NED, ATTITUDE and
-    POSITION_TARGET_LOCAL_NED, decoded by pymavlink (CRC-checked); only those frames are
-    decoded. Stops after the first message later than ``t_max_s``."""
-    parser = mavlink2.MAVLink(None)
+    POSITION_TARGET_LOCAL_NED, through the runtime's strict tlog reader (CRC-checked;
+    only those message types are decoded), up to vehicle time ``t_max_s`` when given."""
     out: dict[str, list] = {kind: [] for kind in MSG_IDS.values()}
-    for sysid, compid, msgid, frame in _frames(Path(path).read_bytes()):
-        kind = MSG_IDS.get(msgid)
-        if kind is None or sysid != PX4_SYSTEM or compid != PX4_COMPONENT:
+    for rec in read_tlog_strict(path, message_ids=frozenset(MSG_IDS)).messages:
+        msg = rec.msg
+        if msg.get_srcSystem() != PX4_SYSTEM or msg.get_srcComponent() != PX4_COMPONENT:
             continue
-        msg = parser.decode(bytearray(frame))
-        out[kind].append(msg)
         if t_max_s is not None and msg.time_boot_ms > 1000.0 * t_max_s:
             break
+        out[MSG_IDS[msg.get_msgId()]].append(msg)
     return out
 
 

@@ -78,11 +78,20 @@ def _frame_length(buf: bytes, pos: int) -> int | str:
     return f"expected a MAVLink packet start (0xFD or 0xFE) after the timestamp, found 0x{magic:02X}"
 
 
-def read_tlog(path: str | Path, *, allow_truncated: bool = False) -> Tlog:
+def _message_id(buf: bytes, pos: int) -> int:
+    if buf[pos] == _MAGIC_V2:
+        return buf[pos + 7] | buf[pos + 8] << 8 | buf[pos + 9] << 16
+    return buf[pos + 5]
+
+
+def read_tlog(path: str | Path, *, allow_truncated: bool = False,
+              message_ids: frozenset[int] | set[int] | None = None) -> Tlog:
     """Decode every record of ``path``; raises :class:`TlogError` at the first bad one.
 
     ``allow_truncated``: a damaged record is taken as the end of the log (a recorder killed
     mid-write); the messages before it are returned and ``truncated_at`` says where.
+    ``message_ids``: decode (and CRC-check) only messages with these ids; the others are
+    framed, length-checked and skipped (a fast read of a few message types).
     """
     path = Path(path)
     try:
@@ -105,6 +114,9 @@ def read_tlog(path: str | Path, *, allow_truncated: bool = False) -> Tlog:
                 problem = size
             elif pos + size > len(buf):
                 problem = f"packet of {size} bytes cut short: only {len(buf) - pos} bytes left"
+            elif message_ids is not None and _message_id(buf, pos) not in message_ids:
+                pos += size
+                continue
             else:
                 try:
                     msg = mav.decode(bytearray(buf[pos : pos + size]))

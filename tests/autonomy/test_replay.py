@@ -150,6 +150,15 @@ def test_damaged_tlog_names_the_byte_offset_and_writes_nothing(tmp_path, tlog, d
         assert part.truncated_at == where and len(part.messages) == 2999 + (damage == "stamp")
 
 
+def test_reading_only_some_message_ids_keeps_those_messages(tmp_path, tlog):
+    path = _cut(tmp_path, tlog, 3000)
+    lpos = 32  # LOCAL_POSITION_NED
+    some = read_tlog(path, message_ids=frozenset({lpos}))
+    assert {m.msg.get_type() for m in some.messages} == {"LOCAL_POSITION_NED"}
+    full = [m for m in tlog.messages[:3000] if m.msg.get_msgId() == lpos]
+    assert [m.offset for m in some.messages] == [m.offset for m in full]
+
+
 def test_bad_inputs_are_reported(tmp_path, capsys):
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
