@@ -7,7 +7,7 @@ Layout (every table and key optional; see ``deploy/runtime.example.toml``)::
                   decision_period_s (refuse a bundle trained with another period)
     [mission]     goals ([[north_m, east_m], ...] local NED), file (TOML/JSON with goals),
                   takeoff (bool), land_at_end (bool), goal_radius_m, max_flight_s
-    [safety]      any field of :class:`autonomy.safety.SafetyConfig` (stop_distance_m,
+    [safety]      any field of :class:`autonomy.safety.SafetyConfig` (min_distance_m,
                   link_loss_action, north_min_m .. east_max_m geofence, ...)
     [log]         dir (path), per_flight (bool: a new UTC-stamped subdirectory per run)
 
@@ -36,6 +36,9 @@ from autonomy.safety import SafetyConfig
 
 DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
 _GEOFENCE_FIELDS = ("north_min_m", "north_max_m", "east_min_m", "east_max_m")
+_RENAMED = {("safety", "stop_distance_m"): (
+    "the forward stop distance was replaced by the braking shield's min_distance_m (vehicle "
+    "centre to obstacle, every direction; default 0.5 m): see docs/runtime.md")}
 
 
 class ConfigError(ValueError):
@@ -104,8 +107,9 @@ class _Table:
             raise self.error(None, f"must be a table ([{name}]), got {type(raw).__name__}")
         unknown = sorted(set(raw) - set(keys))
         if unknown:
-            raise self.error(unknown[0], f"unknown key; known keys of [{name}]: "
-                             f"{', '.join(keys)}")
+            hint = _RENAMED.get((name, unknown[0]))
+            raise self.error(unknown[0], f"unknown key; {hint}" if hint else
+                             f"unknown key; known keys of [{name}]: {', '.join(keys)}")
         self.raw = raw
 
     def error(self, key: str | None, problem: str) -> ConfigError:
@@ -208,13 +212,16 @@ def _safety(t: _Table) -> SafetyConfig:
         if f.name == "link_loss_action":
             if v not in ("hold", "land"):
                 raise t.error(f.name, f"expected \"hold\" or \"land\", got {v!r}")
+        elif f.name == "go_no_data":
+            if not isinstance(v, bool):
+                raise t.error(f.name, f"expected true or false, got {v!r}")
         elif isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise t.error(f.name, f"expected a number (metres / seconds / degrees), got {v!r}")
-        kw[f.name] = float(v) if isinstance(v, int | float) else v
+        kw[f.name] = float(v) if isinstance(v, int | float) and not isinstance(v, bool) else v
     try:
         return SafetyConfig(**kw)
     except ValueError as exc:
-        # SafetyConfig names the field ("SafetyConfig.stop_distance_m must be ...")
+        # SafetyConfig names the field ("SafetyConfig.min_distance_m must be ...")
         key = next((k for k in kw if k in str(exc)), None)
         if key is None and any(k in kw for k in _GEOFENCE_FIELDS):
             key = "north_min_m .. east_max_m"
@@ -276,8 +283,8 @@ def merge_fly_args(args: argparse.Namespace, *, now: datetime | None = None
 
     safety = cfg.safety
     over: dict[str, Any] = {}
-    if out.stop_distance is not None:
-        over["stop_distance_m"] = out.stop_distance
+    if out.min_distance is not None:
+        over["min_distance_m"] = out.min_distance
     if out.link_loss_action is not None:
         over["link_loss_action"] = out.link_loss_action
     if out.geofence is not None:
@@ -286,7 +293,7 @@ def merge_fly_args(args: argparse.Namespace, *, now: datetime | None = None
         safety = replace(safety, **over)
     except ValueError as exc:
         raise ConfigError(f"safety options: {exc}") from None
-    out.stop_distance = safety.stop_distance_m
+    out.min_distance = safety.min_distance_m
     out.link_loss_action = safety.link_loss_action
     out.safety = safety
     out.config = cfg

@@ -87,9 +87,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "no signing)")
     parser.add_argument("--goal-radius", type=float, metavar="M",
                         help=f"goal reached within this distance (default {d.goal_radius_m:g})")
-    parser.add_argument("--stop-distance", type=float, metavar="M",
-                        help="shield: stop forward motion below this range ahead "
-                             f"(default {d.safety.stop_distance_m:g})")
+    parser.add_argument("--min-distance", type=float, metavar="M",
+                        help="braking shield: the vehicle centre keeps this far from every "
+                             f"obstacle the scan shows (default {d.safety.min_distance_m:g})")
     parser.add_argument("--geofence", type=_fence, metavar="N_MIN,N_MAX,E_MIN,E_MAX",
                         help="room bounds in metres (local NED)")
     parser.add_argument("--link-loss-action", choices=("hold", "land"),

@@ -26,7 +26,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -142,6 +142,8 @@ class PolicyRuntime:
         self.period_s = float(policy.spec.decision_period_s)
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"bundle decision period {self.period_s} s must be positive")
+        # the braking shield predicts a setpoint held for the bundle's decision period
+        self.shield.config = replace(self.shield.config, decision_period_s=self.period_s)
         self.log_dir = Path(log_dir) if log_dir is not None else None
         self._log: TextIO | None = None
         self._scan: RangeScan | None = None
@@ -330,7 +332,7 @@ class PolicyRuntime:
         est_ok = self.estimator.initialised
         health = self.estimator.health(t) if est_ok else None
         healthy = bool(health and health.healthy)
-        pos = yaw = None
+        pos = yaw = vel = verr = None
         record: dict[str, Any] = {"t_s": t, "wall_s": time.time(), "goal_index": self._goal_index}
         obs = None
         action = None
@@ -339,6 +341,9 @@ class PolicyRuntime:
         if est_ok:
             est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
+            vel = (float(est.x[2]), float(est.x[3]))
+            if est.velocity_error_ne_m_s is not None:
+                verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
             record["estimate"] = {
                 "north_m": pos[0], "east_m": pos[1], "v_north_m_s": float(est.x[2]),
                 "v_east_m_s": float(est.x[3]), "yaw_rad": yaw,
@@ -369,12 +374,15 @@ class PolicyRuntime:
                 action = int(self.policy.act(obs, deterministic=not stochastic,
                                              rng=self._recovery_rng))
                 fwd, rate = spec.actions.to_setpoint(action)
-        decision = self.shield.filter(fwd, rate, SafetyInput(
+        situation = SafetyInput(
             t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
             pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
-            estimator_reason=health.reason if health is not None else "not initialised"))
-        self.link.set_velocity_body(decision.forward_m_s, decision.right_m_s, 0.0,
-                                    decision.yaw_rate_rad_s)
+            estimator_reason=health.reason if health is not None else "not initialised",
+            vel_ne_m_s=vel, velocity_error_ne_m_s=verr)
+        decision = self.shield.filter(fwd, rate, situation)
+        send_fwd, send_right = self.shield.compensated(decision, situation)
+        self.link.set_velocity_body(send_fwd, send_right, 0.0, decision.yaw_rate_rad_s)
+        record["sent_m_s"] = [send_fwd, send_right]
         self.decisions += 1
         record.update({
             "observation": None if obs is None else [float(v) for v in obs],

@@ -16,12 +16,18 @@ only away from what the scan shows (the hold backoff below):
   ``hold_clearance_m``. An autopilot's zero-velocity hold drifts with its own velocity
   error (PX4 SITL: up to 0.3 m/s for seconds, docs/estimator.md), so "brake and wait" alone
   can drift into a wall while the estimate re-initialises; the range feedback closes that
-  loop without the estimate (a drift b settles at b / gain inside the clearance; gain x decision period 1.25 < 2
-  keeps that loop stable);
-* **shield** — forward speed -> 0 when the nearest reading in the forward sector
-  (``±forward_half_angle_deg`` around body forward) is below ``stop_distance_m``, when that
-  sector has no data, or when the range data is older than ``range_timeout_s`` (vehicle
-  clock); the yaw rate is kept (turning in place moves nothing);
+  loop without the estimate (a drift b settles at b / gain inside the clearance; gain x
+  decision period 1.25 < 2 keeps that loop stable);
+* **braking shield** (:mod:`autonomy.braking`) — the forward speed is cut to the largest
+  one from which the predicted motion (the setpoint held for the decision period plus
+  ``shield_delay_s``, then braking, from the estimated velocity and the observed controller
+  state, with the estimated drift) keeps ``min_distance_m`` from every reading of the scan,
+  in every direction: ``obstacle_slow`` (cut, not to 0) / ``obstacle_stop`` (to 0);
+  ``no_range_data`` / ``stale_range_data`` when a sector without data, or a scan older than
+  ``range_timeout_s`` (every sector then counts as without data), is what limits it. The
+  yaw rate is kept (turning in place moves nothing, so a stop never deadlocks). When even
+  braking now comes too close, the vehicle backs away from what is inside
+  ``hold_clearance_m`` as the hold does (``obstacle_backoff``);
 * **geofence** — forward speed -> 0 when flying ``geofence_lookahead_s`` ahead would leave
   the room rectangle ``[north_min_m + margin, north_max_m - margin] x [east_min_m + margin,
   east_max_m - margin]`` (local NED, metres) and the move does not bring the vehicle back
@@ -41,12 +47,20 @@ from typing import Any
 
 import numpy as np
 
+from autonomy.braking import (
+    BrakingConfig,
+    ResponseState,
+    ScanArcs,
+    admissible_speeds,
+    propagate_response,
+)
 from autonomy.observation import UINT16_UNKNOWN
 
 log = logging.getLogger("uavnav.safety")
 
-INTERVENTIONS = ("link_loss", "estimator_unhealthy", "hold_backoff", "obstacle_stop",
-                 "no_range_data", "stale_range_data", "geofence")
+INTERVENTIONS = ("link_loss", "estimator_unhealthy", "hold_backoff", "obstacle_slide", "obstacle_slow",
+                 "obstacle_stop", "obstacle_backoff", "no_range_data", "stale_range_data",
+                 "geofence")
 
 
 @dataclass(frozen=True)
@@ -57,12 +71,32 @@ class SafetyConfig:
     geofence_margin_m: keep this far inside the fence. geofence_lookahead_s: look ahead this
     long at the commanded forward speed. link_loss_timeout_s: wall seconds without telemetry.
     link_loss_action: "hold" or "land". range_timeout_s: vehicle seconds a range reading
-    stays valid. hold_clearance_m, hold_backoff_gain_per_s, hold_backoff_m_s: during an
+    stays valid (older: every sector counts as without data).
+    min_distance_m .. go_no_data: the braking shield (:class:`autonomy.braking.BrakingConfig`
+    has their meaning: min_distance_m = vehicle radius + margin, centre to obstacle;
+    shield_delay_s = scan latency + transport; decision_period_s = how long a setpoint is
+    held, set by the runtime from the bundle; response_* / jerk / accel = the vehicle's
+    velocity response, defaults fitted to PX4 SIH). compensate_velocity_error_m_s: the setpoint
+    sent is the decided one plus the estimated error of the autopilot's reported velocity, up
+    to this much (0: off), so that the vehicle moves as decided instead of drifting with the
+    error its controller holds (:func:`compensated_setpoint`). forward_half_angle_deg: width of the
+    way out a backoff needs. hold_clearance_m, hold_backoff_gain_per_s, hold_backoff_m_s: during an
     estimator hold, back away from obstacles the raw scan shows closer than the clearance,
     at gain x intrusion, at most hold_backoff_m_s (0: brake only).
     """
 
-    stop_distance_m: float = 0.7
+    min_distance_m: float = 0.5
+    shield_delay_s: float = 0.1
+    decision_period_s: float = 0.5
+    response_tau_s: float = 0.638
+    response_ki_1_s2: float = 0.431
+    response_drag_1_s: float = 1.0
+    jerk_max_m_s3: float = 3.37
+    accel_max_m_s2: float = 9.81
+    response_margin: float = 1.1
+    go_no_data: bool = False
+    guide_angle_deg: float = 30.0
+    compensate_velocity_error_m_s: float = 0.3
     forward_half_angle_deg: float = 30.0
     range_timeout_s: float = 0.5
     north_min_m: float | None = None
@@ -78,7 +112,12 @@ class SafetyConfig:
     hold_backoff_m_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("stop_distance_m", "forward_half_angle_deg", "range_timeout_s",
+        try:
+            self.braking  # noqa: B018 - validates the braking-model fields
+        except ValueError as exc:
+            raise ValueError(str(exc).replace("BrakingConfig.", "SafetyConfig.")
+                             .replace("shield delay", "shield_delay_s")) from None
+        for name in ("forward_half_angle_deg", "range_timeout_s",
                      "geofence_lookahead_s", "link_loss_timeout_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -104,6 +143,17 @@ class SafetyConfig:
                 raise ValueError(
                     f"SafetyConfig geofence {bounds} is empty once the margin "
                     f"{self.geofence_margin_m} m is taken off; check min < max")
+
+    @property
+    def braking(self) -> BrakingConfig:
+        """The braking shield's model (:class:`autonomy.braking.BrakingConfig`)."""
+        return BrakingConfig(
+            min_distance_m=self.min_distance_m, delay_s=self.shield_delay_s,
+            decision_period_s=self.decision_period_s, response_tau_s=self.response_tau_s,
+            response_ki_1_s2=self.response_ki_1_s2, response_drag_1_s=self.response_drag_1_s,
+            jerk_max_m_s3=self.jerk_max_m_s3, accel_max_m_s2=self.accel_max_m_s2,
+            response_margin=self.response_margin, go_no_data=bool(self.go_no_data),
+            guide_angle_rad=math.radians(self.guide_angle_deg))
 
     @property
     def has_geofence(self) -> bool:
@@ -155,7 +205,13 @@ class RangeScan:
 @dataclass(frozen=True)
 class SafetyInput:
     """The situation at one decision: wall seconds since telemetry, estimator verdict,
-    estimate (north, east m; yaw rad), newest range scan (or None), vehicle time t_s."""
+    estimate (north, east m; yaw rad), newest range scan (or None), vehicle time t_s.
+
+    For the braking shield: the estimated velocity (north, east m/s) and the estimated
+    error of the velocity the autopilot reports (it holds that estimate, so the vehicle
+    drifts by minus it); or, from a simulator, the exact body-frame ``response`` state; or a
+    precomputed ``braking`` verdict (forward m/s, limited_by, clearance m, right m/s) from a batched
+    :func:`autonomy.braking.admissible_speeds`."""
 
     t_s: float
     telemetry_age_s: float
@@ -164,6 +220,10 @@ class SafetyInput:
     yaw_rad: float | None = None
     scan: RangeScan | None = None
     estimator_reason: str = "ok"
+    vel_ne_m_s: tuple[float, float] | None = None
+    velocity_error_ne_m_s: tuple[float, float] | None = None
+    response: ResponseState | None = None
+    braking: tuple[float, str, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -180,6 +240,24 @@ class SafetyDecision:
     right_m_s: float = 0.0
 
 
+def compensated_setpoint(forward_m_s: float, right_m_s: float, yaw_rad: float | None,
+                         velocity_error_ne_m_s: tuple[float, float] | None,
+                         limit_m_s: float) -> tuple[float, float]:
+    """The body (forward, right) setpoint to send so that the vehicle flies (forward, right):
+    an autopilot holding its *estimated* velocity at the setpoint moves at setpoint minus its
+    velocity error ``b``, so send setpoint + b (b from the estimator, NE, rotated into the
+    body frame by ``yaw_rad``; at most ``limit_m_s``). Unchanged without an estimate."""
+    if limit_m_s <= 0 or yaw_rad is None or velocity_error_ne_m_s is None:
+        return forward_m_s, right_m_s
+    bn, be = (float(v) for v in velocity_error_ne_m_s)
+    norm = math.hypot(bn, be)
+    if not math.isfinite(norm) or norm == 0.0:
+        return forward_m_s, right_m_s
+    scale = min(1.0, limit_m_s / norm)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return (forward_m_s + scale * (c * bn + s * be), right_m_s + scale * (-s * bn + c * be))
+
+
 @dataclass
 class SafetyShield:
     """Stateful only in its counters and log de-duplication; see the module docstring."""
@@ -187,6 +265,10 @@ class SafetyShield:
     config: SafetyConfig = field(default_factory=SafetyConfig)
     counts: Counter = field(default_factory=Counter)
     _active: frozenset = field(default_factory=frozenset)
+    # observer of the autopilot's velocity controller: (t, v, thrust, integral, setpoint)
+    # in the local NE frame at the last decision
+    _last: tuple | None = None
+    _observed: ResponseState | None = None
 
     def filter(self, forward_m_s: float, yaw_rate_rad_s: float, s: SafetyInput) -> SafetyDecision:
         cfg = self.config
@@ -207,31 +289,121 @@ class SafetyShield:
                 if backoff is not None:
                     fwd, right, why = backoff
                     found.append(("hold_backoff", why))
-        elif fwd > 0.0:
-            scan = s.scan
-            if scan is None or s.t_s - scan.t_s > cfg.range_timeout_s:
-                age = "none yet" if scan is None else f"{s.t_s - scan.t_s:.2f} s old"
-                found.append(("stale_range_data", f"range data {age}"))
-            else:
-                nearest = scan.sector_min_m(cfg.forward_half_angle_deg)
-                if math.isnan(nearest):
-                    found.append(("no_range_data", "no range reading in the forward sector"))
-                elif nearest < cfg.stop_distance_m:
-                    found.append(("obstacle_stop",
-                                  f"obstacle {nearest:.2f} m ahead < {cfg.stop_distance_m} m"))
-            if cfg.has_geofence and s.pos_ne_m is not None and s.yaw_rad is not None:
+        else:
+            speed, limited, clear, side = s.braking if s.braking is not None \
+                else self._braking(max(fwd, 0.0), rate, s)
+            if side != 0.0:
+                found.append(("obstacle_slide", f"{fwd:.2f} m/s forward blocked: sliding at "
+                              f"{math.degrees(math.atan2(side, speed)):.0f} deg, "
+                              f"{math.hypot(speed, side):.2f} m/s"))
+                fwd, right = speed, side
+            elif speed < fwd - 1e-9:
+                stale = s.scan is None or s.t_s - s.scan.t_s > cfg.range_timeout_s
+                what = (f"{fwd:.2f} -> {speed:.2f} m/s: braking from there keeps "
+                        f"{clear:.2f} m" if math.isfinite(clear) else f"{fwd:.2f} -> {speed:.2f} m/s")
+                if limited == "no_data":
+                    age = "none yet" if s.scan is None else f"{s.t_s - s.scan.t_s:.2f} s old"
+                    found.append(("stale_range_data", f"range data {age}: {what}") if stale
+                                 else ("no_range_data", f"a sector without data: {what}"))
+                else:
+                    found.append(("obstacle_stop" if speed <= 0.0 else "obstacle_slow",
+                                  f"obstacle within reach: {what} "
+                                  f"(min {cfg.min_distance_m} m)"))
+                fwd = speed
+            if fwd <= 0.0 and right == 0.0 and clear < cfg.min_distance_m:
+                backoff = self._backoff(s)
+                if backoff is not None:
+                    fwd, right, why = backoff
+                    rate = 0.0
+                    found.append(("obstacle_backoff", why))
+            if cfg.has_geofence and s.pos_ne_m is not None and s.yaw_rad is not None \
+                    and fwd > 0.0:
                 why = self._geofence(fwd, s.pos_ne_m, s.yaw_rad)
                 if why:
                     found.append(("geofence", why))
-            if found:
-                fwd = 0.0
+                    fwd, right = 0.0, 0.0
         names = tuple(n for n, _ in found)
         for name, reason in found:
             self.counts[name] += 1
             if name not in self._active:
                 log.warning("safety intervention %s at t=%.2f s: %s", name, s.t_s, reason)
         self._active = frozenset(names)
+        self._remember(s, fwd, right)
         return SafetyDecision(action, fwd, rate, names, tuple(r for _, r in found), right)
+
+    # ---------------------------------------------------------------- braking shield
+    def compensated(self, d: SafetyDecision, s: SafetyInput) -> tuple[float, float]:
+        """(forward, right) to send for decision ``d`` (see :func:`compensated_setpoint`);
+        only when flying on a healthy estimate (a hold does not trust it, a link loss or a
+        landing sends nothing new)."""
+        if d.action != "fly":
+            return d.forward_m_s, d.right_m_s
+        return compensated_setpoint(d.forward_m_s, d.right_m_s, s.yaw_rad,
+                                    s.velocity_error_ne_m_s,
+                                    self.config.compensate_velocity_error_m_s)
+
+    def _response(self, s: SafetyInput) -> ResponseState:
+        """The body-frame response state: given, or observed from the estimate and the
+        setpoints this shield let through (the controller's thrust and integral follow the
+        model between decisions; the velocity is the estimate's)."""
+        if s.response is not None:
+            return s.response
+        cfg = self.config.braking
+        yaw = float(s.yaw_rad) if s.yaw_rad is not None else 0.0
+        b = s.velocity_error_ne_m_s
+        residual = 0.0 if b is None else max(
+            0.0, 1.0 - self.config.compensate_velocity_error_m_s / max(math.hypot(*b), 1e-12))
+        drift = np.zeros(2) if b is None else -residual * np.asarray(b, dtype=np.float64)
+        last = self._last
+        v = np.asarray(s.vel_ne_m_s, dtype=np.float64) if s.vel_ne_m_s is not None \
+            else (last[4] if last is not None else np.zeros(2))
+        if last is not None and 0.0 < s.t_s - last[0] <= 2.0:
+            _, thr, integ = propagate_response(last[1], last[2], last[3], last[4] + drift,
+                                               s.t_s - last[0], cfg)
+        else:
+            steady = ResponseState.steady(v[None], v[None] - drift, cfg, drift[None])
+            thr, integ = steady.thrust_m_s2[0], steady.integral_m_s2[0]
+        c, sn = math.cos(yaw), math.sin(yaw)
+        to_body = np.array([[c, sn], [-sn, c]])
+        return ResponseState((to_body @ v)[None], (to_body @ thr)[None], (to_body @ integ)[None],
+                             (to_body @ drift)[None])
+
+    def _braking(self, fwd: float, rate: float, s: SafetyInput) -> tuple[float, str, float]:
+        cfg = self.config
+        scan = s.scan
+        stale = scan is None or s.t_s - scan.t_s > cfg.range_timeout_s
+        if scan is None:
+            arcs = ScanArcs.from_scans(np.full(72, UINT16_UNKNOWN), 5.0, 0.0, 1000.0,
+                                       cfg.braking, stale=True)
+        else:
+            arcs = ScanArcs.from_scans(scan.distances_cm, scan.increment_deg,
+                                       scan.angle_offset_deg, scan.max_distance_cm,
+                                       cfg.braking, stale=stale)
+        self._observed = self._response(s)
+        v = admissible_speeds(np.array([fwd]), np.array([rate]), arcs, self._observed,
+                              cfg.braking)
+        return (float(v.forward_m_s[0]), v.limited_by[0], float(v.clearance_m[0]),
+                float(v.right_m_s[0]) if v.right_m_s is not None else 0.0)
+
+    def _remember(self, s: SafetyInput, fwd: float, right: float) -> None:
+        """Keep the observer's state and the setpoint let through (local NE frame)."""
+        if s.response is not None or s.yaw_rad is None:
+            self._last = None
+            return
+        state = self._observed
+        yaw = float(s.yaw_rad)
+        c, sn = math.cos(yaw), math.sin(yaw)
+        to_ne = np.array([[c, -sn], [sn, c]])
+        sp = to_ne @ np.array([fwd, right])
+        if state is None:
+            v = np.asarray(s.vel_ne_m_s, dtype=np.float64) if s.vel_ne_m_s is not None else sp
+            steady = ResponseState.steady(v[None], v[None], self.config.braking)
+            thr, integ = steady.thrust_m_s2[0], steady.integral_m_s2[0]
+        else:
+            v, thr, integ = (to_ne @ state.vel_m_s[0], to_ne @ state.thrust_m_s2[0],
+                             to_ne @ state.integral_m_s2[0])
+        self._last = (float(s.t_s), v, thr, integ, sp)
+        self._observed = None
 
     def _backoff(self, s: SafetyInput) -> tuple[float, float, str] | None:
         """(forward, right, reason) away from obstacles nearer than hold_clearance_m on a

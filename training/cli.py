@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
-SHIELD_STOP_DISTANCE_M = 0.7  # autonomy.safety.SafetyConfig's default
+SHIELD_MIN_DISTANCE_M = 0.5  # autonomy.safety.SafetyConfig's default (checked in tests)
 
 
 def _world_show(args: argparse.Namespace) -> int:
@@ -166,7 +166,8 @@ def _eval(args: argparse.Namespace) -> int:
                            decision_period_s=spec.decision_period_s,
                            max_episode_steps=int(spec.raw.get("max_episode_steps", 300)))
         for on in shields:
-            shield = SafetyConfig(stop_distance_m=args.stop_distance) if on else None
+            shield = SafetyConfig(min_distance_m=args.min_distance,
+                                  decision_period_s=spec.decision_period_s) if on else None
             keep = 12 if args.png and on == shields[-1] else 0
             if args.mode == "fast":
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
@@ -232,9 +233,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--shield", choices=["off", "on", "both"], default="off",
                    help="filter setpoints with the safety shield; both: evaluate without and "
                         "with it and print both goal rates")
-    e.add_argument("--stop-distance", type=float, default=SHIELD_STOP_DISTANCE_M,
-                   help="shield: stop forward motion below this range ahead, m "
-                        f"(default {SHIELD_STOP_DISTANCE_M})")
+    e.add_argument("--min-distance", type=float, default=SHIELD_MIN_DISTANCE_M,
+                   help="braking shield: the vehicle centre keeps this far from every obstacle "
+                        f"the scan shows, m (default {SHIELD_MIN_DISTANCE_M})")
     e.add_argument("--speed-factor", type=float, default=10.0,
                    help="mavlink: simulated seconds per wall second of the simulator started "
                         "in the background (default 10)")

@@ -18,11 +18,12 @@ and a stopped setpoint is flown as the action with forward speed 0 and the same 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from autonomy.braking import UINT16_UNKNOWN, ResponseState, ScanArcs, admissible_speeds
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.lidar import cast, to_obstacle_distance
@@ -74,49 +75,99 @@ def _summarise(outcomes: list[str], times: list[float], effs: list[float], **kw:
 
 
 class _FastShield:
-    """One ``SafetyShield`` per vehicle slot of a ``BatchedNavSim`` (so each logs its own
-    intervention runs); filters a batch of actions against the slots' OBSTACLE_DISTANCE
-    views and maps every changed setpoint back to the action that flies it."""
+    """One ``SafetyShield`` per vehicle slot of a ``BatchedNavSim`` (each logs and counts its
+    own interventions), fed the braking shield's verdicts for all slots at once: the slots'
+    OBSTACLE_DISTANCE views and their exact velocity-controller state from the physics.
 
-    def __init__(self, config: SafetyConfig, sim: BatchedNavSim, seed: int) -> None:
+    ``scan_drop_pct``: each decision, each slot's new scan is lost with this probability
+    (seeded) and the shield works on the last one it got, seen from where the vehicle is
+    now; beyond the range timeout it counts as stale."""
+
+    def __init__(self, config: SafetyConfig, sim: BatchedNavSim, seed: int,
+                 scan_drop_pct: float = 0.0) -> None:
+        if not 0.0 <= scan_drop_pct <= 100.0:
+            raise ValueError(f"scan_drop_pct must be in [0, 100], got {scan_drop_pct!r}")
         self.sim = sim
-        self.shields = [SafetyShield(config) for _ in range(sim.num_envs)]
+        self.config = replace(config, decision_period_s=sim.config.decision_period_s)
+        self.shields = [SafetyShield(self.config) for _ in range(sim.num_envs)]
         self.table = sim.actions.table
-        # lidar noise draws from its own generator: the episodes stay those of shield off
+        # lidar noise and scan drops draw from their own generators: the episodes stay
+        # those of shield off
         self.rng = np.random.default_rng(seed + 7919) if sim.lidar.is_random else None
+        self.drop_rng = np.random.default_rng(seed + 104729)
+        self.scan_drop_pct = float(scan_drop_pct)
+        n = sim.num_envs
+        self._scan_cm = np.full((n, 72), UINT16_UNKNOWN, dtype=np.uint16)
+        self._scan_pose = np.zeros((n, 3))  # north, east, yaw where the kept scan was taken
+        self._scan_t = np.full(n, -np.inf)
 
-    def _index(self, fwd: float, rate: float) -> int:
-        hit = np.flatnonzero((self.table[:, 0] == fwd) & (self.table[:, 1] == rate))
-        if hit.size == 0:
-            raise ValueError(f"the shield asks for forward {fwd} m/s at yaw rate {rate} rad/s, "
-                             "which no action of the table flies; the shield needs an action "
-                             "table with forward speed 0 for every yaw rate")
-        return int(hit[0])
+    def forget(self, slots: np.ndarray) -> None:
+        """New episodes in ``slots``: no scan kept from the last one."""
+        self._scan_t[slots] = -np.inf
 
-    def filter(self, actions: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(actions to fly, bool (N,) slots whose setpoint the shield changed)."""
+    def _response(self, yaw: np.ndarray) -> ResponseState:
         sim = self.sim
+        n = sim.num_envs
+        v, thr, integ = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
+        for _, idx, phys in sim.groups:
+            st = phys.state
+            v[idx], thr[idx], integ[idx] = (st.vel_ned_m_s[:, :2], st.thrust_acc_ne_m_s2,
+                                            st.vel_int_ne_m_s2)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+
+        def body(a: np.ndarray) -> np.ndarray:  # NE -> body [forward, right]
+            return np.concatenate([c * a[:, :1] + s * a[:, 1:], -s * a[:, :1] + c * a[:, 1:]],
+                                  axis=1)
+
+        return ResponseState(body(v), body(thr), body(integ), np.zeros((n, 2)))
+
+    def filter(self, actions: np.ndarray, active: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(actions, setpoints (N, 3) [forward, right, yaw rate] with NaN rows where the
+        action is flown as it is, bool (N,) slots whose setpoint the shield changed)."""
+        sim = self.sim
+        cfg = self.config
         pos, yaw = sim.true_pose()
-        out = np.asarray(actions).reshape(-1).copy()
-        hit = np.zeros(sim.num_envs, dtype=bool)
+        acts = np.asarray(actions).reshape(-1)
+        n = sim.num_envs
+        t = sim.steps.astype(np.float64) * sim.config.decision_period_s
+        inc, max_cm = 360.0, float(sim.lidar.max_distance_cm)
         for sc, idx, _ in sim.groups:
             view = to_obstacle_distance(cast(sc.geometry, pos[idx], yaw[idx], sim.lidar,
                                              self.rng), sim.lidar)
-            for row, i in enumerate(idx):
-                if not active[i]:
-                    continue
-                t = float(sim.steps[i]) * sim.config.decision_period_s
-                scan = RangeScan(view.distances_cm[row], view.increment_deg,
-                                 view.angle_offset_deg, float(view.max_distance_cm), t)
-                fwd, rate = self.table[out[i]]
-                d = self.shields[i].filter(float(fwd), float(rate), SafetyInput(
-                    t_s=t, telemetry_age_s=0.0, estimator_healthy=True,
-                    pos_ne_m=(float(pos[i, 0]), float(pos[i, 1])), yaw_rad=float(yaw[i]),
-                    scan=scan))
-                if d.interventions:
-                    hit[i] = True
-                    out[i] = self._index(d.forward_m_s, d.yaw_rate_rad_s)
-        return out, hit
+            inc = view.increment_deg
+            fresh = self.drop_rng.random(idx.size) >= self.scan_drop_pct / 100.0
+            fresh |= ~np.isfinite(self._scan_t[idx])  # an episode starts with a scan
+            rows = idx[fresh]
+            self._scan_cm[rows] = view.distances_cm[fresh]
+            self._scan_pose[rows] = np.column_stack([pos[rows], yaw[rows]])
+            self._scan_t[rows] = t[rows]
+        age = t - self._scan_t
+        stale = age > cfg.range_timeout_s
+        # the kept scan, seen from where the vehicle is now
+        d_ne = pos - self._scan_pose[:, :2]
+        c0, s0 = np.cos(self._scan_pose[:, 2]), np.sin(self._scan_pose[:, 2])
+        fwd_m, right_m = c0 * d_ne[:, 0] + s0 * d_ne[:, 1], -s0 * d_ne[:, 0] + c0 * d_ne[:, 1]
+        turned = np.mod(yaw - self._scan_pose[:, 2] + np.pi, 2 * np.pi) - np.pi
+        arcs = ScanArcs.from_scans(self._scan_cm, inc, 0.0, max_cm, cfg.braking, stale=stale)
+        arcs = arcs.moved(fwd_m, right_m, turned)
+        asked = self.table[acts]
+        response = self._response(yaw)
+        verdicts = admissible_speeds(asked[:, 0], asked[:, 1], arcs, response, cfg.braking)
+        setpoints = np.full((n, 3), np.nan)
+        hit = np.zeros(n, dtype=bool)
+        for i in np.flatnonzero(active):
+            scan = RangeScan(self._scan_cm[i], inc, 0.0, max_cm, float(self._scan_t[i]))
+            d = self.shields[i].filter(float(asked[i, 0]), float(asked[i, 1]), SafetyInput(
+                t_s=float(t[i]), telemetry_age_s=0.0, estimator_healthy=True,
+                pos_ne_m=(float(pos[i, 0]), float(pos[i, 1])), yaw_rad=float(yaw[i]),
+                scan=scan, response=response.take(np.array([i])),
+                braking=(float(verdicts.forward_m_s[i]), verdicts.limited_by[i],
+                         float(verdicts.clearance_m[i]), float(verdicts.right_m_s[i]))))
+            if d.interventions:
+                hit[i] = True
+                setpoints[i] = (d.forward_m_s, d.right_m_s, d.yaw_rate_rad_s)
+        return acts, setpoints, hit
 
     @property
     def counts(self) -> dict[str, int]:
@@ -128,7 +179,7 @@ class _FastShield:
 
 def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: int = 0,
              num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False,
-             shield: SafetyConfig | None = None) -> EvalResult:
+             shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0) -> EvalResult:
     """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
     with every setpoint filtered by a safety shield of ``shield`` when given."""
     if episodes < 1:
@@ -136,7 +187,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     n = min(num_envs, episodes)
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
-    guard = _FastShield(shield, sim, seed) if shield is not None else None
+    guard = _FastShield(shield, sim, seed, scan_drop_pct) if shield is not None else None
     touched = np.zeros(n, dtype=bool)
     with_intervention = 0
     quota = np.array([len(range(i, episodes, n)) for i in range(n)])
@@ -156,9 +207,11 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     while active.any():
         actions = np.asarray(policy.act(obs))
         if guard is not None:
-            actions, hit = guard.filter(actions, active)
+            actions, setpoints, hit = guard.filter(actions, active)
             touched |= hit
-        out = sim.step(actions)
+            out = sim.step(actions, setpoints)
+        else:
+            out = sim.step(actions)
         pos, _ = sim.true_pose()
         done = (out.terminated | out.truncated) & active
         for i in np.flatnonzero(active):
@@ -181,6 +234,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         ended = np.flatnonzero(done)
         if ended.size:
             sim.reset_slots(ended)
+            if guard is not None:
+                guard.forget(ended)
             active = quota > 0
             new = sim.observe()
             out.obs[ended] = new[ended]

@@ -48,7 +48,7 @@ import numpy as np
 
 from simvehicle.world.geometry import Box, Cylinder, Geometry
 
-BUILTIN_NAMES = ("empty-room", "paper-room")
+BUILTIN_NAMES = ("empty-room", "paper-room", "pillar-forest", "cross-wall", "l-walls", "hall")
 
 
 class ScenarioError(ValueError):

@@ -80,11 +80,13 @@ def test_six_state_replay_reproduces_the_logged_flight(tlog, flight, policy):
                  estimator_config=EstimatorConfig(reported_velocity_error_std_m_s=0.0))
     d = rep.decisions
     assert d["same_safety_action"] >= d["compared"] - 2, d["differing"][:3]
-    assert d["same_action"] >= d["compared"] - 5
+    assert d["same_action"] >= d["compared"] - 5  # the policy's choice, before the shield
     mine = dict(d["interventions"])
-    # the flight's estimator holds were beside walls: today's hold backs away there
+    # the flight's estimator holds were beside walls: today's hold backs away there; the
+    # estimator verdicts are the flight's (the obstacle interventions are today's braking
+    # shield's, not the flight's forward stop)
     assert mine.pop("hold_backoff", 0) >= 1
-    assert mine == d["logged_interventions"]
+    assert mine["estimator_unhealthy"] == d["logged_interventions"]["estimator_unhealthy"]
     assert rep.estimator["resets"] >= 2 and rep.estimator["gated"] >= 20
     spans = [(s["start_s"], s["end_s"]) for s in rep.unhealthy_spans]
     assert any(125.0 < a < 127.5 for a, _ in spans) and any(147.0 < a < 150.5 for a, _ in spans)

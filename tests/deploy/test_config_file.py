@@ -42,7 +42,7 @@ def test_example_config_reads_as_documented():
     assert cfg.inference == "auto" and cfg.decision_period_s == 0.5
     assert cfg.goals == ((9.0, 9.0), (3.0, 15.0))
     assert cfg.takeoff and cfg.land_at_end and cfg.max_flight_s == 300.0
-    assert cfg.safety == SafetyConfig(stop_distance_m=0.7, link_loss_action="land",
+    assert cfg.safety == SafetyConfig(min_distance_m=0.5, link_loss_action="land",
                                       north_min_m=0.0, north_max_m=30.0, east_min_m=0.0,
                                       east_max_m=30.0)
     assert cfg.log_dir == Path("/var/log/uavnav") and cfg.log_per_flight
@@ -64,13 +64,15 @@ def test_relative_paths_are_relative_to_the_config_file(tmp_path):
 
 
 @pytest.mark.parametrize("text, where, problem", [
-    ("[safety]\nstop_distance_m = -1\n", "[safety] stop_distance_m", "positive"),
+    ("[safety]\nmin_distance_m = -1\n", "[safety] min_distance_m", "positive"),
+    ("[safety]\ngo_no_data = 1\n", "[safety] go_no_data", "true or false"),
+    ("[safety]\nstop_distance_m = 0.7\n", "[safety] stop_distance_m", "min_distance_m"),
     ("[safety]\nstop_distanse_m = 1\n", "[safety] stop_distanse_m", "unknown key"),
     ("[safety]\nlink_loss_action = \"rtl\"\n", "[safety] link_loss_action", "\"hold\" or \"land\""),
     ("[safety]\nnorth_min_m = 0\n", "[safety] north_min_m", "needs all of north/east"),
     ("[safety]\nnorth_min_m = 10\nnorth_max_m = 5\neast_min_m = 0\neast_max_m = 5\n",
      "[safety]", "empty once the margin"),
-    ("[safety]\nstop_distance_m = \"far\"\n", "[safety] stop_distance_m", "expected a number"),
+    ("[safety]\nmin_distance_m = \"far\"\n", "[safety] min_distance_m", "expected a number"),
     ("[mission]\ngoals = [[1, 2], [3]]\n", "[mission] goals", "goal 1 is [3]"),
     ("[mission]\ngoals = [[1, \"x\"]]\n", "[mission] goals", "two finite numbers"),
     ("[mission]\ntakeoff = \"yes\"\n", "[mission] takeoff", "true or false"),
@@ -102,7 +104,7 @@ def test_flags_override_the_file(tmp_path):
     p = _write(tmp_path, EXAMPLE.read_text())
     args = merge_fly_args(_parse([
         "--config", str(p), "/some/bundle", "--connect", "udpin://127.0.0.1:5555",
-        "--goal", "1,2", "--stop-distance", "1.5", "--no-takeoff", "--geofence", "0,10,0,10",
+        "--goal", "1,2", "--min-distance", "0.6", "--no-takeoff", "--geofence", "0,10,0,10",
         "--log", str(tmp_path / "log"), "--inference", "numpy"]))
     assert args.bundle == "/some/bundle" and args.connect == "udpin://127.0.0.1:5555"
     assert args.goal == [(1.0, 2.0)] and args.mission is None  # CLI goals replace the file's
@@ -110,7 +112,7 @@ def test_flags_override_the_file(tmp_path):
     assert args.inference == "numpy" and args.decision_period == 0.5
     assert args.log == tmp_path / "log"  # exactly --log, no per-flight subdirectory
     s = args.safety
-    assert (s.stop_distance_m, s.north_max_m, s.link_loss_action) == (1.5, 10.0, "land")
+    assert (s.min_distance_m, s.north_max_m, s.link_loss_action) == (0.6, 10.0, "land")
     assert s.geofence_margin_m == 0.3
 
 

@@ -171,26 +171,29 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
 def test_shield_stops_before_the_wall(sim):
     from autonomy.safety import SafetyConfig
 
-    # at 1 m/s a decision period (0.5 s) flies 0.5 m before the shield looks again, and the
-    # vehicle needs room to brake: stop at 1.5 m (the 0.7 m default is too short for that)
+    # the braking shield looks a decision period (0.5 s) plus the braking ahead
     e = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"),
-                      MavlinkEnvConfig(url=sim.url, shield=SafetyConfig(stop_distance_m=1.5)))
+                      MavlinkEnvConfig(url=sim.url, shield=SafetyConfig()))
     try:
         pts = e.rooms[0].scenario.points_ne_m
         start = int(np.argmax(pts[:, 0]))
         e.reset(seed=0, options={"start_index": start, "goal_index": 0 if start else 1,
                                  "yaw_rad": 0.0})
-        stopped = 0
-        for _ in range(20):
+        stopped, nearest = 0, []
+        for _ in range(20):  # the agent keeps asking for 1 m/s at the wall
             _, _, term, _, info = e.step(2)
+            nearest.append(e._scan.sector_min_m(180.0))
+            assert not (term and info["reason"] == "collision"), nearest
             if info["interventions"]:
-                assert "obstacle_stop" in info["interventions"]
-                assert info["setpoint"] == (0.0, 0.0)  # forward stopped, (zero) yaw rate kept
+                assert set(info["interventions"]) <= {"obstacle_slow", "obstacle_stop",
+                                                      "obstacle_slide", "obstacle_backoff"}
+                assert info["setpoint"][0] < 1.0
                 stopped += 1
             if term:
                 break
         assert stopped >= 1, "the shield never stopped the vehicle flying at a wall"
-        assert sum(e.shield.counts.values()) == stopped
+        # it braked in time and held the vehicle off the wall (PX4-like drift included)
+        assert min(nearest) > 0.3 + 0.1, nearest
     finally:
         e.close()
 

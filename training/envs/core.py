@@ -206,14 +206,29 @@ class BatchedNavSim:
         self.returns[slot] = 0.0
         self.path_length_m[slot] = 0.0
 
-    def step(self, actions: np.ndarray) -> StepOutput:
-        """Apply one action per slot for one decision period."""
+    def step(self, actions: np.ndarray, setpoints: np.ndarray | None = None) -> StepOutput:
+        """Apply one action per slot for one decision period.
+
+        ``setpoints`` (N, 3) [forward m/s, right m/s, yaw rate rad/s], NaN rows = the action's,
+        overrides what is flown (a safety shield that slows a vehicle between the table's
+        speeds or backs it away); the reward sees the forward speed flown."""
         actions = np.asarray(actions).reshape(-1)
         if actions.shape[0] != self.num_envs:
             raise ValueError(f"expected {self.num_envs} actions, got {actions.shape[0]}")
         sp = self.actions.to_setpoints(actions)  # (N, 2): forward m/s, yaw rate rad/s
         self._setpoints[:, 0] = sp[:, 0]
+        self._setpoints[:, 1] = 0.0
         self._setpoints[:, 3] = sp[:, 1]
+        if setpoints is not None:
+            over = np.asarray(setpoints, dtype=np.float64)
+            if over.shape != (self.num_envs, 3):
+                raise ValueError(f"setpoints must be ({self.num_envs}, 3) [forward, right, yaw "
+                                 f"rate], got {over.shape}")
+            rows = ~np.isnan(over).any(axis=1)
+            self._setpoints[rows, 0] = over[rows, 0]
+            self._setpoints[rows, 1] = over[rows, 1]
+            self._setpoints[rows, 3] = over[rows, 2]
+            sp = np.stack([self._setpoints[:, 0], self._setpoints[:, 3]], axis=1)
         collided = np.zeros(self.num_envs, dtype=bool)
         before, _ = self.true_pose()
         for _, idx, phys in self.groups:

@@ -48,7 +48,7 @@ import logging
 import math
 import threading
 from collections.abc import Coroutine
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import gymnasium as gym
@@ -259,7 +259,8 @@ class MavlinkNavEnv(gym.Env):
             raise ValueError(f"scenario {self.config.scenario!r}: a pool of rooms can only hold "
                              "built-in and procedural rooms (sim control cannot load files)")
         self.estimator = VehicleEstimator()
-        self.shield = SafetyShield(self.link_config.shield) if self.link_config.shield else None
+        self.shield = SafetyShield(replace(self.link_config.shield, decision_period_s=self.period_s)
+                                   ) if self.link_config.shield else None
         self.late_steps = 0
         self.offboard_recoveries = 0
         self._lockstep_step = 0  # USER_5 run number (the simulator forgets it at each reset)
@@ -510,20 +511,29 @@ class MavlinkNavEnv(gym.Env):
         return out
 
     def _shielded(self, fwd: float, rate: float) -> tuple[float, float, float, tuple[str, ...]]:
-        """(forward m/s, right m/s, yaw rate rad/s, interventions) the shield lets through."""
+        """(forward m/s, right m/s, yaw rate rad/s, interventions) to send: what the shield
+        lets through, plus the velocity-error compensation."""
         t = self._link.vehicle_time_s or 0.0
         est_ok = self.estimator.initialised
         health = self.estimator.health(t) if est_ok else None
-        pos = yaw = None
+        pos = yaw = vel = verr = None
         if est_ok:
             est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
+            vel = (float(est.x[2]), float(est.x[3]))
+            # lockstep: the vehicle clock runs while the vehicle is frozen, so a frozen
+            # vehicle reporting its velocity looks like a velocity error; not trusted then
+            if est.velocity_error_ne_m_s is not None and not self.link_config.pause_between_steps:
+                verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
         assert self.shield is not None
-        d = self.shield.filter(fwd, rate, SafetyInput(
+        situation = SafetyInput(
             t_s=t, telemetry_age_s=self._link.telemetry_age_s,
             estimator_healthy=bool(health and health.healthy), pos_ne_m=pos, yaw_rad=yaw,
-            scan=self._scan, estimator_reason=health.reason if health else "not initialised"))
-        return d.forward_m_s, d.right_m_s, d.yaw_rate_rad_s, d.interventions
+            scan=self._scan, estimator_reason=health.reason if health else "not initialised",
+            vel_ne_m_s=vel, velocity_error_ne_m_s=verr)
+        d = self.shield.filter(fwd, rate, situation)
+        send_fwd, send_right = self.shield.compensated(d, situation)
+        return send_fwd, send_right, d.yaw_rate_rad_s, d.interventions
 
     # ------------------------------------------------------------------ observation
     def _pose(self, t: float) -> tuple[np.ndarray, float]:

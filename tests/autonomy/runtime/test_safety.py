@@ -23,7 +23,7 @@ def scan(t_s: float = 10.0, ahead_cm: int | None = None, fill: int = FREE_CM) ->
 
 def situation(**kw) -> SafetyInput:
     base = dict(t_s=10.0, telemetry_age_s=0.05, estimator_healthy=True, pos_ne_m=(5.0, 5.0),
-                yaw_rad=0.0, scan=scan())
+                yaw_rad=0.0, scan=scan(), vel_ne_m_s=(0.0, 0.0))
     base.update(kw)
     return SafetyInput(**base)
 
@@ -34,29 +34,77 @@ def test_clear_path_passes_setpoint_unchanged():
 
 
 def test_obstacle_ahead_stops_forward_but_keeps_turning():
-    shield = SafetyShield(SafetyConfig(stop_distance_m=0.7))
-    d = shield.filter(1.0, -0.1, situation(scan=scan(ahead_cm=50)))
+    shield = SafetyShield(SafetyConfig(min_distance_m=0.5))
+    d = shield.filter(1.0, -0.1, situation(scan=scan(ahead_cm=90), vel_ne_m_s=(0.8, 0.0)))
     assert d.forward_m_s == 0.0 and d.yaw_rate_rad_s == -0.1
     assert d.interventions == ("obstacle_stop",)
     assert shield.counts["obstacle_stop"] == 1
 
 
-def test_obstacle_beyond_stop_distance_or_outside_sector_is_ignored():
-    shield = SafetyShield(SafetyConfig(stop_distance_m=0.7, forward_half_angle_deg=30.0))
-    assert shield.filter(1.0, 0.0, situation(scan=scan(ahead_cm=90))).forward_m_s == 1.0
+def test_speed_is_cut_to_what_can_still_brake_in_time():
+    """Closer or faster: less speed; the flown speed's braking path keeps min_distance_m."""
+    got = {}
+    for ahead, v in ((400, 0.0), (200, 0.0), (200, 0.8), (90, 0.0)):
+        shield = SafetyShield(SafetyConfig(guide_angle_deg=0.0))
+        got[(ahead, v)] = shield.filter(1.0, 0.0, situation(
+            scan=scan(ahead_cm=ahead), vel_ne_m_s=(v, 0.0))).forward_m_s
+    assert got[(400, 0.0)] == 1.0
+    assert got[(400, 0.0)] >= got[(200, 0.0)] >= got[(200, 0.8)]
+    assert got[(200, 0.0)] > got[(90, 0.0)]
+    assert got[(200, 0.8)] < 1.0
+
+
+def test_obstacle_beside_or_behind_limits_motion_towards_it_only():
+    shield = SafetyShield(SafetyConfig(min_distance_m=0.5, guide_angle_deg=0.0))
     d = np.full(72, FREE_CM, dtype=np.uint16)
-    d[18] = 30  # 90 deg to the right
+    d[10:27] = 80  # a wall on the right (50-130 deg), 0.8 m
     side = RangeScan(d, 5.0, 0.0, 1000.0, 10.0)
     assert shield.filter(1.0, 0.0, situation(scan=side)).forward_m_s == 1.0
+    behind = np.full(72, FREE_CM, dtype=np.uint16)
+    behind[30:42] = 40  # 0.4 m behind: flying forward away from it is fine
+    assert shield.filter(1.0, 0.0, situation(scan=RangeScan(behind, 5.0, 0.0, 1000.0, 10.0))
+                         ).forward_m_s == 1.0
+    # drifting right at 0.4 m/s (the estimate's velocity): even braking now reaches the wall
+    drift = shield.filter(1.0, 0.0, situation(scan=side, vel_ne_m_s=(0.0, 0.4)))
+    assert drift.forward_m_s == 0.0 and "obstacle_stop" in drift.interventions
+    # turning right at 1 m/s sweeps the path into it
+    turning = shield.filter(1.0, 2 / 12, situation(scan=side, yaw_rad=0.0))
+    assert turning.forward_m_s <= 1.0
 
 
-def test_unknown_or_stale_range_data_stops_forward():
-    shield = SafetyShield()
+def test_blocked_forward_slides_within_the_guidance_angle():
+    d = np.full(72, FREE_CM, dtype=np.uint16)
+    d[0:3] = 130  # a narrow obstacle ahead, 1.3 m, from -2.5 to 12.5 deg
+    ahead = RangeScan(d, 5.0, 0.0, 1000.0, 10.0)
+    slide = SafetyShield(SafetyConfig(guide_angle_deg=30.0)).filter(
+        1.0, 0.0, situation(scan=ahead, vel_ne_m_s=(0.3, 0.0)))
+    assert slide.interventions == ("obstacle_slide",)
+    assert slide.right_m_s != 0.0 and slide.yaw_rate_rad_s == 0.0
+    assert math.hypot(slide.forward_m_s, slide.right_m_s) <= 1.0 + 1e-9
+    assert abs(math.atan2(slide.right_m_s, slide.forward_m_s)) <= math.radians(30.0) + 1e-9
+    stop = SafetyShield(SafetyConfig(guide_angle_deg=0.0)).filter(
+        1.0, 0.0, situation(scan=ahead, vel_ne_m_s=(0.3, 0.0)))
+    assert stop.right_m_s == 0.0 and stop.forward_m_s < slide.forward_m_s
+
+
+def test_unknown_or_stale_range_data_blocks_motion_into_it_but_not_turning():
+    shield = SafetyShield(SafetyConfig(guide_angle_deg=0.0))
     unknown = scan(fill=65535)
-    assert shield.filter(1.0, 0.0, situation(scan=unknown)).interventions == ("no_range_data",)
-    stale = scan(t_s=9.0)
-    assert shield.filter(1.0, 0.0, situation(scan=stale)).interventions == ("stale_range_data",)
-    assert shield.filter(1.0, 0.0, situation(scan=None)).forward_m_s == 0.0
+    d = shield.filter(1.0, 0.1, situation(scan=unknown))
+    assert d.interventions == ("no_range_data",) and d.forward_m_s < 0.5
+    assert d.yaw_rate_rad_s == 0.1  # a stop still turns
+    stale = shield.filter(1.0, 0.1, situation(scan=scan(t_s=9.0)))
+    assert stale.interventions == ("stale_range_data",) and stale.forward_m_s < 0.5
+    assert stale.yaw_rate_rad_s == 0.1
+    none = shield.filter(1.0, 0.0, situation(scan=None))
+    assert none.forward_m_s < 0.5 and none.interventions == ("stale_range_data",)
+    # a sector without data only blocks its own direction
+    part = np.full(72, FREE_CM, dtype=np.uint16)
+    part[30:42] = 65535  # behind
+    assert shield.filter(1.0, 0.0, situation(scan=RangeScan(part, 5.0, 0.0, 1000.0, 10.0))
+                         ).forward_m_s == 1.0
+    go = SafetyShield(SafetyConfig(go_no_data=True)).filter(1.0, 0.0, situation(scan=unknown))
+    assert go.forward_m_s == 1.0  # CP_GO_NO_DATA
 
 
 def test_geofence_stops_outward_motion_but_allows_coming_back():
@@ -138,19 +186,21 @@ def test_shield_never_adds_motion(fwd, rate, ahead, n, e, yaw, age, healthy):
     d = shield.filter(fwd, rate, situation(scan=scan(ahead_cm=ahead), pos_ne_m=(n, e),
                                            yaw_rad=yaw, telemetry_age_s=age,
                                            estimator_healthy=healthy))
-    if "hold_backoff" in d.interventions:
+    if {"hold_backoff", "obstacle_backoff"} & set(d.interventions):
         # the one added motion: slow, no yaw, and away from the close reading ahead
-        assert d.action == "hold" and not healthy and ahead < 70
+        assert ahead < 70 and (d.action == "hold") == (not healthy)
         assert d.forward_m_s < 0.0
         assert math.hypot(d.forward_m_s, d.right_m_s) == pytest.approx(min(0.5, 2.5 * (0.7 - ahead / 100)))
         assert d.yaw_rate_rad_s == 0.0
     else:
-        assert 0.0 <= d.forward_m_s <= fwd and d.right_m_s == 0.0
+        # slower, or turned within the guidance angle: never more than asked
+        assert math.hypot(d.forward_m_s, d.right_m_s) <= fwd + 1e-9 and d.forward_m_s >= 0.0
         assert d.yaw_rate_rad_s in (rate, 0.0)
 
 
 @pytest.mark.parametrize("kw, word", [
-    (dict(stop_distance_m=-1.0), "stop_distance_m"),
+    (dict(min_distance_m=-1.0), "min_distance_m"),
+    (dict(response_margin=0.5), "response_margin"),
     (dict(link_loss_action="explode"), "link_loss_action"),
     (dict(north_min_m=0.0), "all of north/east"),
     (dict(north_min_m=5.0, north_max_m=1.0, east_min_m=0.0, east_max_m=5.0), "empty"),

@@ -1,0 +1,390 @@
+"""Braking-distance collision prevention: the largest forward speed from which the vehicle
+can still stop clear of everything the range scan shows, in every direction.
+
+PX4's Collision Prevention (src/lib/collision_prevention/CollisionPrevention.cpp, read for
+this design) limits the commanded velocity per 10 deg bin: with ``d`` the bin's distance,
+``stop = max(0, d - CP_DIST - v * (CP_DELAY + data age))``, the speed is at most
+``min(MPC_XY_P * stop, computeMaxSpeedFromDistance(MPC_JERK_MAX, MPC_ACC_HOR, stop))``;
+bins without data (or not updated within the range timeout) block the setpoint directions
+they cover unless CP_GO_NO_DATA.
+
+Here the vehicle's response is known — the velocity controller fitted to a PX4 SITL
+recording (docs/simulation.md): ``a_sp = (v_sp - v) / tau + I``, ``dI/dt = ki (v_sp - v)``
+(with tracking anti-windup), the thrust acceleration following ``a_sp`` at most ``jerk``
+per second, linear drag — the setpoint is a body-frame forward speed with a yaw rate held
+for a whole decision period, and the scan covers 360 deg. So instead of a per-direction
+formula the shield *predicts* the motion:
+
+1. from the estimated velocity and controller state, each candidate setpoint (forward speed
+   ``s``, the asked yaw rate) is flown for the decision period plus ``delay_s`` (scan
+   latency, transport), then the vehicle brakes (setpoint zero) for ``horizon_s``; an
+   estimated drift (an autopilot that holds its *estimated* velocity moves at setpoint
+   minus its velocity error) is added to every setpoint;
+2. every point of that path must keep ``min_distance_m`` (vehicle radius plus margin,
+   centre to obstacle) from every reading: a reading ``r`` in a sector of width ``w`` is an
+   obstacle arc at ``r`` over that width (the nearest an obstacle in that sector can be);
+   a sector without data (unknown, or the whole scan stale) is an arc at
+   ``min_distance_m + no_data_travel_m``, so the vehicle may not move into it farther than
+   that, unless ``go_no_data``;
+3. the speed flown is the largest candidate ``s_k = asked * k / speed_steps`` whose path is
+   clear; if none is (even braking now comes too close), it is 0 and the yaw rate stays
+   (turning in place moves nothing, so a stop never deadlocks).
+
+Everything is batched over N vehicles (the fast evaluation shields hundreds at once).
+Frames: body FRD at the decision time (x forward, y right, m); bearings clockwise from
+forward (rad).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+UINT16_UNKNOWN = 65535
+
+
+@dataclass(frozen=True)
+class BrakingConfig:
+    """The shield's vehicle and sensor model; metres, seconds.
+
+    min_distance_m: closest allowed approach of the vehicle centre to an obstacle the scan
+        shows (PX4's CP_DIST; default: vehicle radius 0.3 m + margin 0.2 m).
+    delay_s: scan latency and setpoint transport, added to the decision period (CP_DELAY).
+    decision_period_s: how long a setpoint is held (the runtime sets the bundle's).
+    response_tau_s, response_ki_1_s2, response_drag_1_s, jerk_max_m_s3, accel_max_m_s2: the
+        velocity response (module docstring); defaults are the fit to PX4 SIH (tau_xy
+        0.638 s, ki 0.431, drag 1.0 /s, jerk 3.37 m/s^3, tilt limit g tan 45 deg;
+        simvehicle/physics/config.py). ``response_margin`` scales the predicted travel
+        (the response of another airframe or autopilot differs; 1 = the fit exactly).
+    horizon_s: the braking phase predicted; step_s: the prediction step.
+    speed_steps: candidate speeds between 0 and the asked one (step asked / speed_steps).
+    go_no_data: let the vehicle move into sectors without data (CP_GO_NO_DATA).
+    no_data_travel_m: how far it may move into them otherwise.
+    guide_angle_rad: a cut setpoint may slide up to this far to either side (CP_GUIDE_ANG,
+        PX4's default 30 deg); 0: never.
+    drift_tau_s: the estimated drift (minus the autopilot's velocity error) decays with this
+        correlation time along the prediction, the error's own (docs/estimator.md). Paths
+        are checked with and without it, so a drift away from an obstacle is never relied on.
+    """
+
+    min_distance_m: float = 0.5
+    delay_s: float = 0.1
+    decision_period_s: float = 0.5
+    response_tau_s: float = 0.638
+    response_ki_1_s2: float = 0.431
+    response_drag_1_s: float = 1.0
+    jerk_max_m_s3: float = 3.37
+    accel_max_m_s2: float = 9.81
+    response_margin: float = 1.1
+    horizon_s: float = 3.0
+    step_s: float = 0.05
+    speed_steps: int = 4
+    go_no_data: bool = False
+    no_data_travel_m: float = 0.1
+    guide_angle_rad: float = math.radians(30.0)
+    drift_tau_s: float = 2.5
+
+    def __post_init__(self) -> None:
+        for name in ("min_distance_m", "decision_period_s", "response_tau_s", "accel_max_m_s2",
+                     "jerk_max_m_s3", "response_margin", "horizon_s", "step_s", "drift_tau_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"BrakingConfig.{name} must be a positive number, got {v!r}")
+        for name in ("delay_s", "no_data_travel_m", "response_ki_1_s2", "response_drag_1_s",
+                 "guide_angle_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"BrakingConfig.{name} must be a number >= 0, got {v!r}")
+        if isinstance(self.speed_steps, bool) or not isinstance(self.speed_steps, int) \
+                or self.speed_steps < 1:
+            raise ValueError(f"BrakingConfig.speed_steps must be an integer >= 1, got "
+                             f"{self.speed_steps!r}")
+        if self.response_margin < 1.0:
+            raise ValueError("BrakingConfig.response_margin must be >= 1 (it only adds travel)")
+
+    @property
+    def hold_s(self) -> float:
+        return self.decision_period_s + self.delay_s
+
+
+@dataclass(frozen=True)
+class ScanArcs:
+    """Obstacle arcs of N scans, padded to S sectors: bearing (N, S) rad, range (N, S) m
+    (inf = nothing there), no_data (N, S), half width (N, S) rad."""
+
+    bearing_rad: np.ndarray
+    range_m: np.ndarray
+    no_data: np.ndarray
+    half_width_rad: np.ndarray
+
+    @classmethod
+    def from_scans(cls, distances_cm: np.ndarray, increment_deg: np.ndarray | float,
+                   angle_offset_deg: np.ndarray | float, max_distance_cm: np.ndarray | float,
+                   config: BrakingConfig, stale: np.ndarray | bool = False) -> ScanArcs:
+        """Arcs of N OBSTACLE_DISTANCE readings (N, 72) — only the sectors that cover 360 deg
+        once; ``stale`` (N,): nothing in that scan is trusted, every sector is without data."""
+        d = np.atleast_2d(np.asarray(distances_cm, dtype=np.float64))
+        n, s = d.shape
+        inc = np.broadcast_to(np.asarray(increment_deg, dtype=np.float64), (n,))
+        if not (np.isfinite(inc).all() and (inc > 0).all()):
+            raise ValueError(f"scan increments {inc.tolist()} deg must be positive")
+        off = np.broadcast_to(np.asarray(angle_offset_deg, dtype=np.float64), (n,))
+        dmax = np.broadcast_to(np.asarray(max_distance_cm, dtype=np.float64), (n,))
+        idx = np.arange(s)
+        covers = idx[None, :] < np.ceil(360.0 / inc - 1e-9)[:, None]
+        bearing = np.radians(np.mod(off[:, None] + inc[:, None] * idx[None, :], 360.0))
+        unknown = (d >= UINT16_UNKNOWN) | np.broadcast_to(
+            np.asarray(stale, dtype=bool).reshape(-1, 1), (n, s))
+        hit = ~unknown & (d <= dmax[:, None])
+        rng = np.full((n, s), np.inf)
+        rng[hit] = d[hit] / 100.0
+        nd = unknown & covers & (not config.go_no_data)
+        rng[nd] = config.min_distance_m + config.no_data_travel_m
+        rng[~covers] = np.inf
+        return cls(bearing, rng, nd, np.broadcast_to(np.radians(inc)[:, None] / 2.0, (n, s)).copy())
+
+    def take(self, rows: np.ndarray) -> ScanArcs:
+        return ScanArcs(self.bearing_rad[rows], self.range_m[rows], self.no_data[rows],
+                        self.half_width_rad[rows])
+
+    def moved(self, forward_m: np.ndarray, right_m: np.ndarray, turned_rad: np.ndarray) -> ScanArcs:
+        """The same obstacles seen from where each vehicle is now: it moved (forward, right)
+        in its body frame at scan time and turned by ``turned_rad`` since (clockwise +).
+        Arc widths keep their length; arcs the vehicle has come within 1 cm of stay there."""
+        fx = np.asarray(forward_m, dtype=np.float64).reshape(-1, 1)
+        fy = np.asarray(right_m, dtype=np.float64).reshape(-1, 1)
+        dpsi = np.asarray(turned_rad, dtype=np.float64).reshape(-1, 1)
+        finite = np.isfinite(self.range_m)
+        r = np.where(finite, self.range_m, 0.0)
+        x = r * np.cos(self.bearing_rad) - fx
+        y = r * np.sin(self.bearing_rad) - fy
+        r2 = np.maximum(np.hypot(x, y), 0.01)
+        bearing = np.mod(np.arctan2(y, x) - dpsi, 2 * math.pi)
+        half = np.minimum(self.half_width_rad * np.where(finite, r, 1.0) / r2, math.pi / 2)
+        obstacle = finite & ~self.no_data  # "no data" stays relative to the vehicle
+        return ScanArcs(np.where(obstacle, bearing, self.bearing_rad),
+                        np.where(obstacle, r2, self.range_m), self.no_data,
+                        np.where(obstacle, half, self.half_width_rad))
+
+
+@dataclass(frozen=True)
+class ResponseState:
+    """Body-frame (N, 2) [forward, right] state of N vehicles at the decision time:
+    velocity (m/s), thrust acceleration and controller integral (m/s^2), and the drift
+    (m/s) added to every setpoint (minus the autopilot's velocity error; zeros if unknown)."""
+
+    vel_m_s: np.ndarray
+    thrust_m_s2: np.ndarray
+    integral_m_s2: np.ndarray
+    drift_m_s: np.ndarray
+
+    @classmethod
+    def steady(cls, vel_m_s: np.ndarray, setpoint_m_s: np.ndarray, config: BrakingConfig,
+               drift_m_s: np.ndarray | None = None) -> ResponseState:
+        """The controller state a vehicle flying ``vel_m_s`` under ``setpoint_m_s`` (both
+        (N, 2)) has once its thrust settled: thrust = drag * v, integral = thrust - e / tau."""
+        v = np.atleast_2d(np.asarray(vel_m_s, dtype=np.float64))
+        sp = np.atleast_2d(np.asarray(setpoint_m_s, dtype=np.float64))
+        thrust = config.response_drag_1_s * v
+        drift = np.zeros_like(v) if drift_m_s is None else np.atleast_2d(drift_m_s)
+        return cls(v, thrust, thrust - (sp + drift - v) / config.response_tau_s, drift)
+
+    def take(self, rows: np.ndarray) -> ResponseState:
+        return ResponseState(self.vel_m_s[rows], self.thrust_m_s2[rows],
+                             self.integral_m_s2[rows], self.drift_m_s[rows])
+
+
+def step_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndarray, dt: float,
+                  config: BrakingConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One step ``dt`` of the velocity response (arrays (..., 2), any frame): setpoint
+    ``sp``; returns the new (velocity, thrust acceleration, integral)."""
+    cfg = config
+    e = sp - v
+    a_sp = e / cfg.response_tau_s + integ
+    norm = np.linalg.norm(a_sp, axis=-1, keepdims=True)
+    a_lim = a_sp * np.minimum(1.0, cfg.accel_max_m_s2 / np.maximum(norm, 1e-12))
+    integ = integ + cfg.response_ki_1_s2 * (e - 2.0 * cfg.response_tau_s * (a_sp - a_lim)) * dt
+    da = a_lim - thr
+    dn = np.linalg.norm(da, axis=-1, keepdims=True)
+    thr = thr + da * np.minimum(1.0, cfg.jerk_max_m_s3 * dt / np.maximum(dn, 1e-12))
+    v = v + (thr - cfg.response_drag_1_s * v) * dt
+    return v, thr, integ
+
+
+def propagate_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndarray,
+                       duration_s: float, config: BrakingConfig
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The response state after ``duration_s`` under a constant setpoint (the shield's
+    observer of the autopilot's controller between decisions)."""
+    steps = max(1, int(math.ceil(duration_s / config.step_s - 1e-9)))
+    dt = duration_s / steps
+    for _ in range(steps):
+        v, thr, integ = step_response(v, thr, integ, sp, dt, config)
+    return v, thr, integ
+
+
+def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: ResponseState,
+                  config: BrakingConfig, offsets_rad: np.ndarray | None = None) -> np.ndarray:
+    """Positions (N, C, K, 2) in each vehicle's decision-time body frame along candidate c:
+    ``speeds_m_s[n, c]`` in the body direction ``offsets_rad[n, c]`` (0 = forward, + = to
+    the right) at ``yaw_rate_rad_s[n]`` for the hold, then braking."""
+    cfg = config
+    speeds = np.atleast_2d(np.asarray(speeds_m_s, dtype=np.float64))
+    n, c = speeds.shape
+    offs = np.zeros((n, c)) if offsets_rad is None else np.broadcast_to(
+        np.asarray(offsets_rad, dtype=np.float64), (n, c))
+    rate = np.broadcast_to(np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(-1), (n,))
+    dt = cfg.step_s
+    hold = int(math.ceil(cfg.hold_s / dt - 1e-9))
+    steps = hold + int(math.ceil(cfg.horizon_s / dt - 1e-9))
+
+    def rows(x: np.ndarray) -> np.ndarray:
+        return np.repeat(np.asarray(x, dtype=np.float64)[:, None, :], c, axis=1)
+
+    v, thr, integ = rows(state.vel_m_s), rows(state.thrust_m_s2), rows(state.integral_m_s2)
+    drift = rows(state.drift_m_s)
+    p = np.zeros((n, c, 2))
+    out = np.empty((n, c, steps + 1, 2))
+    out[:, :, 0] = 0.0
+    decay = math.exp(-dt / cfg.drift_tau_s)
+    for k in range(steps):
+        drift = drift * decay
+        if k < hold:
+            heading = rate[:, None] * (k + 0.5) * dt + offs
+            direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+            sp = speeds[..., None] * direction + drift
+        else:
+            sp = drift
+        v, thr, integ = step_response(v, thr, integ, sp, dt, cfg)
+        p = p + v * (dt * cfg.response_margin)
+        out[:, :, k + 1] = p
+    return out
+
+
+def clearance_m(paths: np.ndarray, arcs: ScanArcs, within_m: float = math.inf) -> np.ndarray:
+    """Smallest distance (N, C) from each path's points (N, C, K, 2) to its scan's arcs.
+
+    For a point inside an arc's circle the nearest point of the region behind the arc lies
+    on the arc: | |p| - r | when the point's bearing is within the arc, else the distance to
+    the nearer end. With ``within_m``, only distances below it are exact (an arc farther than
+    the path's reach plus ``within_m`` is left out; the result is then >= within_m)."""
+    n, c = paths.shape[:2]
+    out = np.full((n, c), np.inf)
+    reach = np.hypot(paths[..., 0], paths[..., 1]).max(axis=(1, 2))  # (N,)
+    relevant = np.isfinite(arcs.range_m) & (arcs.range_m <= reach[:, None] + within_m)
+    counts = relevant.sum(axis=1)
+    m = int(counts.max(initial=0))
+    if m == 0:
+        return out
+    # the relevant arcs of each row first, padded with inf ranges
+    order = np.argsort(~relevant, axis=1, kind="stable")[:, :m]
+    take = np.take_along_axis
+    b = take(arcs.bearing_rad, order, axis=1)[:, None, None, :]  # (N, 1, 1, M)
+    r = np.where(take(relevant, order, axis=1), take(arcs.range_m, order, axis=1), np.inf)
+    r = r[:, None, None, :]
+    hw = take(arcs.half_width_rad, order, axis=1)[:, None, None, :]
+    px, py = paths[..., 0][..., None], paths[..., 1][..., None]  # (N, C, K, 1)
+    rho = np.hypot(px, py)
+    phi = np.arctan2(py, px)
+    inside = np.abs(np.mod(phi - b + math.pi, 2 * math.pi) - math.pi) <= hw
+    with np.errstate(invalid="ignore"):
+        radial = np.abs(rho - r)
+        ends = None
+        for sign in (-1.0, 1.0):
+            ang = b + sign * hw
+            dist = np.hypot(px - r * np.cos(ang), py - r * np.sin(ang))
+            ends = dist if ends is None else np.minimum(ends, dist)
+        d = np.where(inside, radial, ends)
+    d = np.where(np.isfinite(r), d, np.inf)
+    return d.min(axis=(2, 3))
+
+
+@dataclass(frozen=True)
+class BrakingVerdicts:
+    """Per vehicle: the admissible forward speed (m/s), the clearance of its path (m), and
+    what limited it: "" (nothing), "obstacle" or "no_data" (the nearer arc to the asked path);
+    ``right_m_s`` the sideways component when the setpoint slides along an obstacle."""
+
+    forward_m_s: np.ndarray
+    clearance_m: np.ndarray
+    limited_by: list[str]
+    right_m_s: np.ndarray | None = None
+
+
+def _clearance_both(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
+                    config: BrakingConfig, offsets: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(paths with the drift, clearance (N, C)): the smaller of the paths' clearances with
+    and without the estimated drift, so that a drift is counted only where it hurts."""
+    paths = predict_paths(speeds, rate, state, config, offsets)
+    clear = clearance_m(paths, arcs, config.min_distance_m)
+    if np.any(state.drift_m_s != 0.0):
+        calm = ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
+                             np.zeros_like(state.drift_m_s))
+        clear = np.minimum(clear, clearance_m(predict_paths(speeds, rate, calm, config, offsets),
+                                              arcs, config.min_distance_m))
+    return paths, clear
+
+
+def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: ScanArcs,
+                      state: ResponseState, config: BrakingConfig) -> BrakingVerdicts:
+    """Largest candidate speed in [0, asked] per vehicle whose predicted path stays
+    ``min_distance_m`` clear of its arcs; 0 when none does (module docstring). With
+    ``guide_angle_rad`` > 0, a vehicle whose forward speed is cut may instead slide: the
+    setpoint turned up to that angle to either side (the yaw rate unchanged), when that
+    makes more progress along the asked direction (speed x cos angle), as PX4's CP_GUIDE_ANG."""
+    cfg = config
+    asked = np.maximum(0.0, np.asarray(asked_m_s, dtype=np.float64).reshape(-1))
+    n = asked.size
+    rate = np.broadcast_to(np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(-1), (n,))
+    k = np.arange(cfg.speed_steps, -1, -1, dtype=np.float64)
+    fractions = k / cfg.speed_steps  # asked first
+    out_speed = asked.copy()
+    out_right = np.zeros(n)
+    out_clear = np.full(n, np.inf)
+    limited = [""] * n
+    # only vehicles with something within reach need a prediction
+    reach = (1.0 + asked) * (cfg.hold_s + cfg.horizon_s) * cfg.response_margin \
+        + np.linalg.norm(state.vel_m_s, axis=1) * cfg.horizon_s + cfg.min_distance_m
+    near = np.flatnonzero((arcs.range_m < reach[:, None]).any(axis=1))
+    if near.size == 0:
+        return BrakingVerdicts(out_speed, out_clear, limited, out_right)
+    sub, st, r = arcs.take(near), state.take(near), rate[near]
+    speeds = asked[near, None] * fractions[None, :]
+    paths, clear = _clearance_both(speeds, r, st, sub, cfg)
+    # already closer than min_distance_m to something: a path may not come closer than now
+    start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, cfg.min_distance_m)[:, 0]
+    need = np.minimum(cfg.min_distance_m, start - 0.01)[:, None]
+    ok = clear >= need
+    first_ok = np.where(ok.any(axis=1), ok.argmax(axis=1), speeds.shape[1] - 1)
+    nd_arcs = ScanArcs(sub.bearing_rad, np.where(sub.no_data, sub.range_m, np.inf), sub.no_data,
+                       sub.half_width_rad)
+    nd_clear = clearance_m(paths[:, :1], nd_arcs, cfg.min_distance_m)[:, 0]
+    best = speeds[np.arange(near.size), first_ok]
+    offset = np.zeros(near.size)
+    best_clear = clear[np.arange(near.size), first_ok]
+    cut = np.flatnonzero(first_ok > 0)
+    if cfg.guide_angle_rad > 0 and cut.size:
+        angles = np.array([0.5, -0.5, 1.0, -1.0]) * cfg.guide_angle_rad
+        c_ang = np.repeat(angles, fractions.size)
+        c_frac = np.tile(fractions, angles.size)
+        sp2 = asked[near[cut], None] * c_frac[None, :]
+        _, clear2 = _clearance_both(sp2, r[cut], st.take(cut), sub.take(cut), cfg,
+                                    c_ang[None, :])
+        gain = np.where(clear2 >= need[cut], sp2 * np.cos(c_ang)[None, :], -1.0)
+        pick = gain.argmax(axis=1)
+        rows = np.arange(cut.size)
+        better = gain[rows, pick] > best[cut] + 0.05 * asked[near[cut]]
+        for j in np.flatnonzero(better):
+            jj = cut[j]
+            best[jj], offset[jj] = sp2[j, pick[j]], c_ang[pick[j]]
+            best_clear[jj] = clear2[j, pick[j]]
+    for j, i in enumerate(near):
+        out_speed[i] = best[j] * math.cos(offset[j])
+        out_right[i] = best[j] * math.sin(offset[j])
+        out_clear[i] = best_clear[j]
+        if first_ok[j] > 0 or not ok[j, 0]:
+            limited[i] = "no_data" if nd_clear[j] < need[j, 0] else "obstacle"
+    return BrakingVerdicts(out_speed, out_clear, limited, out_right)
