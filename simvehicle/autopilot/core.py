@@ -5,6 +5,14 @@ No sockets and no clock inside (h11/aioquic style): the transport calls
 due, and wakes up again at ``next_timer_s()``. Time is simulated seconds since boot; it
 never goes backwards (an earlier ``now_s`` is treated as the latest one seen).
 
+The vehicle's own clock (``time_s``, every time_boot_ms / time_usec it sends) is the
+transport's time minus the time spent frozen by sim control (USER_5): while frozen the
+vehicle's clock stops, as PX4's does in lockstep with a paused simulator, so no timestamped
+telemetry goes out (HEARTBEAT goes on, once a second of transport time) and nothing a
+client sees ages. When a lockstep run ends, the vehicle sends one frame of its pose and
+range streams stamped with the run's end (:data:`FRAME_STREAMS`), so that a client
+waiting for "a scan taken at the end of the step" gets one.
+
 Links are names ("api", "gcs" by default). Replies (acks, parameter values, pings,
 timesync, requested messages) go to the link the request came from; STATUSTEXTs and
 PARAM_VALUEs of changed parameters go to every link (link None); telemetry streams run per
@@ -50,11 +58,15 @@ from simvehicle.autopilot.streams import (
     ONBOARD_RATES_HZ,
     StreamScheduler,
 )
-from simvehicle.autopilot.telemetry import Telemetry
+from simvehicle.autopilot.telemetry import EKF_PERIOD_S, Telemetry
 from simvehicle.world.scenario import Scenario, load_scenario
 
 FORCE_ARM_MAGIC = 21196
 WAKE_TICK_S = 0.01
+# sent once at the end of a lockstep run, stamped with its end (see the module doc)
+FRAME_STREAMS = ("ODOMETRY", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+                 "DISTANCE_SENSOR", "OBSTACLE_DISTANCE", "LOCAL_POSITION_NED")
+FROZEN_HEARTBEAT_PERIOD_S = 1.0
 """Wake-up tick (s): timers are rounded up to it so streams share wake-ups."""
 SEV_WARNING = mavlink2.MAV_SEVERITY_WARNING
 SEV_CRITICAL = mavlink2.MAV_SEVERITY_CRITICAL
@@ -150,7 +162,11 @@ class Autopilot:
         self._retry = RetryFilter(config.command_retry_window_s)
         self._dt = 1.0 / config.physics_rate_hz
         self._step_index = 0
-        self._now = 0.0
+        self._now = 0.0  # the vehicle's clock (stops while frozen)
+        self._ext = 0.0  # the transport's clock: the latest now_s given
+        self._frozen_s = 0.0  # transport time spent frozen: _ext - _now once caught up
+        self._frame_due = False  # a lockstep run just ended: send FRAME_STREAMS once
+        self._frozen_heartbeat_s = -math.inf  # transport time of the last frozen heartbeat
         self._pending: list[tuple[str | None, Any]] = []
         self._events: list[str] = []
         self._text_last_s: dict[str, float] = {}
@@ -177,26 +193,42 @@ class Autopilot:
         self._flush_sink()
         out = self._pending
         self._pending = []
+        sample = self._step_index * self._dt
+        frame = self._frame_due
+        self._frame_due = False
         for link, sched in self._streams.items():
             due = sched.due(self._now)
-            if due:
-                sample = self._step_index * self._dt
-                for name in due:
-                    for m in self._reporter.stream_messages(name, self._now, sample):
-                        out.append((link, m))
+            if frame:
+                due = [n for n in due if n not in FRAME_STREAMS] + [
+                    n for n in FRAME_STREAMS if sched.rate_hz(n) > 0.0]
+            for name in due:
+                for m in self._reporter.stream_messages(name, self._now, sample):
+                    out.append((link, m))
+        if self.flight.frozen and not frame and \
+                self._ext >= self._frozen_heartbeat_s + FROZEN_HEARTBEAT_PERIOD_S - 1e-9:
+            self._frozen_heartbeat_s = self._ext
+            for link, sched in self._streams.items():
+                if sched.rate_hz("HEARTBEAT") > 0.0:
+                    out.extend((link, m) for m in
+                               self._reporter.stream_messages("HEARTBEAT", self._now, sample))
         return out
 
     def next_timer_s(self) -> float:
-        """Simulated time at which poll() next has something to do."""
-        if self._pending or self._sink.texts or self._sink.events:
-            return self._now
+        """Transport time at which poll() next has something to do."""
+        if self._pending or self._sink.texts or self._sink.events or self._frame_due:
+            return self._ext
+        if self.flight.frozen:  # the vehicle's clock stands still: only the heartbeat
+            return max(self._frozen_heartbeat_s + FROZEN_HEARTBEAT_PERIOD_S, self._ext)
         t = min(s.next_due_s() for s in self._streams.values())
-        if not self.flight.idle and not self.flight.frozen:
+        if not self.flight.idle:
             t = min(t, (self._step_index + 1) * self._dt)
         tick = min(WAKE_TICK_S, *(s.min_interval_s() for s in self._streams.values()))
         if math.isfinite(t) and tick > 0.0:
             t = math.ceil(t / tick - 1e-7) * tick  # share wake-ups (see streams doc)
-        return max(t, self._now)
+        end = self.flight.run_until_s
+        if end is not None:
+            t = min(t, end)
+        return max(t + self._frozen_s, self._ext)
 
     def events(self) -> list[str]:
         """State-change log lines since the last call (armed, mode, takeoff, landed, crash,
@@ -232,7 +264,13 @@ class Autopilot:
 
     @property
     def time_s(self) -> float:
+        """The vehicle's clock (s since boot): the transport's minus the time frozen."""
         return self._now
+
+    @property
+    def frozen_s(self) -> float:
+        """Transport seconds spent frozen so far (the vehicle's clock stood still)."""
+        return self._frozen_s
 
     @property
     def time_boot_ms(self) -> int:
@@ -261,6 +299,8 @@ class Autopilot:
 
     @frozen.setter
     def frozen(self, value: bool) -> None:
+        if value and not self.flight.frozen:
+            self._frozen_heartbeat_s = self._ext  # a heartbeat a second from now
         self.flight.frozen = bool(value)
         self.flight.run_until_s = None
 
@@ -272,7 +312,9 @@ class Autopilot:
         if step_id is not None and last is not None and last[0] == step_id:
             return last[1]
         self.flight.frozen = False
-        self.flight.run_until_s = end = float(now_s) + float(duration_s)
+        # on the estimator's output grid, so that the end frame's stamps are the end
+        end = round((float(now_s) + float(duration_s)) / EKF_PERIOD_S) * EKF_PERIOD_S
+        self.flight.run_until_s = end
         self._last_run = (step_id, end) if step_id is not None else None
         return end
 
@@ -281,9 +323,20 @@ class Autopilot:
 
     # ================================================================== time
     def _advance(self, now_s: float) -> None:
-        now = float(now_s)
-        if not math.isfinite(now):
+        ext = float(now_s)
+        if not math.isfinite(ext):
             raise ValueError(f"now_s must be a finite number of simulated seconds, got {now_s!r}")
+        if ext <= self._ext:
+            return
+        self._ext = ext
+        if self.flight.frozen:  # the vehicle's clock stands still
+            self._frozen_s = ext - self._now
+            return
+        now = ext - self._frozen_s
+        end = self.flight.run_until_s
+        run_ends = end is not None and now >= end - 1e-9
+        if run_ends:
+            now = max(end, self._now)
         if now <= self._now:
             return
         target = int(math.floor(now / self._dt + 1e-9))
@@ -298,6 +351,12 @@ class Autopilot:
             if self.flight.idle:
                 self._step_index = max(self._step_index, target)
         self._now = now
+        if run_ends:  # the lockstep run is over: freeze here, send one frame
+            self.flight.frozen, self.flight.run_until_s = True, None
+            self.commander.epoch += 1  # a state change: the next identical run is a new command
+            self._frozen_s = ext - now
+            self._frame_due = True
+            self._frozen_heartbeat_s = ext
 
     # ================================================================== dispatch
     def _dispatch(self, msg: Any, link: str) -> None:
@@ -334,11 +393,11 @@ class Autopilot:
     def _text(self, severity: int, text: str, *, rate_limit_s: float = 0.0) -> None:
         if rate_limit_s > 0.0:
             last = self._text_last_s.get(text)
-            if last is not None and self._now - last < rate_limit_s:
+            if last is not None and self._ext - last < rate_limit_s:
                 return
             if len(self._text_last_s) > 256:  # texts with values in them: keep it bounded
                 self._text_last_s.clear()
-            self._text_last_s[text] = self._now
+            self._text_last_s[text] = self._ext
         self._sink.text(severity, text)
 
     def _flush_sink(self) -> None:
@@ -371,7 +430,7 @@ class Autopilot:
     def _run_command(self, cmd: Command) -> None:
         self.counters.commands += 1
         epoch = self.commander.epoch
-        cached = self._retry.lookup(cmd, self._now, epoch)
+        cached = self._retry.lookup(cmd, self._ext, epoch)
         if cached is not None:
             self.counters.command_retries += 1
             self._reply(cmd.source[0], ack_message(self._codec, cmd, cached))
@@ -385,7 +444,7 @@ class Autopilot:
         if outcome.result == UNSUPPORTED:
             self.counters.commands_unsupported += 1
         self._flush_sink()  # STATUSTEXTs explaining the result go out before the ack
-        self._retry.remember(cmd, self._now, self.commander.epoch, outcome)
+        self._retry.remember(cmd, self._ext, self.commander.epoch, outcome)
         for m in outcome.replies:
             self._reply(cmd.source[0], m)
         self._reply(cmd.source[0], ack_message(self._codec, cmd, outcome))

@@ -77,7 +77,7 @@ class Reporter:
         pos = state.pos_ned_m[0]
         vel = state.vel_ned_m_s[0]
         acc = state.acc_ned_m_s2[0]
-        lag = 0.0 if f.frozen or f.idle else t_s - sample_s
+        lag = 0.0 if f.idle else t_s - sample_s  # frozen: the clock stopped at t_s
         rate = float(state.yaw_rate_rad_s[0])
         yaw = (float(state.yaw_rad[0]) + rate * lag + math.pi) % (2 * math.pi) - math.pi
         com = self.commander

@@ -22,11 +22,14 @@ USER_3 (31012) report: NAMED_VALUE_INT "crash_cnt", NAMED_VALUE_FLOAT "goal_n" /
     (NaN without a goal) to the sender, then the ack with result_param2 = crash count.
 USER_4 (31013) goal marker / counters: p1 1 = reset the crash counter, p2 goal north and
     p3 goal east (m, both given: set the goal marker). result_param2 = crash count.
-USER_5 (31014) freeze: p1 1 = freeze the vehicle where it is (physics and failsafe timers
-    stop; telemetry goes on), 0 = resume. result_param2 = 1 while frozen.
+USER_5 (31014) freeze: p1 1 = freeze the vehicle where it is (its clock stops: physics,
+    failsafe timers and timestamped telemetry; HEARTBEAT goes on), 0 = resume.
+    result_param2 = 1 while frozen.
     Lockstep: p1 0 with p2 = T > 0 resumes for T simulated seconds, after which the vehicle
     freezes by itself (however late the next command comes); result_param2 = the simulated
-    time it freezes at, in ms (time_boot_ms). p2 0 or NaN: resume until told otherwise.
+    time it freezes at, in ms (time_boot_ms, on the 4 ms estimator grid), and the run ends with
+    one frame of the pose and range streams stamped with it. p2 0 or NaN: resume until told
+    otherwise.
     p3 = a step number >= 1 (0/NaN: none): a copy with the same number as the last run (a
     resend after a lost or late ack) is answered with that run's end and runs nothing; a
     placement (USER_1/USER_2) forgets the number. DENIED for T < 0 or above MAX_RUN_S.

@@ -92,15 +92,12 @@ def test_steps_follow_the_vehicle_clock(env):
     assert np.all(np.isfinite(info["pos_ne_m"]))
 
 
-def test_bundled_policy_reaches_goals_in_the_loop():
+def test_bundled_policy_reaches_goals_in_the_loop(sim):
     # frozen between steps: at 10x a loaded machine would otherwise act on stale scans,
     # and this test is about the policy flying the env, not about the machine's speed.
-    # Its own simulator without the PX4-like estimate error: in lockstep the vehicle clock
-    # runs while the vehicle is frozen, so a frozen vehicle that reports PX4's velocity
-    # error confuses the estimator (a known limitation, docs/training.md)
-    with SimProcess(SimProcessConfig(scenario="paper-room", speed_factor=SPEED,
-                                     extra_args=("--estimate-error", "off"))) as own:
-        _fly_three_episodes(own)
+    # The module's simulator has the PX4-like estimate error: the vehicle's clock stands
+    # still while frozen, so the estimator sees one continuous flight
+    _fly_three_episodes(sim)
 
 
 def _fly_three_episodes(sim) -> None:

@@ -521,13 +521,14 @@ class MavlinkNavEnv(gym.Env):
             est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
             vel = (float(est.x[2]), float(est.x[3]))
-            # lockstep: the vehicle clock runs while the vehicle is frozen, so a frozen
-            # vehicle reporting its velocity looks like a velocity error; not trusted then
-            if est.velocity_error_ne_m_s is not None and not self.link_config.pause_between_steps:
+            if est.velocity_error_ne_m_s is not None:
                 verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
         assert self.shield is not None
+        # lockstep: the vehicle's clock stood still between steps (only heartbeats came),
+        # so nothing it sent has aged; a link lost then fails the step's run command
+        age = 0.0 if self.link_config.pause_between_steps else self._link.telemetry_age_s
         situation = SafetyInput(
-            t_s=t, telemetry_age_s=self._link.telemetry_age_s,
+            t_s=t, telemetry_age_s=age,
             estimator_healthy=bool(health and health.healthy), pos_ne_m=pos, yaw_rad=yaw,
             scan=self._scan, estimator_reason=health.reason if health else "not initialised",
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr)

@@ -142,8 +142,9 @@ def test_run_for_steps_exactly_that_long_then_freezes_by_itself():
     assert pair.ap.position == at
     # the same command again is the next step, not a retry of the last one
     steps1 = pair.ap.flight.counters.steps
-    pair.command(FREEZE, 0, 0.5)
-    assert pair.last_ack(FREEZE).result_param2 / 1000.0 == pytest.approx(pair.t + 0.5, abs=0.02)
+    pair.command(FREEZE, 0, 0.5)  # the vehicle's clock stood still while frozen
+    assert pair.last_ack(FREEZE).result_param2 / 1000.0 == pytest.approx(
+        pair.ap.time_s + 0.5, abs=1e-9)
     pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 2.0)
     assert pair.ap.flight.counters.steps - steps1 == pytest.approx(stepped, abs=1)
     at = pair.ap.position
@@ -173,3 +174,32 @@ def test_run_for_steps_exactly_that_long_then_freezes_by_itself():
     assert pair.last_ack(FREEZE).result_param2 == 0
     pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 1.0)
     assert not pair.ap.frozen and pair.ap.position[0] > at[0] + 0.5
+
+
+def test_frozen_vehicle_clock_stands_still_and_a_run_ends_with_one_frame():
+    # as PX4 in lockstep with a paused simulator: nothing a client sees ages while frozen
+    pair = _frozen_in_offboard_at_1_m_s()
+    t_frozen, vel = pair.ap.time_s, pair.of_type("LOCAL_POSITION_NED")[-1].vx
+    assert vel > 0.5  # flying when frozen
+    pair.clear()
+    pair.advance(pair.t + 5.0)
+    kinds = {r.msg.get_type() for r in pair.received}
+    assert kinds == {"HEARTBEAT"}, kinds
+    assert len(pair.received) == 5  # once a second
+    assert pair.ap.time_s == t_frozen and pair.ap.frozen_s == pytest.approx(5.0)
+    # a lockstep run: the clock runs 0.5 s, then stops; the last frame is stamped the end
+    pair.clear()
+    x0 = pair.ap.position[0]
+    pair.command(FREEZE, 0, 0.5, 1)
+    end_ms = pair.last_ack(FREEZE).result_param2
+    pair.stream_body(1.0, 0, 0, 0, until_s=pair.t + 3.0)
+    assert pair.ap.frozen and pair.ap.time_boot_ms == end_ms
+    for kind in ("LOCAL_POSITION_NED", "ATTITUDE"):  # (the in-the-loop env needs the scan's)
+        assert pair.of_type(kind)[-1].time_boot_ms == end_ms, kind
+    stamps = [m.time_boot_ms for m in pair.of_type("LOCAL_POSITION_NED")]
+    assert stamps == sorted(stamps) and max(stamps) == end_ms
+    assert min(stamps) > int(t_frozen * 1000)  # the run went on from where it stopped
+    # the position reported over the run is the vehicle's: it moved ~0.5 m, not 3.5 m
+    lp = pair.of_type("LOCAL_POSITION_NED")
+    assert 0.3 < lp[-1].x - x0 < 0.6
+    assert abs(lp[-1].x - pair.ap.position[0]) < 0.06
