@@ -32,6 +32,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
 from autonomy.link.base import CommandError, LinkError, VehicleLink
 from autonomy.observation import build_observation, distance_to_goal_m
@@ -58,7 +59,12 @@ class RuntimeConfig:
     returns to argmax. Logged and counted as the intervention ``stall_recovery``;
     ``stall_window_s = 0`` turns it off. The default window (25 s) is longer than the
     slowest legitimate manoeuvre without progress: a 180 deg turn in place at the paper's
-    2/12 rad/s takes 19 s."""
+    2/12 rad/s takes 19 s.
+
+    altitude_hold: the down velocity streamed with every decision holds the altitude the
+    vehicle had when offboard started (:mod:`autonomy.altitude`: PX4's velocity control
+    drifts vertically with its estimate's error); ``AltitudeHoldConfig(gain_per_s=0)``
+    streams down 0 as before."""
 
     goal_radius_m: float = 1.0
     max_flight_s: float = 600.0
@@ -69,8 +75,12 @@ class RuntimeConfig:
     stall_progress_m: float = 0.5
     recovery_s: float = 5.0
     recovery_seed: int = 0
+    altitude_hold: AltitudeHoldConfig = AltitudeHoldConfig()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.altitude_hold, AltitudeHoldConfig):
+            raise TypeError("RuntimeConfig.altitude_hold must be an AltitudeHoldConfig, got "
+                            f"{type(self.altitude_hold).__name__}")
         for name in ("stall_window_s", "stall_progress_m", "recovery_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
@@ -139,6 +149,7 @@ class PolicyRuntime:
         self.shield = shield if shield is not None else SafetyShield()
         self.config = config if config is not None else RuntimeConfig()
         self.estimator = estimator if estimator is not None else VehicleEstimator()
+        self.altitude = AltitudeHold(self.config.altitude_hold)
         self.period_s = float(policy.spec.decision_period_s)
         if not (math.isfinite(self.period_s) and self.period_s > 0):
             raise ValueError(f"bundle decision period {self.period_s} s must be positive")
@@ -264,7 +275,10 @@ class PolicyRuntime:
             await self.wait_ready()
             self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
             await self.link.start_offboard()
-            self.event("offboard started", goals_ne_m=[list(g) for g in self.goals])
+            z, _ = reported_z(self.link.latest("LOCAL_POSITION_NED"), None)
+            self.altitude.set_reference(z)
+            self.event("offboard started", goals_ne_m=[list(g) for g in self.goals],
+                       hold_z_m=self.altitude.reference_z_m)
             status = await self.fly()
             if status == "link_lost":
                 await self._failsafe()
@@ -381,8 +395,12 @@ class PolicyRuntime:
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr)
         decision = self.shield.filter(fwd, rate, situation)
         send_fwd, send_right = self.shield.compensated(decision, situation)
-        self.link.set_velocity_body(send_fwd, send_right, 0.0, decision.yaw_rate_rad_s)
+        down = self.altitude.down_m_s(*reported_z(self.link.latest("LOCAL_POSITION_NED"),
+                                                  self.link.vehicle_time_s)) \
+            if decision.action in ("fly", "hold") else 0.0
+        self.link.set_velocity_body(send_fwd, send_right, down, decision.yaw_rate_rad_s)
         record["sent_m_s"] = [send_fwd, send_right]
+        record["down_m_s"] = down
         self.decisions += 1
         record.update({
             "observation": None if obs is None else [float(v) for v in obs],

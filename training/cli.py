@@ -171,7 +171,7 @@ def _eval(args: argparse.Namespace) -> int:
             keep = 12 if args.png and on == shields[-1] else 0
             if args.mode == "fast":
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
-                               keep_trajectories=keep, progress=not args.json, shield=shield)
+                               keep_trajectories=keep, progress=not args.no_progress, shield=shield)
             else:
                 from training.envs.mavlink_env import MavlinkEnvConfig
 
@@ -179,7 +179,7 @@ def _eval(args: argparse.Namespace) -> int:
                                         shield=shield,
                                         pause_between_steps=args.pause_between_steps)
                 res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
-                                       keep_trajectories=keep, progress=not args.json)
+                                       keep_trajectories=keep, progress=not args.no_progress)
                 _warn_late_steps(res.details, args.speed_factor)
             results["shield_on" if on else "shield_off"] = res
     except (PolicyBundleError, ScenarioError, ValueError) as exc:
@@ -249,6 +249,8 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--png", help="write a top view of some evaluation trajectories")
     e.add_argument("-v", "--verbose", action="store_true",
                    help="log every start of a shield intervention to stderr")
+    e.add_argument("--no-progress", action="store_true",
+                   help="no progress bar on stderr (stdout stays the report or JSON)")
     e.set_defaults(handler=_eval)
 
 

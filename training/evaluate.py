@@ -274,6 +274,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     goals: list[np.ndarray] = []
     with_intervention = 0
     steps = 0
+    lost_texts: list[list[str]] = []
     bar = None
     if progress:
         from tqdm import tqdm
@@ -298,6 +299,8 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                 times.append(ep["l"] * config.decision_period_s)
                 effs.append(ep["path_length_m"] / max(ep["straight_line_m"], 1e-9))
             with_intervention += int(ep["steps_with_intervention"] > 0)
+            if info["reason"] == "lost":
+                lost_texts.append(info.get("vehicle_texts", []))
             if len(kept) < keep_trajectories:
                 kept.append(np.array(traj))
                 goals.append(np.asarray(goal_ne).copy())
@@ -308,7 +311,9 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                    "lost_rate": outcomes.count("lost") / len(outcomes),
                    "steps": steps, "late_steps": env.late_steps,
                    "offboard_recoveries": env.offboard_recoveries,
-                   "pause_between_steps": link.pause_between_steps}
+                   "pause_between_steps": link.pause_between_steps,
+                   # per lost episode, the vehicle's last STATUSTEXTs (why it disarmed)
+                   "lost_vehicle_texts": lost_texts}
     finally:
         env.close()
         if bar is not None:

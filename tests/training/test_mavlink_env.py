@@ -168,9 +168,12 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
 def test_shield_stops_before_the_wall(sim):
     from autonomy.safety import SafetyConfig
 
-    # the braking shield looks a decision period (0.5 s) plus the braking ahead
+    # the braking shield looks a decision period (0.5 s) plus the braking ahead. Lockstep:
+    # the shield's promise holds for decisions that come on time (docs/runtime.md), and a
+    # free-running 10x simulator on a loaded machine makes late ones
     e = MavlinkNavEnv(NavEnvConfig(scenario="paper-room"),
-                      MavlinkEnvConfig(url=sim.url, shield=SafetyConfig()))
+                      MavlinkEnvConfig(url=sim.url, shield=SafetyConfig(),
+                                       pause_between_steps=True))
     try:
         pts = e.rooms[0].scenario.points_ne_m
         start = int(np.argmax(pts[:, 0]))

@@ -43,6 +43,7 @@ UDP socket and, when ``url`` is None, the simulator process it started
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import logging
 import math
@@ -57,6 +58,7 @@ from gymnasium.envs.registration import EnvSpec
 from pymavlink.dialects.v20 import common as mavlink2
 
 from autonomy.actions import PAPER_ACTIONS, ActionTable
+from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
 from autonomy.link import CommandError, LinkError, open_link
 from autonomy.link.base import PX4_MODE_OFFBOARD
@@ -119,6 +121,8 @@ class MavlinkEnvConfig:
     shield: filter setpoints with ``SafetyShield(shield)``; None = no shield.
     pause_between_steps: lockstep — each step flies exactly one decision period (USER_5 run
       for a duration), the vehicle frozen between steps.
+    altitude_hold: the down velocity sent with each step holds the altitude of the reset
+      (:mod:`autonomy.altitude`, as the runtime does).
     sim_log: file for the started simulator's output (None: a temporary file).
     """
 
@@ -132,6 +136,7 @@ class MavlinkEnvConfig:
     stream_rates_hz: tuple[tuple[str, float], ...] | None = TRIMMED_STREAMS_HZ
     offboard_loss_timeout_s: float | None = None
     shield: SafetyConfig | None = None
+    altitude_hold: AltitudeHoldConfig = AltitudeHoldConfig()
     pause_between_steps: bool = False
     sim_log: str | None = None
 
@@ -259,6 +264,7 @@ class MavlinkNavEnv(gym.Env):
             raise ValueError(f"scenario {self.config.scenario!r}: a pool of rooms can only hold "
                              "built-in and procedural rooms (sim control cannot load files)")
         self.estimator = VehicleEstimator()
+        self.altitude = AltitudeHold(self.link_config.altitude_hold)
         self.shield = SafetyShield(replace(self.link_config.shield, decision_period_s=self.period_s)
                                    ) if self.link_config.shield else None
         self.late_steps = 0
@@ -273,6 +279,8 @@ class MavlinkNavEnv(gym.Env):
         self._episode: dict[str, Any] | None = None
         self._crash_text = False
         self._disarmed = False
+        # the vehicle's latest STATUSTEXTs, (vehicle s, text): why a "lost" episode ended
+        self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=6)
         self._heartbeat_seen = False
         self._next_t: float | None = None
         self._closed = False
@@ -358,6 +366,7 @@ class MavlinkNavEnv(gym.Env):
             self._scan = scan
         elif name == "STATUSTEXT":
             text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
+            self._texts.append((self._link.vehicle_time_s or 0.0, text))
             if msg.severity <= MAV_SEVERITY_CRITICAL and text.startswith("Crash"):
                 self._crash_text = True
         elif name == "HEARTBEAT" and msg.get_srcComponent() == 1:
@@ -425,6 +434,7 @@ class MavlinkNavEnv(gym.Env):
         self.estimator.reset()
         self._scan = None
         self._crash_text = self._disarmed = self._heartbeat_seen = False
+        self._texts.clear()
         start_ne = room.scenario.points_ne_m[start]
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.link_config.ready_timeout_s
@@ -451,6 +461,7 @@ class MavlinkNavEnv(gym.Env):
             else:
                 if self.link_config.pause_between_steps:
                     await self._freeze(True)
+                self.altitude.set_reference(reported_z(link.latest("LOCAL_POSITION_NED"), t)[0])
                 return t
         raise LinkError(f"reset: vehicle not ready after {self.link_config.ready_timeout_s} s: "
                         f"{why}")
@@ -465,8 +476,11 @@ class MavlinkNavEnv(gym.Env):
                 fwd_cmd, rate_cmd)
         else:
             right_m_s = 0.0
-        link.set_velocity_body(forward_m_s, right_m_s, 0.0, yaw_rate_rad_s)
+        down = self.altitude.down_m_s(*reported_z(link.latest("LOCAL_POSITION_NED"),
+                                                  link.vehicle_time_s))
+        link.set_velocity_body(forward_m_s, right_m_s, down, yaw_rate_rad_s)
         out["setpoint"] = (forward_m_s, yaw_rate_rad_s)
+        out["down_m_s"] = down
         pause = self.link_config.pause_between_steps
         if pause:
             # lockstep: the simulator flies exactly one period, then freezes by itself, so a
@@ -657,6 +671,8 @@ class MavlinkNavEnv(gym.Env):
             info["reason"] = ("goal" if goal else "collision" if collided else "lost" if lost
                               else "timeout")
             info["is_success"] = goal
+            if lost:  # disarmed without a crash: what the vehicle said
+                info["vehicle_texts"] = [f"{t:.2f} s: {x}" for t, x in self._texts]
             info["episode"] = {
                 "r": ep["return"], "l": ep["steps"], "path_length_m": ep["path_m"],
                 "straight_line_m": float(np.hypot(*(ep["start"] - ep["goal"]))),
