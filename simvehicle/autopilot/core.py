@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -40,6 +41,8 @@ from simvehicle.autopilot.commands import (
 from simvehicle.autopilot.config import LINK_API, LINK_GCS, AutopilotConfig
 from simvehicle.autopilot.estimate import Jitter
 from simvehicle.autopilot.flight import Flight
+from simvehicle.autopilot.geo import GLOBAL_FRAMES, FlatEarth
+from simvehicle.autopilot.mission import MissionProtocol, MissionReply
 from simvehicle.autopilot.modes import FlightMode, LandedState, mode_from_set_mode
 from simvehicle.autopilot.offboard import decode_setpoint
 from simvehicle.autopilot.params import ParamProtocol, ParamStore, default_specs
@@ -120,8 +123,9 @@ class Autopilot:
         self.commander = Commander(self._sink)
         if start_pos_ne_m is None:
             start_pos_ne_m = tuple(float(v) for v in scenario.points_ne_m[0])
+        self.geo = FlatEarth(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
         self.flight = Flight(
-            scenario, self.params, self.commander,
+            scenario, self.params, self.commander, geo=self.geo,
             dynamics=config.dynamics, disturbance=config.disturbance,
             rng=np.random.default_rng(seeds[0]),
             start_ne_m=(float(start_pos_ne_m[0]), float(start_pos_ne_m[1])),
@@ -140,6 +144,7 @@ class Autopilot:
             rng=np.random.default_rng(seeds[1]),
             jitter=Jitter(config.estimate_error, np.random.default_rng(seeds[3])),
         )
+        self._reporter.mission_status = self._mission_status
         self._streams: dict[str, StreamScheduler] = {}
         for link in config.links:
             if link == LINK_GCS:
@@ -147,6 +152,7 @@ class Autopilot:
             else:
                 rates = dict(ONBOARD_RATES_HZ, **dict(config.stream_rates_hz or {}))
             self._streams[link] = StreamScheduler(rates)
+        self.missions = MissionProtocol(self._codec)
         self._retry = RetryFilter(config.command_retry_window_s)
         self._dt = 1.0 / config.physics_rate_hz
         self._step_index = 0
@@ -174,6 +180,7 @@ class Autopilot:
     def poll(self, now_s: float) -> list[tuple[str | None, Any]]:
         """Advance to ``now_s`` and return the messages due: (link or None = every link, msg)."""
         self._advance(now_s)
+        self._mission_reply(self.missions.poll(self._now))
         self._flush_sink()
         out = self._pending
         self._pending = []
@@ -190,7 +197,8 @@ class Autopilot:
         """Simulated time at which poll() next has something to do."""
         if self._pending or self._sink.texts or self._sink.events:
             return self._now
-        t = min(s.next_due_s() for s in self._streams.values())
+        t = min(min(s.next_due_s() for s in self._streams.values()),
+                self.missions.next_timer_s())
         if not self.flight.idle and not self.flight.frozen:
             t = min(t, (self._step_index + 1) * self._dt)
         tick = min(WAKE_TICK_S, *(s.min_interval_s() for s in self._streams.values()))
@@ -325,6 +333,8 @@ class Autopilot:
         tc = getattr(msg, "target_component", None)
         if tc is None or tc in (0, cfg.component_id):
             return True
+        if tc == mavlink2.MAV_COMP_ID_MISSIONPLANNER and msg.get_type().startswith("MISSION_"):
+            return True  # PX4's CHECK_SYSID_COMPID_MISSION
         return msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and \
             int(msg.command) in _ANY_COMPONENT_COMMANDS
 
@@ -352,6 +362,15 @@ class Autopilot:
         if sink.events:
             self._events.extend(sink.events)
             sink.events.clear()
+        flight = self.flight
+        flight.collect_mission_events()  # changes made by the protocol (upload, set current)
+        for kind, seq in flight.mission_events:
+            if kind == "reached":
+                self._pending.append((None, self._codec.mission_item_reached_encode(seq)))
+            elif kind == "current":
+                self._pending.append((None, self._telemetry.mission_current_of(
+                    self._mission_status())))
+        flight.mission_events.clear()
 
     # ------------------------------------------------------------------ messages
     def _on_heartbeat(self, msg: Any, link: str) -> None:
@@ -399,6 +418,32 @@ class Autopilot:
         self.counters.setpoints_accepted += 1
         self.flight.accept_setpoint(decoded, self._now)
 
+    def _on_setpoint_global(self, msg: Any, link: str) -> None:
+        """SET_POSITION_TARGET_GLOBAL_INT: the position converted to local NED with the
+        sim's origin, then handled as a LOCAL_NED setpoint (same mask rules)."""
+        frame = int(msg.coordinate_frame)
+        if frame not in GLOBAL_FRAMES:
+            self.counters.setpoints_rejected += 1
+            self._text(SEV_CRITICAL, f"SET_POSITION_TARGET_GLOBAL_INT coordinate frame {frame} "
+                       "unsupported", rate_limit_s=1.0)
+            return
+        mask = int(msg.type_mask)
+        n, e = self.geo.to_local_ne(int(msg.lat_int) * 1e-7, int(msg.lon_int) * 1e-7)
+        alt = float(msg.alt)
+        d = self.geo.down_of(alt, frame, self.flight.home_ned[2]) if math.isfinite(alt) else alt
+        local = SimpleNamespace(
+            type_mask=mask, coordinate_frame=mavlink2.MAV_FRAME_LOCAL_NED, x=n, y=e, z=d,
+            vx=msg.vx, vy=msg.vy, vz=msg.vz, yaw=msg.yaw, yaw_rate=msg.yaw_rate)
+        decoded = decode_setpoint(local, self.flight.yaw, self._now)
+        if isinstance(decoded, str):
+            self.counters.setpoints_rejected += 1
+            self._text(SEV_CRITICAL, decoded.replace("SET_POSITION_TARGET_LOCAL_NED",
+                                                     "SET_POSITION_TARGET_GLOBAL_INT"),
+                       rate_limit_s=1.0)
+            return
+        self.counters.setpoints_accepted += 1
+        self.flight.accept_setpoint(decoded, self._now)
+
     def _on_param_request_list(self, msg: Any, link: str) -> None:
         self._param_reply(self._param_protocol.request_list(), link)
 
@@ -430,17 +475,40 @@ class Autopilot:
         if int(msg.tc1) == 0:  # a request: answer with our clock, echo theirs
             self._reply(link, self._telemetry.timesync_reply(self._now, int(msg.ts1)))
 
-    def _on_mission_request_list(self, msg: Any, link: str) -> None:
-        self._reply(link, self._codec.mission_count_encode(
-            int(msg.get_srcSystem()), int(msg.get_srcComponent()), 0,
-            int(getattr(msg, "mission_type", 0))))
+    def _on_mission(self, msg: Any, link: str) -> None:
+        self._mission_reply(self.missions.handle(msg, self._now, link,
+                                                 self.flight.mission.current))
 
-    def _on_mission_upload(self, msg: Any, link: str) -> None:
-        result = (mavlink2.MAV_MISSION_ACCEPTED if msg.get_type() == "MISSION_CLEAR_ALL"
-                  else mavlink2.MAV_MISSION_UNSUPPORTED)
-        self._reply(link, self._codec.mission_ack_encode(
-            int(msg.get_srcSystem()), int(msg.get_srcComponent()), result,
-            int(getattr(msg, "mission_type", 0))))
+    def _mission_reply(self, reply: MissionReply) -> None:
+        for severity, text in reply.texts:
+            self._text(severity, text)
+        self._flush_sink()
+        for link, m in reply.to_link:
+            self._reply(link, m)
+        runner = self.flight.mission
+        if reply.stored is not None:
+            runner.load(reply.stored, reply.current)
+            self._sink.event(f"mission stored: {len(reply.stored)} items")
+            self.commander.epoch += 1
+        if reply.set_current is not None:
+            runner.set_current(reply.set_current)
+            self.commander.epoch += 1
+        self._flush_sink()
+
+    def _mission_status(self) -> tuple[int, int, int]:
+        """MISSION_CURRENT's (seq, total, mission_state), as PX4's mission manager."""
+        runner = self.flight.mission
+        if not runner.valid:
+            return 0, 0, mavlink2.MISSION_STATE_NO_MISSION
+        if runner.finished:
+            state = mavlink2.MISSION_STATE_COMPLETE
+        elif not runner.started:
+            state = mavlink2.MISSION_STATE_NOT_STARTED
+        elif self.commander.mode is FlightMode.AUTO_MISSION:
+            state = mavlink2.MISSION_STATE_ACTIVE
+        else:
+            state = mavlink2.MISSION_STATE_PAUSED
+        return runner.current, len(runner.items), state
 
     # ================================================================== commands
     def _execute(self, cmd: Command) -> Outcome:
@@ -455,7 +523,30 @@ class Autopilot:
                 what = label or f"base mode {cmd.p_int(1)}"
                 self._text(SEV_CRITICAL, f"Switching to {what} is not supported by the simulator")
                 return Outcome(UNSUPPORTED)
+            if mode is FlightMode.AUTO_MISSION and com.armed and not self.flight.mission.valid:
+                com._reject_text(now, "Switching to Mission is currently not available")
+                self._text(SEV_CRITICAL, "Mission: no valid mission")
+                return Outcome(mavlink2.MAV_RESULT_TEMPORARILY_REJECTED)
             return Outcome(com.set_mode(mode, now, self.flight.offboard_fresh(now)))
+        if c == mavlink2.MAV_CMD_DO_REPOSITION:
+            return self._reposition(cmd)
+        if c == mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT:
+            reply = MissionReply()
+            ok = self.missions.set_current(cmd.p_int(1, -1), reply)
+            self._mission_reply(reply)
+            return Outcome(ACCEPTED if ok else DENIED)
+        if c == mavlink2.MAV_CMD_MISSION_START:
+            if not self.flight.mission.valid:
+                self._text(SEV_CRITICAL, "Mission: no valid mission")
+                return Outcome(DENIED)
+            first = cmd.p(1)
+            if math.isfinite(first) and first >= 0:
+                reply = MissionReply()
+                if not self.missions.set_current(int(first), reply):
+                    self._mission_reply(reply)
+                    return Outcome(DENIED)
+                self._mission_reply(reply)
+            return Outcome(com.set_mode(FlightMode.AUTO_MISSION, now, False))
         if c == mavlink2.MAV_CMD_NAV_TAKEOFF:
             amsl = cmd.p(7)
             if math.isfinite(amsl):  # PX4 takes param7 as AMSL altitude; NaN: MIS_TAKEOFF_ALT
@@ -498,6 +589,41 @@ class Autopilot:
         if c in SIM_COMMANDS:
             return handle_sim_command(cmd, self, self.config.sim_control, now)
         return Outcome(UNSUPPORTED)
+
+    def _reposition(self, cmd: Command) -> Outcome:
+        """MAV_CMD_DO_REPOSITION (PX4 Commander::handle_command switches to Hold when
+        param2 bit 0 is set; the navigator flies there): param1 ground speed m/s (<= 0:
+        MPC_XY_CRUISE), param4 yaw deg (NaN: face the target), param5/6 latitude /
+        longitude deg (NaN: stay), param7 altitude (AMSL; COMMAND_INT's frame may make it
+        relative to home; NaN: keep)."""
+        frame = cmd.frame if cmd.is_int else mavlink2.MAV_FRAME_GLOBAL
+        if frame not in GLOBAL_FRAMES:
+            self._text(SEV_CRITICAL, f"Reposition command rejected: frame {frame} unsupported")
+            return Outcome(UNSUPPORTED)
+        n, e, d = self.flight.pos
+        lat, lon, alt = cmd.p(5), cmd.p(6), cmd.p(7)
+        if math.isfinite(lat) and math.isfinite(lon):
+            n, e = self.geo.to_local_ne(lat, lon)
+        if math.isfinite(alt):
+            d = self.geo.down_of(alt, frame, self.flight.home_ned[2])
+        problem = self.flight.check_point(n, e)
+        if problem or d > 0.0:
+            self._text(SEV_CRITICAL, "Reposition command rejected: "
+                       + (problem or f"altitude {-d:.1f} m is below the floor"))
+            return Outcome(DENIED)
+        com = self.commander
+        flags = cmd.p_int(2)
+        if flags & mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE:
+            result = com.set_mode(FlightMode.AUTO_LOITER, self._now, False)
+            if result != ACCEPTED:
+                self._text(SEV_CRITICAL, "Reposition command rejected")
+                return Outcome(result)
+        speed = cmd.p(1)
+        yaw = cmd.p(4)
+        self.flight.reposition((n, e, d), math.radians(yaw) if math.isfinite(yaw) else None,
+                               speed if math.isfinite(speed) and speed > 0.0 else None)
+        com.epoch += 1
+        return Outcome(ACCEPTED)
 
     def _arm_disarm(self, cmd: Command) -> Outcome:
         p1 = cmd.p(1)
@@ -557,9 +683,11 @@ _HANDLERS = {
     "PARAM_SET": Autopilot._on_param_set,
     "PING": Autopilot._on_ping,
     "TIMESYNC": Autopilot._on_timesync,
-    "MISSION_REQUEST_LIST": Autopilot._on_mission_request_list,
-    "MISSION_COUNT": Autopilot._on_mission_upload,
-    "MISSION_CLEAR_ALL": Autopilot._on_mission_upload,
+    "SET_POSITION_TARGET_GLOBAL_INT": Autopilot._on_setpoint_global,
+    **{kind: Autopilot._on_mission for kind in (
+        "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+        "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
+        "MISSION_SET_CURRENT")},
 }
 
 __all__ = ["LINK_API", "LINK_GCS", "Autopilot", "AutopilotConfig", "Counters"]

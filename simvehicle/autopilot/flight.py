@@ -28,10 +28,13 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle.autopilot.commander import Commander
 from simvehicle.autopilot.control import Limits, ned_to_body
 from simvehicle.autopilot.estimate import EstimateErrorConfig, VelocityBias
+from simvehicle.autopilot.geo import FlatEarth
+from simvehicle.autopilot.mission_nav import MissionParams, MissionRunner
 from simvehicle.autopilot.modes import FlightMode
 from simvehicle.autopilot.navigator import Navigator, NavParams
 from simvehicle.autopilot.offboard import Gains, OffboardFollower, OffboardSignal, Setpoint
@@ -75,8 +78,15 @@ class Flight:
         start_yaw_rad: float,
         estimate: EstimateErrorConfig | None = None,
         estimate_rng: np.random.Generator | None = None,
+        geo: FlatEarth | None = None,
     ) -> None:
         self.params = params
+        self.geo = geo or FlatEarth(47.397742, 8.545594, 488.0)
+        """Local NED <-> global conversion (mission items, reposition targets)."""
+        self.mission = MissionRunner()
+        self.mission_events: list[tuple[str, int]] = []
+        """("reached" | "current" | "finished", seq) since the core last took them."""
+        self._reposition: tuple | None = None
         self.commander = commander
         self.dynamics = dynamics
         self.disturbance = disturbance
@@ -210,6 +220,8 @@ class Flight:
             failures.append("Mode not suitable for arming")
         if mode is FlightMode.OFFBOARD and not self.offboard_fresh(t_s):
             failures.append("No offboard signal")
+        if mode is FlightMode.AUTO_MISSION and not self.mission.valid:
+            failures.append("No valid mission")
         if self.in_contact:
             failures.append(
                 "vehicle touches a wall or obstacle (crashed): place it elsewhere with sim "
@@ -244,9 +256,15 @@ class Flight:
                 land_speed_m_s=min(p("MPC_LAND_SPEED"), p("MPC_Z_VEL_MAX_DN")),
                 yaw_rate_auto_rad_s=min(math.radians(p("MPC_YAWRAUTO_MAX")), rate_max),
                 brake_xy_m_s2=brake_xy, brake_z_m_s2=brake_z, brake_yaw_rad_s2=brake_yaw,
+                xy_max_m_s=p("MPC_XY_VEL_MAX"),
             )
             self._limits_cache = (limits, gains, nav)
         return self._limits_cache
+
+    def _mission_params(self) -> MissionParams:
+        p = self.params.get
+        return MissionParams(p("NAV_ACC_RAD"), p("NAV_MC_ALT_RAD"), math.radians(p("MIS_YAW_ERR")),
+                             p("MIS_TAKEOFF_ALT"))
 
     # ------------------------------------------------------------------ stepping
     def step(self, t_s: float, dt_s: float) -> None:
@@ -265,6 +283,17 @@ class Flight:
         self._battery(dt_s)
         if c.mode_serial != self._nav_serial:
             self._enter_mode()
+        if self._reposition is not None and c.mode is FlightMode.AUTO_LOITER and c.armed:
+            target, yaw, speed = self._reposition
+            self.nav.reposition(target, self.pos, yaw, speed)
+        self._reposition = None
+        if c.armed and c.mode is FlightMode.AUTO_MISSION:
+            rtl = self.mission.step(self.nav, self.pos, self.yaw, c.landed, t_s, self.geo,
+                                    self.home_ned, self._mission_params())
+            self.collect_mission_events()
+            if rtl:
+                c.set_mode(FlightMode.AUTO_RTL, t_s, False)
+                c.sink.text(mavlink2.MAV_SEVERITY_INFO, "Returning to launch")
         if not c.armed:
             self.command_ned = (0.0, 0.0, 0.0, 0.0)
             if not c.landed:
@@ -308,8 +337,28 @@ class Flight:
         self._hold_after_takeoff = None
         self.nav.enter(c.mode, self.pos, self.est_vel, self.yaw, nav,
                        home_ne=(self.home_ned[0], self.home_ned[1]), takeoff_alt_m=alt,
-                       hold_target=hold)
+                       hold_target=hold, rtl_alt_m=self.params.get("RTL_RETURN_ALT"),
+                       home_down_m=self.home_ned[2])
+        if c.mode is FlightMode.AUTO_MISSION:
+            self.mission.enter(c.landed)
+            self.collect_mission_events()
         self.follower = OffboardFollower()
+
+    def collect_mission_events(self) -> None:
+        """Move the runner's events to ``mission_events`` (for the core's messages) and the
+        event log, in the order they happened."""
+        for kind, seq in self.mission.drain():
+            self.mission_events.append((kind, seq))
+            if kind == "reached":
+                self.commander.sink.event(f"mission item {seq} reached")
+            elif kind == "finished":
+                self.commander.sink.event("mission finished")
+
+    def reposition(self, target_ned: tuple[float, float, float], yaw_rad: float | None,
+                   speed_m_s: float | None) -> None:
+        """DO_REPOSITION: Hold flies to ``target_ned`` (local NED m) from the next step, if
+        the vehicle is armed and in Hold then (PX4's navigator ignores it otherwise)."""
+        self._reposition = (target_ned, yaw_rad, speed_m_s)
 
     def _mode_command(self, dt_s: float) -> tuple[float, float, float, float]:
         mode = self.commander.mode

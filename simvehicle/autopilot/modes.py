@@ -67,6 +67,7 @@ class FlightMode(Enum):
     POSCTL = (MAIN_POSCTL, 0, "Position")
     AUTO_TAKEOFF = (MAIN_AUTO, SUB_AUTO_TAKEOFF, "Takeoff")
     AUTO_LOITER = (MAIN_AUTO, SUB_AUTO_LOITER, "Hold")
+    AUTO_MISSION = (MAIN_AUTO, SUB_AUTO_MISSION, "Mission")
     AUTO_RTL = (MAIN_AUTO, SUB_AUTO_RTL, "Return")
     AUTO_LAND = (MAIN_AUTO, SUB_AUTO_LAND, "Land")
     OFFBOARD = (MAIN_OFFBOARD, 0, "Offboard")
@@ -137,8 +138,8 @@ def mode_from_set_mode(
         for mode in FlightMode:
             if mode.main == MAIN_AUTO and mode.sub == sub_mode:
                 return mode, mode.label
-        if sub_mode == 0:
-            return None, "Mission"
+        if sub_mode == 0:  # PX4's commander: Auto without a sub mode is Mission
+            return FlightMode.AUTO_MISSION, FlightMode.AUTO_MISSION.label
         return None, _AUTO_SUB_NAMES.get(sub_mode, f"auto sub mode {sub_mode}")
     if main_mode in _MAIN_NAMES:
         return None, _MAIN_NAMES[main_mode]

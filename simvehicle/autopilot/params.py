@@ -72,6 +72,16 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 20.0,
        "auto-disarm this long (s) after arming without taking off; <= 0 disables"),
     _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0, "takeoff altitude above home (m)"),
+    _f("NAV_ACC_RAD", 2.0, 0.05, 200.0,
+       "mission waypoint acceptance radius (m) when the item gives none (PX4's default is "
+       "10 m; its multicopter airframes set 2 m)"),
+    _f("NAV_MC_ALT_RAD", 0.8, 0.05, 200.0,
+       "mission altitude acceptance radius (m), multicopter"),
+    _f("MIS_YAW_ERR", 12.0, 0.0, 90.0,
+       "heading a mission item with a yaw must reach before it counts as reached (deg)"),
+    _f("RTL_RETURN_ALT", 2.5, 0.0, 1000.0,
+       "Return climbs to this altitude above home before flying home (m; PX4's default is "
+       "60 m, outdoors; here MIS_TAKEOFF_ALT's default, so a Return stays low indoors)"),
     _f("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0,
        "horizontal speed limit (m/s) of every setpoint (offboard included)"),
     _f("MPC_XY_CRUISE", 5.0, 0.0, 20.0, "horizontal speed limit (m/s) of auto modes"),

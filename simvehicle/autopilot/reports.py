@@ -51,6 +51,8 @@ class Reporter:
         self.reset_counter = 0
         """ODOMETRY.reset_counter: the estimate jumps when sim control moves the vehicle."""
         self._ping_seq = 0
+        self.mission_status = None
+        """Callable -> MISSION_CURRENT's (seq, total, state); set by the autopilot core."""
         self._views: dict[float, VehicleView] = {}
         self._views_at = -1.0
         self._scan: tuple[tuple, LidarConfig, np.ndarray] | None = None
@@ -174,6 +176,10 @@ class Reporter:
         builder = _SIMPLE.get(name)
         if builder is not None:
             return [builder(t, v)]
+        if name == "MISSION_CURRENT":
+            status = self.mission_status() if self.mission_status is not None else (
+                0, 0, mavlink2.MISSION_STATE_NO_MISSION)
+            return [t.mission_current_of(status)]
         if name == "SYS_STATUS":
             if v.prearm_ok is None:
                 v.prearm_ok = not self.flight.prearm_failures(now_s)
@@ -219,6 +225,5 @@ _SIMPLE = {
     "SCALED_PRESSURE": Telemetry.scaled_pressure,
     "SERVO_OUTPUT_RAW": Telemetry.servo_output_raw,
     "VIBRATION": Telemetry.vibration,
-    "MISSION_CURRENT": Telemetry.mission_current,
     "POSITION_TARGET_GLOBAL_INT": Telemetry.position_target_global_int,
 }

@@ -25,6 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle.autopilot.control import ned_to_body
+from simvehicle.autopilot.geo import EARTH_RADIUS_M, FlatEarth  # noqa: F401 (re-export)
 from simvehicle.autopilot.modes import (
     FlightMode,
     LandedState,
@@ -47,7 +48,6 @@ from simvehicle.autopilot.offboard import (
     Setpoint,
 )
 
-EARTH_RADIUS_M = 6371000.0
 GRAVITY_M_S2 = 9.80665
 STATUSTEXT_LEN = 50
 
@@ -191,16 +191,13 @@ class Telemetry:
         self.lon0 = home_lon_deg
         self.alt0 = home_alt_m
         self.unix_time_at_boot_s = unix_time_at_boot_s
-        self._m_per_deg_lat = math.radians(1.0) * EARTH_RADIUS_M
-        self._m_per_deg_lon = self._m_per_deg_lat * math.cos(math.radians(home_lat_deg))
+        self.geo = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
         self._statustext_id = 0
 
     # ------------------------------------------------------------------ geodesy
     def to_global(self, n: float, e: float, d: float) -> tuple[int, int, int]:
         """(lat 1e7 deg, lon 1e7 deg, alt mm AMSL) of a local NED point (flat earth)."""
-        lat = self.lat0 + n / self._m_per_deg_lat
-        lon = self.lon0 + e / self._m_per_deg_lon
-        return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt0 - d) * 1e3)))
+        return self.geo.to_global(n, e, d)
 
     # ------------------------------------------------------------------ state
     def heartbeat(self, v: VehicleView):
@@ -406,9 +403,11 @@ class Telemetry:
     def vibration(self, v: VehicleView):
         return self.codec.vibration_encode(_us(v.time_s), *VIBRATION_M_S2, 0, 0, 0)
 
-    def mission_current(self, v: VehicleView):
-        """No missions here: item 0 of 0, MISSION_STATE_NO_MISSION."""
-        return self.codec.mission_current_encode(0, 0, mavlink2.MISSION_STATE_NO_MISSION, 0)
+    def mission_current_of(self, status: tuple[int, int, int]):
+        """MISSION_CURRENT from (current seq, item count, MISSION_STATE); no mission: seq 0,
+        total 0, MISSION_STATE_NO_MISSION."""
+        seq, total, state = status
+        return self.codec.mission_current_encode(seq, total, state, 0)
 
     def position_target_global_int(self, v: VehicleView):
         """The position the mode steers to (GLOBAL_INT, AMSL; the vehicle's own position

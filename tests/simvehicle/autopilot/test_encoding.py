@@ -40,9 +40,10 @@ def test_set_mode_decoding_inverts_the_encoding(mode):
 
 
 def test_unflown_px4_modes_are_named_not_mapped():
-    assert mode_from_set_mode(1, 4, 4) == (None, "Mission")
+    assert mode_from_set_mode(1, 4, 4) == (FlightMode.AUTO_MISSION, "Mission")
     assert mode_from_set_mode(1, 1, 0) == (None, "Manual")
-    assert mode_from_set_mode(1, 4, 0) == (None, "Mission")
+    assert mode_from_set_mode(1, 4, 0) == (FlightMode.AUTO_MISSION, "Mission")  # as PX4
+    assert mode_from_set_mode(1, 4, 8) == (None, "Follow Target")
     assert mode_from_set_mode(0, 6, 0)[0] is None  # no CUSTOM_MODE_ENABLED flag
 
 
@@ -105,7 +106,8 @@ def test_param_value_golden_bytes_with_bytewise_int32():
     msg = ParamProtocol(store, mavlink2.MAVLink(None, 1, 1)).value_message("COM_OBL_RC_ACT")
     packed = msg.pack(mavlink2.MAVLink(None, 1, 1))
     assert packed.hex() == (
-        "fd190000000101160000040000001a000500434f4d5f4f424c5f52435f4143540000061590"
+        # param_count 30 (0x1e): the table with the mission / Return parameters
+        "fd190000000101160000040000001e000500434f4d5f4f424c5f52435f4143540000064325"
     )
     value_bytes = packed[10:14]
     assert struct.unpack("<i", value_bytes)[0] == 4  # the int's bytes, not 4.0

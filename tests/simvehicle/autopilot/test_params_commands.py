@@ -159,13 +159,13 @@ def test_set_mode_message_is_acked_as_do_set_mode(pair):
 
 
 def test_unsupported_modes_and_arm_params_are_refused(pair):
-    pair.set_mode(4, 4)  # AUTO.MISSION
+    pair.set_mode(2)  # Altitude
     assert pair.last_ack(mavlink2.MAV_CMD_DO_SET_MODE).result == mavlink2.MAV_RESULT_UNSUPPORTED
     assert pair.ap.mode is FlightMode.AUTO_LOITER
     pair.command(ARM, 2)
     assert pair.last_ack(ARM).result == mavlink2.MAV_RESULT_UNSUPPORTED
     assert any(t.startswith("Unsupported ARM_DISARM param") for t in pair.texts())
-    assert any("Mission is not supported" in t for t in pair.texts())
+    assert any("Altitude is not supported" in t for t in pair.texts())
 
 
 def test_ping_and_timesync_replies(pair):
