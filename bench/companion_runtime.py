@@ -58,7 +58,7 @@ def measure(uavnav: str, bundle: str, speed_factor: float, laps: int,
             inference: str | None, legs: int | None = None) -> dict:
     api, local = _free_port(), _free_port()
     sim = subprocess.Popen(
-        [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", "paper-room",
+        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "paper-room",
          "--speed-factor", str(speed_factor), "--no-gcs", "--port-api-remote", str(api),
          "--port-api-local", str(local)], cwd=REPO, stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT)

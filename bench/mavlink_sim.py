@@ -106,7 +106,7 @@ def measure(speed: float, *, warmup_s: float, window_s: float, instances: int = 
     sock.bind(("127.0.0.1", api_remote))
     sock.settimeout(0.2)
     cmd = [
-        sys.executable, "-m", "simvehicle.sim_cli", "--scenario", scenario,
+        sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", scenario,
         "--speed-factor", str(speed), "--instances", str(instances), "--no-gcs",
         "--port-api-local", str(api_local), "--port-api-remote", str(api_remote),
         "--bind-host", "127.0.0.1", "--duration", str(warmup_s + window_s + 30.0),

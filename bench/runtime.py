@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     remote, local = _free_ports()
     sim = subprocess.Popen(
-        [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", "empty-room",
+        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "empty-room",
          "--speed-factor", "1", "--seed", "0", "--no-gcs", "--port-api-remote", str(remote),
          "--port-api-local", str(local)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -35,6 +35,9 @@ from simvehicle.faults import LinkFaults
 
 PX4_SITL_HOME = (47.397742, 8.545594, 488.0)
 """PX4 SITL's default home (latitude deg, longitude deg, altitude m AMSL)."""
+SPAWN_SAFE = "safe"
+SPAWN_FIRST = "first"
+SpawnSpec = str | tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,10 @@ class SimSettings:
     :mod:`simvehicle.bridge`).
     estimate_error: the reported estimate's error (PX4-like by default; see
     :mod:`simvehicle.autopilot.estimate`).
+    spawn: where each instance boots: ``"safe"`` (the free point with the most clearance,
+    default), ``"first"`` (the scenario's first candidate point, the default before
+    ``--spawn`` existed) or (north m, east m, yaw rad) in the room frame; instance ``i``
+    uses entry ``i``, the last entry for the instances beyond.
     """
 
     scenario: str = "paper-room"
@@ -68,8 +75,18 @@ class SimSettings:
     bridge_proxy: bool = False
     bridge_relay: bool = True
     estimate_error: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
+    spawn: tuple[SpawnSpec, ...] = (SPAWN_SAFE,)
+
+    def spawn_of(self, instance: int) -> SpawnSpec:
+        return self.spawn[min(instance, len(self.spawn) - 1)]
 
     def __post_init__(self) -> None:
+        if not self.spawn or not all(
+                sp in (SPAWN_SAFE, SPAWN_FIRST)
+                or (isinstance(sp, tuple) and len(sp) == 3 and all(math.isfinite(v) for v in sp))
+                for sp in self.spawn):
+            raise ValueError(f"spawn must be 'safe', 'first' or (north, east, yaw), got "
+                             f"{self.spawn!r}")
         if not (isinstance(self.instances, int) and 1 <= self.instances <= 64):
             raise ValueError(f"instances must be an int in 1..64, got {self.instances!r}")
         if not (isinstance(self.lidar_beams, int) and self.lidar_beams >= 1):
@@ -113,6 +130,13 @@ def _shape(count: tuple[int, ...]) -> str:
 def _home(text: str) -> tuple[float, float, float]:
     lat, lon, alt = _floats(text, (3,), "--home LAT,LON,ALT")
     return (lat, lon, alt)
+
+
+def _spawn(text: str) -> SpawnSpec:
+    if text in (SPAWN_SAFE, SPAWN_FIRST):
+        return text
+    v = _floats(text, (2, 3), "--spawn N,E[,YAW_DEG] (or safe / first)")
+    return (v[0], v[1], math.radians(v[2]) if len(v) == 3 else 0.0)
 
 
 def _origin(text: str) -> tuple[float, float, float]:
@@ -187,12 +211,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``uavnav sim`` options to ``parser``."""
     p = parser
     p.add_argument("--scenario", default="paper-room", metavar="NAME|FILE",
-                   help="built-in room (empty-room, paper-room), a scenario TOML file, or "
+                   help="built-in room (empty-room, paper-room: the curriculum's rooms; open: "
+                        "200 m open space for PX4 client examples), a scenario TOML file, or "
                         "procedural:SEED (default: paper-room)")
     p.add_argument("--instances", type=int, default=1, metavar="K",
                    help="number of vehicles; instance i uses PX4 SITL's ports + i (default 1)")
     p.add_argument("--speed-factor", type=_positive, default=1.0, metavar="F",
                    help="simulated seconds per wall second (default 1 = real time)")
+    p.add_argument("--spawn", type=_spawn, action="append", default=None,
+                   metavar="N,E[,YAW_DEG]|safe|first",
+                   help="where the vehicle boots, in room metres (yaw in deg, clockwise from "
+                        "north); safe (default): the free point with the most clearance; "
+                        "first: the scenario's first candidate point. Give it once per "
+                        "instance (the last one applies to the rest)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
                    help="random seed; instance i uses S + i (default 0)")
     p.add_argument("--lidar-beams", type=int, default=36, metavar="B",
@@ -322,6 +353,7 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         bridge_proxy=args.bridge_proxy,
         bridge_relay=not args.bridge_no_relay,
         estimate_error=estimate_error_from_args(args),
+        spawn=tuple(args.spawn) if args.spawn else (SPAWN_SAFE,),
     )
 
 
@@ -352,7 +384,9 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
 
     lat, lon, alt = settings.home
     ep = settings.endpoint
+    north, east, yaw = spawn_point(scenario, settings.spawn_of(instance))
     config = AutopilotConfig(
+        local_origin_ne_m=(north, east) if scenario.local_origin == "spawn" else (0.0, 0.0),
         system_id=settings.system_id_base + instance,
         component_id=1,
         home_lat_deg=lat,
@@ -366,7 +400,21 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         unix_time_at_boot_s=time.time(),
         estimate_error=settings.estimate_error,
     )
-    return Autopilot(scenario, config, seed=settings.seed + instance)
+    return Autopilot(scenario, config, seed=settings.seed + instance,
+                     start_pos_ne_m=(north, east), start_yaw_rad=yaw)
+
+
+def spawn_point(scenario: Any, spec: SpawnSpec) -> tuple[float, float, float]:
+    """(north m, east m, yaw rad) in the room frame of a ``--spawn`` spec."""
+    from simvehicle.world import safest_point
+
+    if spec == SPAWN_SAFE:
+        return (*safest_point(scenario), 0.0)
+    if spec == SPAWN_FIRST:
+        n, e = (float(v) for v in scenario.points_ne_m[0])
+        return n, e, 0.0
+    n, e, yaw = spec
+    return float(n), float(e), float(yaw)
 
 
 EventSink = Callable[[int, float, str], None]
@@ -387,9 +435,13 @@ def _describe(settings: SimSettings, scenario: Any) -> list[str]:
     ]
     for i in range(settings.instances):
         api_l, api_r = ports.api_local(i), ports.api_remote(i)
+        n, e, yaw = spawn_point(scenario, settings.spawn_of(i))
+        origin = "local origin there" if scenario.local_origin == "spawn" else \
+            "local origin at the room corner"
         text = (
             f"  instance {i}: sysid {settings.system_id_base + i}, api {api_l[0]}:{api_l[1]}"
-            f" -> {api_r[0]}:{api_r[1]}"
+            f" -> {api_r[0]}:{api_r[1]}, spawn N {n:g} E {e:g} yaw {math.degrees(yaw):g} deg"
+            f" ({origin})"
         )
         if ports.gcs_enabled:
             g_l, g_r = ports.gcs_local(i), ports.gcs_remote(i)

@@ -118,7 +118,7 @@ def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
     out.mkdir(parents=True, exist_ok=True)
     api = _free_udp_port()
     sim = subprocess.Popen(
-        [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", scenario,
+        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", scenario,
          "--speed-factor", str(speed_factor), "--port-api-remote", str(api),
          "--port-api-local", str(_free_udp_port()), "--no-gcs"],
         stdout=(out / "sim.log").open("w"), stderr=subprocess.STDOUT)

@@ -60,7 +60,7 @@ class SimProcessConfig:
 
     def command(self, api_port: int, local_port: int) -> list[str]:
         """The simulator's command line for these ports."""
-        cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", self.scenario,
+        cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", self.scenario,
                "--speed-factor", repr(float(self.speed_factor)), "--seed", str(int(self.seed)),
                "--lidar-beams", str(self.lidar_beams), "--no-gcs",
                "--port-api-remote", str(api_port), "--port-api-local", str(local_port)]

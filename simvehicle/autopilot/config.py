@@ -21,8 +21,12 @@ class AutopilotConfig:
     """Settings of one simulated autopilot (typed, frozen; parsed at the edge).
 
     home_lat_deg / home_lon_deg / home_alt_m: geodetic position (WGS84 deg, m AMSL) of the
-    local NED origin (the room corner on the floor); GLOBAL_POSITION_INT and HOME_POSITION
-    are derived from it with a flat earth.
+    reported local NED origin on the floor; GLOBAL_POSITION_INT and HOME_POSITION are
+    derived from it with a flat earth.
+    local_origin_ne_m: room coordinates (north, east m) of the reported local NED origin:
+      (0, 0) the room corner (the room frame itself, default); the spawn point makes the
+      local frame PX4's (origin where the vehicle booted). Sim control stays in room
+      coordinates.
     sim_control: accept MAV_CMD_USER_1..5 (else they are answered UNSUPPORTED).
     lidar: the planar lidar behind OBSTACLE_DISTANCE and DISTANCE_SENSOR.
     distance_sensor_orientations: one DISTANCE_SENSOR per MAV_SENSOR_ROTATION value 0..7
@@ -52,6 +56,7 @@ class AutopilotConfig:
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
+    local_origin_ne_m: tuple[float, float] = (0.0, 0.0)
     sim_control: bool = False
     lidar: LidarConfig = LidarConfig()
     distance_sensor_orientations: tuple[int, ...] = (0, 2, 4, 6)

@@ -19,7 +19,7 @@ messages are counted and dropped.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 from typing import Any
 
@@ -123,7 +123,8 @@ class Autopilot:
         self.commander = Commander(self._sink)
         if start_pos_ne_m is None:
             start_pos_ne_m = tuple(float(v) for v in scenario.points_ne_m[0])
-        self.geo = FlatEarth(config.home_lat_deg, config.home_lon_deg, config.home_alt_m)
+        origin = (float(config.local_origin_ne_m[0]), float(config.local_origin_ne_m[1]))
+        self.geo = FlatEarth(config.home_lat_deg, config.home_lon_deg, config.home_alt_m, origin)
         self.flight = Flight(
             scenario, self.params, self.commander, geo=self.geo,
             dynamics=config.dynamics, disturbance=config.disturbance,
@@ -135,7 +136,7 @@ class Autopilot:
         self._telemetry = Telemetry(
             self._codec, system_id=config.system_id, home_lat_deg=config.home_lat_deg,
             home_lon_deg=config.home_lon_deg, home_alt_m=config.home_alt_m,
-            unix_time_at_boot_s=config.unix_time_at_boot_s,
+            unix_time_at_boot_s=config.unix_time_at_boot_s, origin_ne_m=origin,
         )
         self._reporter = Reporter(
             self.flight, self.commander, self.params, self._telemetry, lidar=config.lidar,
@@ -415,6 +416,9 @@ class Autopilot:
             self.counters.setpoints_rejected += 1
             self._text(SEV_CRITICAL, decoded, rate_limit_s=1.0)
             return
+        if self.geo.origin_ne_m != (0.0, 0.0):  # reported local frame -> room frame
+            n, e, d = decoded.pos_ned_m
+            decoded = replace(decoded, pos_ned_m=(*self.geo.local_to_room(n, e), d))
         self.counters.setpoints_accepted += 1
         self.flight.accept_setpoint(decoded, self._now)
 
@@ -428,7 +432,7 @@ class Autopilot:
                        "unsupported", rate_limit_s=1.0)
             return
         mask = int(msg.type_mask)
-        n, e = self.geo.to_local_ne(int(msg.lat_int) * 1e-7, int(msg.lon_int) * 1e-7)
+        n, e = self.geo.to_room_ne(int(msg.lat_int) * 1e-7, int(msg.lon_int) * 1e-7)
         alt = float(msg.alt)
         d = self.geo.down_of(alt, frame, self.flight.home_ned[2]) if math.isfinite(alt) else alt
         local = SimpleNamespace(
@@ -603,7 +607,7 @@ class Autopilot:
         n, e, d = self.flight.pos
         lat, lon, alt = cmd.p(5), cmd.p(6), cmd.p(7)
         if math.isfinite(lat) and math.isfinite(lon):
-            n, e = self.geo.to_local_ne(lat, lon)
+            n, e = self.geo.to_room_ne(lat, lon)
         if math.isfinite(alt):
             d = self.geo.down_of(alt, frame, self.flight.home_ned[2])
         problem = self.flight.check_point(n, e)

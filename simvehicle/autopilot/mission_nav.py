@@ -139,7 +139,7 @@ class MissionRunner:
 
     def _target(self, item: MissionItem, geo: FlatEarth,
                 home_ned: tuple[float, float, float]) -> tuple[float, float, float]:
-        n, e = geo.to_local_ne(item.lat_deg, item.lon_deg)
+        n, e = geo.to_room_ne(item.lat_deg, item.lon_deg)
         return n, e, geo.down_of(item.z, item.frame, home_ned[2])
 
     def _start(self, item: MissionItem, nav: Navigator, pos, landed: bool, geo: FlatEarth,

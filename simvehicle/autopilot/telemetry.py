@@ -184,14 +184,16 @@ class Telemetry:
     """Message builders of one vehicle. ``codec``: pymavlink MAVLink used for encoding."""
 
     def __init__(self, codec, *, system_id: int, home_lat_deg: float, home_lon_deg: float,
-                 home_alt_m: float, unix_time_at_boot_s: float | None) -> None:
+                 home_alt_m: float, unix_time_at_boot_s: float | None,
+                 origin_ne_m: tuple[float, float] = (0.0, 0.0)) -> None:
         self.codec = codec
         self.system_id = system_id
         self.lat0 = home_lat_deg
         self.lon0 = home_lon_deg
         self.alt0 = home_alt_m
         self.unix_time_at_boot_s = unix_time_at_boot_s
-        self.geo = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m)
+        self.geo = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m, origin_ne_m)
+        self._on, self._oe = origin_ne_m
         self._statustext_id = 0
 
     # ------------------------------------------------------------------ geodesy
@@ -236,8 +238,12 @@ class Telemetry:
             _ms(v.time_s), q[0], q[1], q[2], q[3], 0.0, 0.0, v.yaw_rate
         )
 
+    def _local(self, p: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Room frame -> the reported local frame (see :mod:`simvehicle.autopilot.geo`)."""
+        return p[0] - self._on, p[1] - self._oe, p[2]
+
     def local_position_ned(self, v: VehicleView):
-        return self.codec.local_position_ned_encode(_ms(v.time_s), *v.pos, *v.vel)
+        return self.codec.local_position_ned_encode(_ms(v.time_s), *self._local(v.pos), *v.vel)
 
     def odometry(self, v: VehicleView):
         """As PX4 (streams/ODOMETRY.hpp): pose and velocity in local NED (frame_id and
@@ -255,7 +261,7 @@ class Telemetry:
             vel_cov[k] = var
         return self.codec.odometry_encode(
             _us(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
-            *v.pos, list(euler_to_quaternion(roll, pitch, v.yaw)), *v.vel,
+            *self._local(v.pos), list(euler_to_quaternion(roll, pitch, v.yaw)), *v.vel,
             0.0, 0.0, v.yaw_rate, pose_cov, vel_cov, v.reset_counter % 256,
             mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0,
         )
@@ -273,12 +279,12 @@ class Telemetry:
     def home_position(self, v: VehicleView):
         lat, lon, alt = self.to_global(*v.home_ned)
         return self.codec.home_position_encode(  # time_usec: when home was set (as PX4)
-            lat, lon, alt, *v.home_ned, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            lat, lon, alt, *self._local(v.home_ned), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
             _us(v.home_time_s)
         )
 
     def gps_global_origin(self, v: VehicleView):
-        lat, lon, alt = self.to_global(0.0, 0.0, 0.0)
+        lat, lon, alt = self.to_global(self._on, self._oe, 0.0)
         return self.codec.gps_global_origin_encode(lat, lon, alt, _us(v.time_s))
 
     @staticmethod
@@ -439,7 +445,7 @@ class Telemetry:
                 mask |= IGNORE_YAW_RATE
             return self.codec.position_target_local_ned_encode(
                 _ms(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mask,
-                *sp.pos_ned_m, *sp.vel_ned_m_s, math.nan, math.nan, math.nan,
+                *self._local(sp.pos_ned_m), *sp.vel_ned_m_s, math.nan, math.nan, math.nan,
                 sp.yaw_rad, sp.yaw_rate_rad_s,
             )
         vn, ve, vd, rate = v.command

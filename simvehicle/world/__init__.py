@@ -8,6 +8,7 @@ from simvehicle.world.scenario import (
     ScenarioError,
     load_scenario,
     parse_scenario,
+    safest_point,
 )
 
 __all__ = [
@@ -21,4 +22,5 @@ __all__ = [
     "generate_room",
     "load_scenario",
     "parse_scenario",
+    "safest_point",
 ]

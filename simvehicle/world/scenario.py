@@ -2,10 +2,15 @@
 
 A scenario is plain data (a frozen dataclass). It comes from a TOML file (human-editable,
 validated with errors that name the line and the field), from a built-in name
-(``empty-room``, ``paper-room``), or from the seeded procedural generator
+(``empty-room``, ``paper-room``: the curriculum's rooms; ``open``: a 200 m x 200 m area
+without obstacles for generic PX4 clients), or from the seeded procedural generator
 (:mod:`simvehicle.world.procedural`).
 
-Frames: local NED horizontal plane, metres; the room is ``[0, size_n_m] x [0, size_e_m]``.
+Frames: the room frame, NED horizontal plane in metres; the room is ``[0, size_n_m] x
+[0, size_e_m]``, (0, 0) its south-west corner. ``local_origin`` says where the local NED
+frame a client sees (LOCAL_POSITION_NED, offboard positions) has its origin: ``"corner"``
+(the room frame itself, what training and the runtime use) or ``"spawn"`` (where the
+vehicle booted, as PX4 reports it).
 
 TOML layout (every key optional except where noted; unknown keys are errors)::
 
@@ -15,6 +20,7 @@ TOML layout (every key optional except where noted; unknown keys are errors)::
     size_n_m = 30.0               # room extent north (m)
     size_e_m = 30.0               # room extent east (m)
     altitude_m = 1.5              # flight altitude above ground (m, positive up)
+    local_origin = "corner"       # or "spawn": the reported local frame starts at the spawn
     [vehicle]
     radius_m = 0.3                # collision radius (m)
     goal_radius_m = 1.0           # goal reached within this horizontal distance (m)
@@ -48,7 +54,8 @@ import numpy as np
 
 from simvehicle.world.geometry import Box, Cylinder, Geometry
 
-BUILTIN_NAMES = ("empty-room", "paper-room")
+BUILTIN_NAMES = ("empty-room", "paper-room", "open")
+LOCAL_ORIGINS = ("corner", "spawn")
 
 
 class ScenarioError(ValueError):
@@ -82,6 +89,7 @@ class Scenario:
     goal_radius_m: float = 1.0
     point_clearance_m: float = 1.0
     description: str = ""
+    local_origin: str = "corner"
     source: str = field(default="<memory>", compare=False)
 
     def __post_init__(self) -> None:
@@ -113,6 +121,7 @@ class Scenario:
             f"size_n_m = {self.size_n_m!r}",
             f"size_e_m = {self.size_e_m!r}",
             f"altitude_m = {self.altitude_m!r}",
+            f"local_origin = {_q(self.local_origin)}",
             "",
             "[vehicle]",
             f"radius_m = {self.vehicle_radius_m!r}",
@@ -142,6 +151,21 @@ class Scenario:
         return "\n".join(lines)
 
 
+def safest_point(scenario: Scenario, step_m: float = 0.25) -> tuple[float, float]:
+    """The free point with the most clearance from walls and obstacles (room frame m), on
+    a ``step_m`` grid; among equals the one nearest the room centre. A safe default spawn:
+    never a corner."""
+    n = np.arange(0.0, scenario.size_n_m + 1e-9, step_m)
+    e = np.arange(0.0, scenario.size_e_m + 1e-9, step_m)
+    grid = np.stack(np.meshgrid(n, e, indexing="ij"), axis=-1).reshape(-1, 2)
+    clearance = scenario.geometry.clearance(grid)
+    best = clearance.max()
+    near = grid[clearance >= best - 1e-9]
+    centre = np.array([scenario.size_n_m / 2.0, scenario.size_e_m / 2.0])
+    pick = near[np.argmin(np.hypot(*(near - centre).T))]
+    return float(pick[0]), float(pick[1])
+
+
 def _q(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
@@ -159,6 +183,8 @@ def _validate(s: Scenario) -> list[tuple[str, str]]:
     positive("room.altitude_m", s.altitude_m)
     positive("vehicle.radius_m", s.vehicle_radius_m)
     positive("vehicle.goal_radius_m", s.goal_radius_m)
+    if s.local_origin not in LOCAL_ORIGINS:
+        p.append(("room.local_origin", f"{s.local_origin!r} must be one of {LOCAL_ORIGINS}"))
     if not (math.isfinite(s.point_clearance_m) and s.point_clearance_m >= 0):
         p.append(("vehicle.point_clearance_m", f"{s.point_clearance_m!r} must be >= 0"))
     if p:  # sizes broken: further geometric checks would only add noise
@@ -225,7 +251,7 @@ def _validate(s: Scenario) -> list[tuple[str, str]]:
 
 _TOP_KEYS = {"name", "description", "room", "vehicle", "box", "cylinder", "points"}
 _TABLE_KEYS = {
-    "room": {"size_n_m", "size_e_m", "altitude_m"},
+    "room": {"size_n_m", "size_e_m", "altitude_m", "local_origin"},
     "vehicle": {"radius_m", "goal_radius_m", "point_clearance_m"},
     "box": {"center_n_m", "center_e_m", "size_n_m", "size_e_m", "yaw_deg"},
     "cylinder": {"center_n_m", "center_e_m", "radius_m"},
@@ -347,6 +373,11 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         leaf = path.split(".")[1]
         if leaf in src:
             kwargs[key] = number(path, src[leaf])
+    if "local_origin" in room:
+        if isinstance(room["local_origin"], str):
+            kwargs["local_origin"] = room["local_origin"]
+        else:
+            err("room.local_origin", f"must be one of {LOCAL_ORIGINS} (a string)")
     boxes = []
     for i, b in enumerate(items("box")):
         g = {k: number(f"box[{i}].{k}", b.get(k, 0.0)) for k in _TABLE_KEYS["box"]}

@@ -87,7 +87,7 @@ def test_companion_venv_has_no_training_stack(companion):
 def test_companion_flies_the_simulated_vehicle_over_udp(companion, tmp_path):
     api, local = _free_port(), _free_port()
     sim = subprocess.Popen(
-        [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", "paper-room",
+        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "paper-room",
          "--speed-factor", "5", "--seed", "0", "--no-gcs", "--port-api-remote", str(api),
          "--port-api-local", str(local)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -79,7 +79,7 @@ class SimProcess:
 @pytest.fixture()
 def sim_vehicle() -> Iterator[SimProcess]:
     remote, local = _free_port_pair()
-    cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", "empty-room",
+    cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "empty-room",
            "--speed-factor", "5", "--seed", "0", "--no-gcs",
            "--port-api-remote", str(remote), "--port-api-local", str(local)]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

@@ -67,7 +67,7 @@ class PtyUdpRelay:
 def test_runtime_flies_over_a_serial_port(tmp_path):
     remote, local = _free_port_pair()
     sim = subprocess.Popen(
-        [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", "empty-room",
+        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "empty-room",
          "--speed-factor", "5", "--no-gcs", "--port-api-remote", str(remote),
          "--port-api-local", str(local)],
         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)

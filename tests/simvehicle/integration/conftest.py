@@ -140,6 +140,9 @@ def make_settings(instances: int = 1, *, speed_factor: float = 1.0, gcs: bool = 
     if endpoint:
         ep = dataclasses.replace(ep, **endpoint)
     kw.setdefault("scenario", "empty-room")
+    # The tests below were written for the boot point before --spawn existed (the room's
+    # first candidate point, N 3 E 3 in empty-room); pass spawn=... to test others.
+    kw.setdefault("spawn", ("first",))
     return SimSettings(instances=instances, endpoint=ep, **kw)
 
 

@@ -91,6 +91,9 @@ def _run(*args: str) -> subprocess.CompletedProcess:
     (["--speed-factor", "-3"], "number > 0"),
     (["--home", "47.1,8.5"], "LAT,LON,ALT"),
     (["--bridge", "tcp://x:1"], "udpin://"),
+    (["--spawn", "3"], "--spawn N,E[,YAW_DEG]"),
+    (["--spawn", "0.1,0.1"], "closer than the vehicle radius"),
+    (["--spawn", "45,5"], "outside the room"),
 ])
 def test_bad_arguments_exit_2_with_a_clear_message(args, message):
     r = _run("--duration", "1", *args)
