@@ -236,6 +236,7 @@ class Commander:
         )
         if self.armed:
             self.disarm(now_s, forced=True, reason="crash")
+        self.sink.text(SEV_INFO, "Crash: vehicle landed and disarmed; arm to fly on")
         if not self.landed:
             self.landed = True
             self.landed_at_s = now_s

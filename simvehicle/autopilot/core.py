@@ -81,6 +81,20 @@ class Counters:
     by_type: dict = field(default_factory=dict)
 
 
+_REFUSALS = {
+    DENIED: "denied",
+    mavlink2.MAV_RESULT_TEMPORARILY_REJECTED: "temporarily rejected",
+    FAILED: "failed",
+}
+"""Results that refuse a command: each comes with a STATUSTEXT (a generic one if the
+handler gave no reason)."""
+
+
+def _command_name(command: int) -> str:
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return f"{entry.name[8:]} ({command})" if entry is not None else str(command)
+
+
 # Commands whose target_component may be anything (PX4 evaluate_target_ok).
 _ANY_COMPONENT_COMMANDS = frozenset({mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
 
@@ -396,12 +410,17 @@ class Autopilot:
             self.counters.command_retries += 1
             self._reply(cmd.source[0], ack_message(self._codec, cmd, cached))
             return
+        texts_before = self.counters.statustexts + len(self._sink.texts)
         try:
             outcome = self._execute(cmd)
         except (ArithmeticError, TypeError, ValueError, KeyError, IndexError):
             # Never leave a command unanswered: an internal problem is a FAILED ack.
             self.counters.handler_errors += 1
             outcome = Outcome(FAILED)
+        if outcome.result in _REFUSALS and \
+                self.counters.statustexts + len(self._sink.texts) == texts_before:
+            self._text(SEV_WARNING, f"Command {_command_name(cmd.command)} "
+                       f"{_REFUSALS[outcome.result]}", rate_limit_s=1.0)
         if outcome.result == UNSUPPORTED:
             self.counters.commands_unsupported += 1
         self._flush_sink()  # STATUSTEXTs explaining the result go out before the ack
@@ -574,17 +593,26 @@ class Autopilot:
             return Outcome(result)
         if c == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = self._streams[cmd.source[0]].set_interval_us(cmd.p_int(1), cmd.p(2), now)
+            if not ok:
+                self._text(SEV_WARNING, f"SET_MESSAGE_INTERVAL: message {cmd.p_int(1)} cannot "
+                           "be streamed at that interval", rate_limit_s=1.0)
             return Outcome(ACCEPTED if ok else FAILED)
         if c == mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = cmd.p_int(1, -1)
             if not 0 <= msg_id <= 0xFFFF:
+                self._text(SEV_WARNING, f"GET_MESSAGE_INTERVAL: no message id {cmd.p(1):g}",
+                           rate_limit_s=1.0)
                 return Outcome(DENIED)
             interval = self._streams[cmd.source[0]].interval_us(msg_id)
             reply = self._codec.message_interval_encode(msg_id, 0 if interval is None else interval)
             return Outcome(ACCEPTED, replies=(reply,))
         if c == mavlink2.MAV_CMD_REQUEST_MESSAGE:
             msgs = self._reporter.requested(cmd.p_int(1), now, self._step_index * self._dt)
-            return Outcome(DENIED) if msgs is None else Outcome(ACCEPTED, replies=tuple(msgs))
+            if msgs is None:
+                self._text(SEV_WARNING, f"REQUEST_MESSAGE: message {cmd.p_int(1)} is not "
+                           "available", rate_limit_s=1.0)
+                return Outcome(DENIED)
+            return Outcome(ACCEPTED, replies=tuple(msgs))
         if c == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return Outcome(ACCEPTED, replies=(self._telemetry.autopilot_version(),))
         if c == mavlink2.MAV_CMD_GET_HOME_POSITION:

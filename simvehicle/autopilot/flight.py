@@ -14,7 +14,8 @@ detected:
   is 5 cm up. In the air it touches down when it is within 1 cm of the floor and not
   commanded to climb.
 * A collision (physics ``collided``) is a crash when SIM_COLLIDE = 1: the vehicle is put on
-  the floor at the contact point, disarmed, and the crash counted.
+  the floor at the contact point (moved CRASH_REST_GAP_M clear of the surface, so it can
+  be armed again and fly on), disarmed, and the crash counted.
 * A disarmed vehicle in the air (forced disarm, Disarm/Terminate failsafe) falls freely;
   hitting the floor faster than 1 m/s counts as a crash.
 
@@ -52,6 +53,8 @@ CLIMB_CMD_M_S = 0.05
 BRAKE_FRACTION = 0.5
 """Share of the vehicle's acceleration limit the position/yaw braking profiles plan with."""
 GRAVITY_M_S2 = 9.80665
+CRASH_REST_GAP_M = 0.05
+"""A crashed vehicle lies this far clear of the surface it hit (m)."""
 
 
 @dataclass
@@ -164,6 +167,27 @@ class Flight:
             return (f"({north_m:g}, {east_m:g}) is {clearance:.2f} m from a wall or obstacle, "
                     f"closer than the vehicle radius {s.vehicle_radius_m:g} m")
         return ""
+
+    def _clear_of_contact(self, n: float, e: float) -> tuple[float, float]:
+        """Where a crashed vehicle comes to rest: the contact point moved straight away from
+        the surface it hit until CRASH_REST_GAP_M is left (so it can be armed and fly on,
+        as after a crash in PX4 SITL), or the contact point if no such spot is near."""
+        geo = self.scenario.geometry
+        need = self.scenario.vehicle_radius_m + CRASH_REST_GAP_M
+        h = 0.01
+        grad = np.array([
+            geo.clearance([[n + h, e]])[0] - geo.clearance([[n - h, e]])[0],
+            geo.clearance([[n, e + h]])[0] - geo.clearance([[n, e - h]])[0]])
+        norm = float(np.hypot(*grad))
+        if norm < 1e-9:
+            return n, e
+        step = grad / norm * 0.01
+        pn, pe = n, e
+        for _ in range(100):  # up to 1 m
+            if geo.clearance([[pn, pe]])[0] >= need:
+                return float(pn), float(pe)
+            pn, pe = pn + step[0], pe + step[1]
+        return n, e
 
     def invalidate_params(self) -> None:
         self._limits_cache = None
@@ -311,7 +335,9 @@ class Flight:
         if bool(result.collided[0]):
             self.counters.collisions += 1
             if int(p("SIM_COLLIDE")) == 1:
-                self.physics.reset(0, np.array([n, e, 0.0]), self.yaw)
+                rn, re_ = self._clear_of_contact(n, e)
+                self.physics.reset(0, np.array([rn, re_, 0.0]), self.yaw)
+                self.bias.reset()
                 c.on_crash(t_s, (n, e))
                 return
         if c.landed:

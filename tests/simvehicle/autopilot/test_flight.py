@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -120,13 +121,29 @@ def test_flying_into_a_wall_is_a_crash():
     assert not pair.ap.armed
     assert pair.ap.landed_state == LandedState.ON_GROUND
     n, _, d = pair.ap.position
-    assert n == pytest.approx(29.7, abs=0.01) and d == 0.0
+    # lies where it hit the wall (contact at 29.7 m), 5 cm clear of it
+    assert n == pytest.approx(29.65, abs=0.011) and d == 0.0
     crash_texts = [m for m in pair.of_type("STATUSTEXT") if m.text.startswith("Crash")]
     assert crash_texts and crash_texts[0].severity == mavlink2.MAV_SEVERITY_CRITICAL
+    assert "Crash: collision at N 29.70 E 15.00 m, motors stopped" in pair.texts()
+    assert "Crash: vehicle landed and disarmed; arm to fly on" in pair.texts()
     assert any(e.startswith("crash #1") for e in pair.ap.events())
-    pair.command(ARM, 1)  # still touching the wall
+    # landed after the crash: it can be armed again and fly on (as in PX4 SITL)
+    pair.command(ARM, 1)
+    assert pair.last_ack(ARM).result == mavlink2.MAV_RESULT_ACCEPTED
+    pair.command(mavlink2.MAV_CMD_NAV_TAKEOFF)
+    pair.advance(pair.t + 6.0)
+    assert pair.ap.in_air and pair.ap.crash_count == 1
+    assert pair.ap.position[2] == pytest.approx(-2.5, abs=0.2)
+
+
+def test_arming_is_refused_with_a_reason_while_touching_an_obstacle():
+    pair = make_pair(start=(27.0, 15.0))
+    pair.ap.flight.physics.reset(0, np.array([29.8, 15.0, 0.0]), 0.0)  # 0.2 m from the wall
+    pair.command(ARM, 1)
     assert pair.last_ack(ARM).result == REJECTED
     assert any("touches a wall or obstacle" in t for t in pair.texts())
+    assert "Arming denied: Resolve system health failures first" in pair.texts()
 
 
 def test_sim_collide_zero_only_stops_the_vehicle():
