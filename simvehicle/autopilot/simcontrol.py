@@ -11,7 +11,7 @@ USER_1 (31010) place the vehicle: p1 north (m), p2 east (m), p3 yaw (rad, NaN ke
     DENIED (with a STATUSTEXT) if the point is outside the room or closer to a wall or
     obstacle than the vehicle radius. Clears crash contact, failsafes and termination.
 USER_2 (31011) pick scenario and start/goal: p1 scenario (NaN keep; 0.. built-in index in
-    BUILTIN_NAMES order: 0 empty-room, 1 paper-room; -1 procedural room with seed p2),
+    BUILTIN_NAMES order: 0 empty-room, 1 paper-room, 2 open; -1 procedural room with seed p2),
     p3 start point index (NaN: do not move), p4 goal point index (NaN: no goal),
     p5 0 landed / 1 hovering at the start, p6 yaw at the start (rad, NaN: face the goal,
     or 0 without one). ack.result_param2 = the scenario's number of candidate points.
