@@ -397,6 +397,8 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         links=(LINK_API, LINK_GCS) if ep.ports.gcs_enabled else (LINK_API,),
         # MAVSDK retries after 0.5 wall seconds, i.e. 0.5 F simulated seconds apart.
         command_retry_window_s=max(3.0, 2.0 * ep.speed_factor),
+        # mission retries / timeouts as PX4's in wall-clock time (clients' timers are)
+        mission_time_scale=max(1.0, ep.speed_factor),
         unix_time_at_boot_s=time.time(),
         estimate_error=settings.estimate_error,
     )

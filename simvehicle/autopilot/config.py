@@ -47,6 +47,9 @@ class AutopilotConfig:
     command_retry_window_s: how long (simulated s) an identical command copy counts as a
       retry (see :mod:`simvehicle.autopilot.commands`); a transport running F x real time
       against MAVSDK's 0.5 s wall-clock retries may want about 2 F.
+    mission_time_scale: the mission protocol's retry (0.25 s) and timeout (5 s) are PX4's
+      wall-clock times multiplied by this in simulated seconds; a transport running F x
+      real time against wall-clock clients sets F.
     unix_time_at_boot_s: SYSTEM_TIME.time_unix_usec origin (None: report 0 = unknown).
     params: initial parameter values by PX4 name (validated like PARAM_SET).
     """
@@ -68,6 +71,7 @@ class AutopilotConfig:
     disturbance: DisturbanceConfig = DisturbanceConfig()
     estimate_error: EstimateErrorConfig = EstimateErrorConfig()
     command_retry_window_s: float = 3.0
+    mission_time_scale: float = 1.0
     unix_time_at_boot_s: float | None = None
     params: Mapping[str, float] | None = None
 
@@ -102,6 +106,8 @@ class AutopilotConfig:
         if not isinstance(self.estimate_error, EstimateErrorConfig):
             raise TypeError("estimate_error must be an EstimateErrorConfig, got "
                             f"{type(self.estimate_error).__name__}")
+        if not (math.isfinite(self.mission_time_scale) and self.mission_time_scale > 0):
+            raise ValueError(f"mission_time_scale must be > 0, got {self.mission_time_scale!r}")
         if not (math.isfinite(self.command_retry_window_s) and self.command_retry_window_s >= 0):
             raise ValueError(
                 f"command_retry_window_s must be >= 0 s, got {self.command_retry_window_s!r}"

@@ -167,7 +167,7 @@ class Autopilot:
             else:
                 rates = dict(ONBOARD_RATES_HZ, **dict(config.stream_rates_hz or {}))
             self._streams[link] = StreamScheduler(rates)
-        self.missions = MissionProtocol(self._codec)
+        self.missions = MissionProtocol(self._codec, config.mission_time_scale)
         self._retry = RetryFilter(config.command_retry_window_s)
         self._dt = 1.0 / config.physics_rate_hz
         self._step_index = 0

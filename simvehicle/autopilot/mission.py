@@ -235,8 +235,12 @@ class MissionProtocol:
     ``codec``: a pymavlink MAVLink used only to encode replies.
     """
 
-    def __init__(self, codec: Any) -> None:
+    def __init__(self, codec: Any, time_scale: float = 1.0) -> None:
         self.codec = codec
+        self.retry_s = RETRY_TIMEOUT_S * time_scale
+        self.timeout_s = PROTOCOL_TIMEOUT_S * time_scale
+        """PX4's wall-clock retry and timeout in simulated seconds (``time_scale``: the
+        transport's speed factor, so a wall-clock client sees PX4's timing)."""
         self.items: tuple[MissionItem, ...] = ()
         self.opaque_id = 0
         self.state = State.IDLE
@@ -310,19 +314,19 @@ class MissionProtocol:
         out = MissionReply()
         if self.state is State.IDLE:
             return out
-        if now_s - self._last_recv_s > PROTOCOL_TIMEOUT_S:
+        if now_s - self._last_recv_s > self.timeout_s:
             out.texts.append((SEV_CRITICAL, "Operation timeout"))
             self._idle()
-        elif self.state is State.GETLIST and now_s - self._last_sent_s > RETRY_TIMEOUT_S:
+        elif self.state is State.GETLIST and now_s - self._last_sent_s > self.retry_s:
             self._request(out, now_s)
         return out
 
     def next_timer_s(self) -> float:
         if self.state is State.IDLE:
             return math.inf
-        t = self._last_recv_s + PROTOCOL_TIMEOUT_S + 1e-6
+        t = self._last_recv_s + self.timeout_s + 1e-6
         if self.state is State.GETLIST:
-            t = min(t, self._last_sent_s + RETRY_TIMEOUT_S + 1e-6)
+            t = min(t, self._last_sent_s + self.retry_s + 1e-6)
         return t
 
     def set_current(self, seq: int, out: MissionReply) -> bool:

@@ -253,3 +253,19 @@ def test_mission_mode_needs_a_mission_to_arm_or_to_switch_to_in_the_air():
     assert pair.last_ack(M.MAV_CMD_DO_SET_MODE).result == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert "Switching to Mission is currently not available" in pair.texts()
     assert pair.ap.mode.name == "AUTO_LOITER"
+
+
+def test_mission_time_scale_stretches_the_retry_and_the_timeout():
+    pair = make_pair(mission_time_scale=4.0)  # a transport at 4x real time
+    start = len(pair.received)
+    pair.send(pair.client.mission_count_encode(1, 1, 2, 0))
+    pair.advance(pair.t + 3.5)
+    reqs = [r.t_s for r in pair.received[start:] if r.msg.get_type() == "MISSION_REQUEST_INT"]
+    assert len(reqs) == 4  # at 0 and every 1.0 s (4 x 0.25 s)
+    assert all(0.99 <= b - a <= 1.1 for a, b in zip(reqs, reqs[1:], strict=False))
+    pair.advance(19.9)
+    assert "Operation timeout" not in pair.texts()
+    pair.advance(21.0)
+    t_out = next(r.t_s for r in pair.received if r.msg.get_type() == "STATUSTEXT"
+                 and r.msg.text == "Operation timeout")
+    assert 20.0 <= t_out <= 20.2  # 4 x 5 s
