@@ -21,8 +21,12 @@ class AutopilotConfig:
     """Settings of one simulated autopilot (typed, frozen; parsed at the edge).
 
     home_lat_deg / home_lon_deg / home_alt_m: geodetic position (WGS84 deg, m AMSL) of the
-    local NED origin (the room corner on the floor); GLOBAL_POSITION_INT and HOME_POSITION
-    are derived from it with a flat earth.
+    reported local NED origin on the floor; GLOBAL_POSITION_INT and HOME_POSITION are
+    derived from it with a flat earth.
+    local_origin_ne_m: room coordinates (north, east m) of the reported local NED origin:
+      (0, 0) the room corner (the room frame itself, default); the spawn point makes the
+      local frame PX4's (origin where the vehicle booted). Sim control stays in room
+      coordinates.
     sim_control: accept MAV_CMD_USER_1..5 (else they are answered UNSUPPORTED).
     lidar: the planar lidar behind OBSTACLE_DISTANCE and DISTANCE_SENSOR.
     distance_sensor_orientations: one DISTANCE_SENSOR per MAV_SENSOR_ROTATION value 0..7
@@ -43,6 +47,9 @@ class AutopilotConfig:
     command_retry_window_s: how long (simulated s) an identical command copy counts as a
       retry (see :mod:`simvehicle.autopilot.commands`); a transport running F x real time
       against MAVSDK's 0.5 s wall-clock retries may want about 2 F.
+    mission_time_scale: the mission protocol's retry (0.25 s) and timeout (5 s) are PX4's
+      wall-clock times multiplied by this in simulated seconds; a transport running F x
+      real time against wall-clock clients sets F.
     unix_time_at_boot_s: SYSTEM_TIME.time_unix_usec origin (None: report 0 = unknown).
     params: initial parameter values by PX4 name (validated like PARAM_SET).
     """
@@ -52,6 +59,7 @@ class AutopilotConfig:
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
+    local_origin_ne_m: tuple[float, float] = (0.0, 0.0)
     sim_control: bool = False
     lidar: LidarConfig = LidarConfig()
     distance_sensor_orientations: tuple[int, ...] = (0, 2, 4, 6)
@@ -63,6 +71,7 @@ class AutopilotConfig:
     disturbance: DisturbanceConfig = DisturbanceConfig()
     estimate_error: EstimateErrorConfig = EstimateErrorConfig()
     command_retry_window_s: float = 3.0
+    mission_time_scale: float = 1.0
     unix_time_at_boot_s: float | None = None
     params: Mapping[str, float] | None = None
 
@@ -97,6 +106,8 @@ class AutopilotConfig:
         if not isinstance(self.estimate_error, EstimateErrorConfig):
             raise TypeError("estimate_error must be an EstimateErrorConfig, got "
                             f"{type(self.estimate_error).__name__}")
+        if not (math.isfinite(self.mission_time_scale) and self.mission_time_scale > 0):
+            raise ValueError(f"mission_time_scale must be > 0, got {self.mission_time_scale!r}")
         if not (math.isfinite(self.command_retry_window_s) and self.command_retry_window_s >= 0):
             raise ValueError(
                 f"command_retry_window_s must be >= 0 s, got {self.command_retry_window_s!r}"

@@ -14,7 +14,8 @@ detected:
   is 5 cm up. In the air it touches down when it is within 1 cm of the floor and not
   commanded to climb.
 * A collision (physics ``collided``) is a crash when SIM_COLLIDE = 1: the vehicle is put on
-  the floor at the contact point, disarmed, and the crash counted.
+  the floor at the contact point (moved CRASH_REST_GAP_M clear of the surface, so it can
+  be armed again and fly on), disarmed, and the crash counted.
 * A disarmed vehicle in the air (forced disarm, Disarm/Terminate failsafe) falls freely;
   hitting the floor faster than 1 m/s counts as a crash.
 
@@ -28,10 +29,13 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle.autopilot.commander import Commander
 from simvehicle.autopilot.control import Limits, ned_to_body
 from simvehicle.autopilot.estimate import EstimateErrorConfig, VelocityBias
+from simvehicle.autopilot.geo import FlatEarth
+from simvehicle.autopilot.mission_nav import MissionParams, MissionRunner
 from simvehicle.autopilot.modes import FlightMode
 from simvehicle.autopilot.navigator import Navigator, NavParams
 from simvehicle.autopilot.offboard import Gains, OffboardFollower, OffboardSignal, Setpoint
@@ -49,6 +53,8 @@ CLIMB_CMD_M_S = 0.05
 BRAKE_FRACTION = 0.5
 """Share of the vehicle's acceleration limit the position/yaw braking profiles plan with."""
 GRAVITY_M_S2 = 9.80665
+CRASH_REST_GAP_M = 0.05
+"""A crashed vehicle lies this far clear of the surface it hit (m)."""
 
 
 @dataclass
@@ -75,8 +81,15 @@ class Flight:
         start_yaw_rad: float,
         estimate: EstimateErrorConfig | None = None,
         estimate_rng: np.random.Generator | None = None,
+        geo: FlatEarth | None = None,
     ) -> None:
         self.params = params
+        self.geo = geo or FlatEarth(47.397742, 8.545594, 488.0)
+        """Local NED <-> global conversion (mission items, reposition targets)."""
+        self.mission = MissionRunner()
+        self.mission_events: list[tuple[str, int]] = []
+        """("reached" | "current" | "finished", seq) since the core last took them."""
+        self._reposition: tuple | None = None
         self.commander = commander
         self.dynamics = dynamics
         self.disturbance = disturbance
@@ -155,6 +168,27 @@ class Flight:
                     f"closer than the vehicle radius {s.vehicle_radius_m:g} m")
         return ""
 
+    def _clear_of_contact(self, n: float, e: float) -> tuple[float, float]:
+        """Where a crashed vehicle comes to rest: the contact point moved straight away from
+        the surface it hit until CRASH_REST_GAP_M is left (so it can be armed and fly on,
+        as after a crash in PX4 SITL), or the contact point if no such spot is near."""
+        geo = self.scenario.geometry
+        need = self.scenario.vehicle_radius_m + CRASH_REST_GAP_M
+        h = 0.01
+        grad = np.array([
+            geo.clearance([[n + h, e]])[0] - geo.clearance([[n - h, e]])[0],
+            geo.clearance([[n, e + h]])[0] - geo.clearance([[n, e - h]])[0]])
+        norm = float(np.hypot(*grad))
+        if norm < 1e-9:
+            return n, e
+        step = grad / norm * 0.01
+        pn, pe = n, e
+        for _ in range(100):  # up to 1 m
+            if geo.clearance([[pn, pe]])[0] >= need:
+                return float(pn), float(pe)
+            pn, pe = pn + step[0], pe + step[1]
+        return n, e
+
     def invalidate_params(self) -> None:
         self._limits_cache = None
 
@@ -210,6 +244,8 @@ class Flight:
             failures.append("Mode not suitable for arming")
         if mode is FlightMode.OFFBOARD and not self.offboard_fresh(t_s):
             failures.append("No offboard signal")
+        if mode is FlightMode.AUTO_MISSION and not self.mission.valid:
+            failures.append("No valid mission")
         if self.in_contact:
             failures.append(
                 "vehicle touches a wall or obstacle (crashed): place it elsewhere with sim "
@@ -244,9 +280,15 @@ class Flight:
                 land_speed_m_s=min(p("MPC_LAND_SPEED"), p("MPC_Z_VEL_MAX_DN")),
                 yaw_rate_auto_rad_s=min(math.radians(p("MPC_YAWRAUTO_MAX")), rate_max),
                 brake_xy_m_s2=brake_xy, brake_z_m_s2=brake_z, brake_yaw_rad_s2=brake_yaw,
+                xy_max_m_s=p("MPC_XY_VEL_MAX"),
             )
             self._limits_cache = (limits, gains, nav)
         return self._limits_cache
+
+    def _mission_params(self) -> MissionParams:
+        p = self.params.get
+        return MissionParams(p("NAV_ACC_RAD"), p("NAV_MC_ALT_RAD"), math.radians(p("MIS_YAW_ERR")),
+                             p("MIS_TAKEOFF_ALT"))
 
     # ------------------------------------------------------------------ stepping
     def step(self, t_s: float, dt_s: float) -> None:
@@ -265,6 +307,17 @@ class Flight:
         self._battery(dt_s)
         if c.mode_serial != self._nav_serial:
             self._enter_mode()
+        if self._reposition is not None and c.mode is FlightMode.AUTO_LOITER and c.armed:
+            target, yaw, speed = self._reposition
+            self.nav.reposition(target, self.pos, yaw, speed)
+        self._reposition = None
+        if c.armed and c.mode is FlightMode.AUTO_MISSION:
+            rtl = self.mission.step(self.nav, self.pos, self.yaw, c.landed, t_s, self.geo,
+                                    self.home_ned, self._mission_params())
+            self.collect_mission_events()
+            if rtl:
+                c.set_mode(FlightMode.AUTO_RTL, t_s, False)
+                c.sink.text(mavlink2.MAV_SEVERITY_INFO, "Returning to launch")
         if not c.armed:
             self.command_ned = (0.0, 0.0, 0.0, 0.0)
             if not c.landed:
@@ -282,7 +335,9 @@ class Flight:
         if bool(result.collided[0]):
             self.counters.collisions += 1
             if int(p("SIM_COLLIDE")) == 1:
-                self.physics.reset(0, np.array([n, e, 0.0]), self.yaw)
+                rn, re_ = self._clear_of_contact(n, e)
+                self.physics.reset(0, np.array([rn, re_, 0.0]), self.yaw)
+                self.bias.reset()
                 c.on_crash(t_s, (n, e))
                 return
         if c.landed:
@@ -308,8 +363,28 @@ class Flight:
         self._hold_after_takeoff = None
         self.nav.enter(c.mode, self.pos, self.est_vel, self.yaw, nav,
                        home_ne=(self.home_ned[0], self.home_ned[1]), takeoff_alt_m=alt,
-                       hold_target=hold)
+                       hold_target=hold, rtl_alt_m=self.params.get("RTL_RETURN_ALT"),
+                       home_down_m=self.home_ned[2])
+        if c.mode is FlightMode.AUTO_MISSION:
+            self.mission.enter(c.landed)
+            self.collect_mission_events()
         self.follower = OffboardFollower()
+
+    def collect_mission_events(self) -> None:
+        """Move the runner's events to ``mission_events`` (for the core's messages) and the
+        event log, in the order they happened."""
+        for kind, seq in self.mission.drain():
+            self.mission_events.append((kind, seq))
+            if kind == "reached":
+                self.commander.sink.event(f"mission item {seq} reached")
+            elif kind == "finished":
+                self.commander.sink.event("mission finished")
+
+    def reposition(self, target_ned: tuple[float, float, float], yaw_rad: float | None,
+                   speed_m_s: float | None) -> None:
+        """DO_REPOSITION: Hold flies to ``target_ned`` (local NED m) from the next step, if
+        the vehicle is armed and in Hold then (PX4's navigator ignores it otherwise)."""
+        self._reposition = (target_ned, yaw_rad, speed_m_s)
 
     def _mode_command(self, dt_s: float) -> tuple[float, float, float, float]:
         mode = self.commander.mode

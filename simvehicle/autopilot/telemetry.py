@@ -25,6 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle.autopilot.control import ned_to_body
+from simvehicle.autopilot.geo import EARTH_RADIUS_M, FlatEarth  # noqa: F401 (re-export)
 from simvehicle.autopilot.modes import (
     FlightMode,
     LandedState,
@@ -47,7 +48,6 @@ from simvehicle.autopilot.offboard import (
     Setpoint,
 )
 
-EARTH_RADIUS_M = 6371000.0
 GRAVITY_M_S2 = 9.80665
 STATUSTEXT_LEN = 50
 
@@ -184,23 +184,22 @@ class Telemetry:
     """Message builders of one vehicle. ``codec``: pymavlink MAVLink used for encoding."""
 
     def __init__(self, codec, *, system_id: int, home_lat_deg: float, home_lon_deg: float,
-                 home_alt_m: float, unix_time_at_boot_s: float | None) -> None:
+                 home_alt_m: float, unix_time_at_boot_s: float | None,
+                 origin_ne_m: tuple[float, float] = (0.0, 0.0)) -> None:
         self.codec = codec
         self.system_id = system_id
         self.lat0 = home_lat_deg
         self.lon0 = home_lon_deg
         self.alt0 = home_alt_m
         self.unix_time_at_boot_s = unix_time_at_boot_s
-        self._m_per_deg_lat = math.radians(1.0) * EARTH_RADIUS_M
-        self._m_per_deg_lon = self._m_per_deg_lat * math.cos(math.radians(home_lat_deg))
+        self.geo = FlatEarth(home_lat_deg, home_lon_deg, home_alt_m, origin_ne_m)
+        self._on, self._oe = origin_ne_m
         self._statustext_id = 0
 
     # ------------------------------------------------------------------ geodesy
     def to_global(self, n: float, e: float, d: float) -> tuple[int, int, int]:
         """(lat 1e7 deg, lon 1e7 deg, alt mm AMSL) of a local NED point (flat earth)."""
-        lat = self.lat0 + n / self._m_per_deg_lat
-        lon = self.lon0 + e / self._m_per_deg_lon
-        return (int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((self.alt0 - d) * 1e3)))
+        return self.geo.to_global(n, e, d)
 
     # ------------------------------------------------------------------ state
     def heartbeat(self, v: VehicleView):
@@ -239,8 +238,12 @@ class Telemetry:
             _ms(v.time_s), q[0], q[1], q[2], q[3], 0.0, 0.0, v.yaw_rate
         )
 
+    def _local(self, p: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Room frame -> the reported local frame (see :mod:`simvehicle.autopilot.geo`)."""
+        return p[0] - self._on, p[1] - self._oe, p[2]
+
     def local_position_ned(self, v: VehicleView):
-        return self.codec.local_position_ned_encode(_ms(v.time_s), *v.pos, *v.vel)
+        return self.codec.local_position_ned_encode(_ms(v.time_s), *self._local(v.pos), *v.vel)
 
     def odometry(self, v: VehicleView):
         """As PX4 (streams/ODOMETRY.hpp): pose and velocity in local NED (frame_id and
@@ -258,7 +261,7 @@ class Telemetry:
             vel_cov[k] = var
         return self.codec.odometry_encode(
             _us(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED,
-            *v.pos, list(euler_to_quaternion(roll, pitch, v.yaw)), *v.vel,
+            *self._local(v.pos), list(euler_to_quaternion(roll, pitch, v.yaw)), *v.vel,
             0.0, 0.0, v.yaw_rate, pose_cov, vel_cov, v.reset_counter % 256,
             mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0,
         )
@@ -276,12 +279,12 @@ class Telemetry:
     def home_position(self, v: VehicleView):
         lat, lon, alt = self.to_global(*v.home_ned)
         return self.codec.home_position_encode(  # time_usec: when home was set (as PX4)
-            lat, lon, alt, *v.home_ned, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+            lat, lon, alt, *self._local(v.home_ned), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
             _us(v.home_time_s)
         )
 
     def gps_global_origin(self, v: VehicleView):
-        lat, lon, alt = self.to_global(0.0, 0.0, 0.0)
+        lat, lon, alt = self.to_global(self._on, self._oe, 0.0)
         return self.codec.gps_global_origin_encode(lat, lon, alt, _us(v.time_s))
 
     @staticmethod
@@ -406,9 +409,11 @@ class Telemetry:
     def vibration(self, v: VehicleView):
         return self.codec.vibration_encode(_us(v.time_s), *VIBRATION_M_S2, 0, 0, 0)
 
-    def mission_current(self, v: VehicleView):
-        """No missions here: item 0 of 0, MISSION_STATE_NO_MISSION."""
-        return self.codec.mission_current_encode(0, 0, mavlink2.MISSION_STATE_NO_MISSION, 0)
+    def mission_current_of(self, status: tuple[int, int, int]):
+        """MISSION_CURRENT from (current seq, item count, MISSION_STATE); no mission: seq 0,
+        total 0, MISSION_STATE_NO_MISSION."""
+        seq, total, state = status
+        return self.codec.mission_current_encode(seq, total, state, 0)
 
     def position_target_global_int(self, v: VehicleView):
         """The position the mode steers to (GLOBAL_INT, AMSL; the vehicle's own position
@@ -440,7 +445,7 @@ class Telemetry:
                 mask |= IGNORE_YAW_RATE
             return self.codec.position_target_local_ned_encode(
                 _ms(v.time_s), mavlink2.MAV_FRAME_LOCAL_NED, mask,
-                *sp.pos_ned_m, *sp.vel_ned_m_s, math.nan, math.nan, math.nan,
+                *self._local(sp.pos_ned_m), *sp.vel_ned_m_s, math.nan, math.nan, math.nan,
                 sp.yaw_rad, sp.yaw_rate_rad_s,
             )
         vn, ve, vd, rate = v.command
