@@ -275,6 +275,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     with_intervention = 0
     steps = 0
     lost_texts: list[list[str]] = []
+    collisions: list[dict] = []
     bar = None
     if progress:
         from tqdm import tqdm
@@ -301,6 +302,9 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
             with_intervention += int(ep["steps_with_intervention"] > 0)
             if info["reason"] == "lost":
                 lost_texts.append(info.get("vehicle_texts", []))
+            if info["reason"] == "collision":
+                collisions.append({"episode": k, "vehicle_texts": info.get("vehicle_texts", []),
+                                   "last_steps": info.get("last_steps", [])})
             if len(kept) < keep_trajectories:
                 kept.append(np.array(traj))
                 goals.append(np.asarray(goal_ne).copy())
@@ -313,7 +317,9 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                    "offboard_recoveries": env.offboard_recoveries,
                    "pause_between_steps": link.pause_between_steps,
                    # per lost episode, the vehicle's last STATUSTEXTs (why it disarmed)
-                   "lost_vehicle_texts": lost_texts}
+                   "lost_vehicle_texts": lost_texts,
+                   # per collision: the vehicle's texts and the last steps before it
+                   "collisions": collisions}
     finally:
         env.close()
         if bar is not None:

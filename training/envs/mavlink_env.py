@@ -281,6 +281,8 @@ class MavlinkNavEnv(gym.Env):
         self._disarmed = False
         # the vehicle's latest STATUSTEXTs, (vehicle s, text): why a "lost" episode ended
         self._texts: collections.deque[tuple[float, str]] = collections.deque(maxlen=6)
+        # the episode's last steps (dicts): what led to a collision or a loss
+        self._recent: collections.deque[dict[str, Any]] = collections.deque(maxlen=6)
         self._heartbeat_seen = False
         self._next_t: float | None = None
         self._closed = False
@@ -435,6 +437,7 @@ class MavlinkNavEnv(gym.Env):
         self._scan = None
         self._crash_text = self._disarmed = self._heartbeat_seen = False
         self._texts.clear()
+        self._recent.clear()
         start_ne = room.scenario.points_ne_m[start]
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.link_config.ready_timeout_s
@@ -655,6 +658,14 @@ class MavlinkNavEnv(gym.Env):
         ep["return"] += float(reward[0])
         ep["interventions"] += int(bool(res["interventions"]))
         self.late_steps += int(res["late"])
+        sc = self._scan
+        self._recent.append({
+            "t_s": round(t, 2), "pos_ne_m": [round(float(v), 2) for v in pos],
+            "yaw_rad": round(float(yaw), 2), "setpoint": [round(float(v), 2) for v in
+                                                       res["setpoint"]],
+            "interventions": list(res["interventions"]),
+            "nearest_m": None if sc is None else round(sc.sector_min_m(180.0), 2),
+            "down_m_s": round(float(res.get("down_m_s", 0.0)), 2)})
         terminated = goal or collided or lost
         truncated = ep["steps"] >= self.config.max_episode_steps and not terminated
         info: dict[str, Any] = {
@@ -671,8 +682,9 @@ class MavlinkNavEnv(gym.Env):
             info["reason"] = ("goal" if goal else "collision" if collided else "lost" if lost
                               else "timeout")
             info["is_success"] = goal
-            if lost:  # disarmed without a crash: what the vehicle said
+            if lost or collided:  # what the vehicle said, and the steps before
                 info["vehicle_texts"] = [f"{t:.2f} s: {x}" for t, x in self._texts]
+                info["last_steps"] = list(self._recent)
             info["episode"] = {
                 "r": ep["return"], "l": ep["steps"], "path_length_m": ep["path_m"],
                 "straight_line_m": float(np.hypot(*(ep["start"] - ep["goal"]))),
