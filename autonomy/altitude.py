@@ -3,7 +3,8 @@
 Why: PX4 in offboard velocity control holds its *estimated* vertical velocity at the
 setpoint, and that estimate is off by a slowly wandering error, so a vehicle sent
 ``down = 0`` drifts up and down. The PX4 SITL recording (../shared/data/px4-sitl-flight-1)
-wandered between 1.2 m and 2.6 m above the floor over 190 s of zero-down setpoints; the
+wandered between 1.20 m and 2.77 m above the floor over its 180 s of zero-down setpoints in
+OFFBOARD (tests/autonomy/test_altitude.py reads it); the
 simulator's PX4-like error (std 0.08 m/s, correlation time 1.2 s,
 :mod:`simvehicle.autopilot.estimate`) random-walks the altitude by ~0.7 m (1 sigma) in
 30 s, enough for an indoor vehicle at 1.5 m to touch down ("Landing detected", disarmed) or

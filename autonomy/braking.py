@@ -45,6 +45,9 @@ import numpy as np
 UINT16_UNKNOWN = 65535
 
 
+GUIDE_ANGLE_DEG = 30.0  # CP_GUIDE_ANG's default
+
+
 @dataclass(frozen=True)
 class BrakingConfig:
     """The shield's vehicle and sensor model; metres, seconds.
@@ -83,7 +86,7 @@ class BrakingConfig:
     speed_steps: int = 4
     go_no_data: bool = False
     no_data_travel_m: float = 0.1
-    guide_angle_rad: float = math.radians(30.0)
+    guide_angle_rad: float = math.radians(GUIDE_ANGLE_DEG)
     drift_tau_s: float = 2.5
 
     def __post_init__(self) -> None:

@@ -39,6 +39,7 @@ occurrence in a row) and counted in ``counts``.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections import Counter
@@ -48,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from autonomy.braking import (
+    GUIDE_ANGLE_DEG,
     BrakingConfig,
     ResponseState,
     ScanArcs,
@@ -85,17 +87,18 @@ class SafetyConfig:
     at gain x intrusion, at most hold_backoff_m_s (0: brake only).
     """
 
-    min_distance_m: float = 0.5
-    shield_delay_s: float = 0.1
-    decision_period_s: float = 0.5
-    response_tau_s: float = 0.638
-    response_ki_1_s2: float = 0.431
-    response_drag_1_s: float = 1.0
-    jerk_max_m_s3: float = 3.37
-    accel_max_m_s2: float = 9.81
-    response_margin: float = 1.1
-    go_no_data: bool = False
-    guide_angle_deg: float = 30.0
+    # the braking model's defaults are BrakingConfig's (fitted once, in one place)
+    min_distance_m: float = BrakingConfig.min_distance_m
+    shield_delay_s: float = BrakingConfig.delay_s
+    decision_period_s: float = BrakingConfig.decision_period_s
+    response_tau_s: float = BrakingConfig.response_tau_s
+    response_ki_1_s2: float = BrakingConfig.response_ki_1_s2
+    response_drag_1_s: float = BrakingConfig.response_drag_1_s
+    jerk_max_m_s3: float = BrakingConfig.jerk_max_m_s3
+    accel_max_m_s2: float = BrakingConfig.accel_max_m_s2
+    response_margin: float = BrakingConfig.response_margin
+    go_no_data: bool = BrakingConfig.go_no_data
+    guide_angle_deg: float = GUIDE_ANGLE_DEG
     compensate_velocity_error_m_s: float = 0.3
     forward_half_angle_deg: float = 30.0
     range_timeout_s: float = 0.5
@@ -144,9 +147,10 @@ class SafetyConfig:
                     f"SafetyConfig geofence {bounds} is empty once the margin "
                     f"{self.geofence_margin_m} m is taken off; check min < max")
 
-    @property
+    @functools.cached_property
     def braking(self) -> BrakingConfig:
-        """The braking shield's model (:class:`autonomy.braking.BrakingConfig`)."""
+        """The braking shield's model (:class:`autonomy.braking.BrakingConfig`), built and
+        validated once per config."""
         return BrakingConfig(
             min_distance_m=self.min_distance_m, delay_s=self.shield_delay_s,
             decision_period_s=self.decision_period_s, response_tau_s=self.response_tau_s,

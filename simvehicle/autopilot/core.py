@@ -187,6 +187,8 @@ class Autopilot:
         self._ext = 0.0  # the transport's clock: the latest now_s given
         self._frozen_s = 0.0  # transport time spent frozen: _ext - _now once caught up
         self._frame_due = False  # a lockstep run just ended: send FRAME_STREAMS once
+        # lockstep: the vehicle clock runs up to this time (s), then the vehicle freezes
+        self._run_until_s: float | None = None
         self._frozen_heartbeat_s = -math.inf  # transport time of the last frozen heartbeat
         self._pending: list[tuple[str | None, Any]] = []
         self._events: list[str] = []
@@ -249,7 +251,7 @@ class Autopilot:
         tick = min(WAKE_TICK_S, *(s.min_interval_s() for s in self._streams.values()))
         if math.isfinite(t) and tick > 0.0:
             t = math.ceil(t / tick - 1e-7) * tick  # share wake-ups (see streams doc)
-        end = self.flight.run_until_s
+        end = self._run_until_s
         if end is not None:
             t = min(t, end)
         return max(min(t + self._frozen_s, mission_s), self._ext)
@@ -326,7 +328,7 @@ class Autopilot:
         if value and not self.flight.frozen:
             self._frozen_heartbeat_s = self._ext  # a heartbeat a second from now
         self.flight.frozen = bool(value)
-        self.flight.run_until_s = None
+        self._run_until_s = None
 
     def run_for(self, duration_s: float, now_s: float, step_id: float | None = None) -> float:
         """Resume for ``duration_s`` simulated seconds from ``now_s``, then freeze again by
@@ -338,7 +340,7 @@ class Autopilot:
         self.flight.frozen = False
         # on the estimator's output grid, so that the end frame's stamps are the end
         end = round((float(now_s) + float(duration_s)) / EKF_PERIOD_S) * EKF_PERIOD_S
-        self.flight.run_until_s = end
+        self._run_until_s = end
         self._last_run = (step_id, end) if step_id is not None else None
         return end
 
@@ -357,7 +359,7 @@ class Autopilot:
             self._frozen_s = ext - self._now
             return
         now = ext - self._frozen_s
-        end = self.flight.run_until_s
+        end = self._run_until_s
         run_ends = end is not None and now >= end - 1e-9
         if run_ends:
             now = max(end, self._now)
@@ -376,7 +378,7 @@ class Autopilot:
                 self._step_index = max(self._step_index, target)
         self._now = now
         if run_ends:  # the lockstep run is over: freeze here, send one frame
-            self.flight.frozen, self.flight.run_until_s = True, None
+            self.flight.frozen, self._run_until_s = True, None
             self.commander.epoch += 1  # a state change: the next identical run is a new command
             self._frozen_s = ext - now
             self._frame_due = True

@@ -101,8 +101,6 @@ class Flight:
         self.command_ned = (0.0, 0.0, 0.0, 0.0)
         self.battery_frac = 1.0
         self.frozen = False
-        self.run_until_s: float | None = None
-        """Lockstep: the vehicle steps up to this simulated time, then freezes itself."""
         self.counters = FlightCounters()
         self.bias = VelocityBias(estimate or EstimateErrorConfig.preset("off"),
                                  estimate_rng or np.random.default_rng(0))
@@ -293,9 +291,6 @@ class Flight:
     # ------------------------------------------------------------------ stepping
     def step(self, t_s: float, dt_s: float) -> None:
         """Advance the vehicle from t_s - dt_s to t_s."""
-        if self.run_until_s is not None and t_s > self.run_until_s + 1e-9:
-            self.frozen, self.run_until_s = True, None
-            self.commander.epoch += 1  # a state change: the next identical run is a new command
         if self.frozen:
             return
         self.counters.steps += 1

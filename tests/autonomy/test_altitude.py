@@ -3,12 +3,15 @@ against the simulated autopilot with PX4's vertical velocity-estimate error."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from autonomy.altitude import AltitudeHold, AltitudeHoldConfig
+from autonomy.link.tlog import read_tlog
 from simvehicle.autopilot.estimate import EstimateErrorConfig
 from tests.simvehicle.autopilot.conftest import make_pair
 from tests.simvehicle.autopilot.harness import armed_hovering
@@ -75,3 +78,21 @@ def test_hold_keeps_the_altitude_that_px4s_velocity_error_walks_away_from():
     for a, r, f in zip(held, ref, free, strict=True):
         dev = float(np.max(np.abs(a - r)))
         assert dev < 0.35 and dev < float(np.ptp(f)) / 3
+
+
+FLIGHT = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "px4-sitl-flight-1"
+
+
+@pytest.mark.skipif(not FLIGHT.is_dir(), reason="the shared PX4 SITL recording is not beside "
+                                                  "the repository")
+def test_px4_sitl_flight_drifts_vertically_at_zero_down():
+    # the runtime that flew it sent down = 0 throughout OFFBOARD (before the hold existed)
+    events = [json.loads(line) for line in (FLIGHT / "flight.jsonl").read_text().splitlines()]
+    start = next(e["t_s"] for e in events if e.get("event") == "offboard started")
+    end = next(e["t_s"] for e in events if e.get("event") == "hold")
+    log = read_tlog(FLIGHT / "telemetry.tlog", message_ids=frozenset({32}))  # LOCAL_POSITION_NED
+    alt = np.array([-m.msg.z for m in log.messages
+                    if start <= m.msg.time_boot_ms / 1000.0 <= end])
+    assert end - start == pytest.approx(179.5, abs=0.1) and alt.size > 5000
+    assert float(alt.min()) == pytest.approx(1.20, abs=0.01)
+    assert float(alt.max()) == pytest.approx(2.77, abs=0.01)

@@ -28,6 +28,8 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa:
 
 from simvehicle.autopilot import EstimateErrorConfig  # noqa: E402
 
+from .streams import first_match  # noqa: E402
+
 pytestmark = [pytest.mark.timeout(150), pytest.mark.mavsdk]
 
 
@@ -44,19 +46,6 @@ async def _until(pred, timeout_s: float, what: str, period_s: float = 0.05):
         await asyncio.sleep(period_s)
 
 
-async def _first(agen, pred, timeout_s: float, what: str):
-    async def scan():
-        async for item in agen:
-            if pred(item):
-                return item
-        raise AssertionError(f"stream ended before {what}")
-
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise TimeoutError(f"timed out waiting for {what}") from None
-
-
 async def _mavsdk_script(port: int, log: dict) -> None:
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
@@ -67,7 +56,7 @@ async def _mavsdk_script(port: int, log: dict) -> None:
         action = ActionAsync(drone)
         offboard = OffboardAsync(drone)
 
-        await _first(telemetry.subscribe_health_all_ok(), bool, 15.0, "health_all_ok")
+        await first_match(telemetry.subscribe_health_all_ok(), bool, 15.0, "health_all_ok")
         health = await telemetry.health()
         log["health"] = health
         assert health.is_armable
@@ -77,7 +66,7 @@ async def _mavsdk_script(port: int, log: dict) -> None:
         assert await action.get_takeoff_altitude() == pytest.approx(2.0)
         await action.arm()
         await action.takeoff()
-        await _first(telemetry.subscribe_in_air(), bool, 10.0, "in_air")
+        await first_match(telemetry.subscribe_in_air(), bool, 10.0, "in_air")
 
         async def at_altitude():
             pv = await telemetry.position_velocity_ned()
@@ -126,14 +115,14 @@ async def _mavsdk_script(port: int, log: dict) -> None:
         await _until(lambda: _is_mode(telemetry, FlightMode.HOLD), 3.0, "Hold after stop")
         log["after_stop"] = await telemetry.flight_mode()
 
-        ds = await _first(telemetry.subscribe_distance_sensor(),
+        ds = await first_match(telemetry.subscribe_distance_sensor(),
                           lambda d: math.isfinite(d.current_distance_m), 5.0, "distance sensor")
         log["distance_sensor"] = ds
         log["attitude"] = await telemetry.attitude_euler()
 
         await action.land()
-        await _first(telemetry.subscribe_in_air(), lambda v: not v, 20.0, "landed")
-        await _first(telemetry.subscribe_armed(), lambda v: not v, 10.0, "auto-disarm")
+        await first_match(telemetry.subscribe_in_air(), lambda v: not v, 20.0, "landed")
+        await first_match(telemetry.subscribe_armed(), lambda v: not v, 10.0, "auto-disarm")
 
 
 async def _is_mode(telemetry, mode) -> bool:

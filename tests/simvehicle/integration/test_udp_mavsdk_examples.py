@@ -32,22 +32,11 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from simvehicle.autopilot import EstimateErrorConfig  # noqa: E402
 from simvehicle.sim_cli import PX4_SITL_HOME  # noqa: E402
 
+from .streams import first_match  # noqa: E402
+
 pytestmark = [pytest.mark.timeout(150), pytest.mark.mavsdk]
 
 SPEED = 4.0
-
-
-async def _first(agen, pred, timeout_s: float, what: str):
-    async def scan():
-        async for item in agen:
-            if pred(item):
-                return item
-        raise AssertionError(f"stream ended before {what}")
-
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise TimeoutError(f"timed out waiting for {what}") from None
 
 
 async def _sim_sleep(sim_s: float) -> None:
@@ -67,7 +56,7 @@ async def _script(port: int, log: dict) -> None:
         assert drone is not None
         telemetry, action = TelemetryAsync(drone), ActionAsync(drone)
         offboard, param = OffboardAsync(drone), ParamAsync(drone)
-        await _first(telemetry.subscribe_health_all_ok(), bool, 15.0, "health_all_ok")
+        await first_match(telemetry.subscribe_health_all_ok(), bool, 15.0, "health_all_ok")
         log["boot"] = await _ned(telemetry)
         params = await param.get_all_params()
         log["params"] = {p.name for p in params.float_params} | {p.name for p in params.int_params}
@@ -110,7 +99,7 @@ async def _script(port: int, log: dict) -> None:
 
         await offboard.stop()
         await action.land()
-        await _first(telemetry.subscribe_in_air(), lambda v: not v, 30.0, "landed")
+        await first_match(telemetry.subscribe_in_air(), lambda v: not v, 30.0, "landed")
 
 
 def test_mavsdk_offboard_examples_fly_in_the_open_scenario(sim_factory):

@@ -50,6 +50,8 @@ from simvehicle.autopilot import EstimateErrorConfig  # noqa: E402
 from simvehicle.autopilot.geo import FlatEarth  # noqa: E402
 from simvehicle.sim_cli import PX4_SITL_HOME  # noqa: E402
 
+from .streams import first_match  # noqa: E402
+
 pytestmark = [
     pytest.mark.timeout(120), pytest.mark.mavsdk,
     # mavsdk_grpc 4.0.5 finds its mavsdk_server with importlib.resources.path
@@ -154,18 +156,6 @@ class Flight:
         t0 = self.marks[name][0]
         return [s for s in self.track if s[0] >= t0]
 
-    async def first(self, agen, pred, timeout_s: float, what: str):
-        async def scan():
-            async for item in agen:
-                if pred(item):
-                    return item
-            raise AssertionError(f"stream ended before {what}")
-
-        try:
-            return await asyncio.wait_for(scan(), timeout_s)
-        except TimeoutError:
-            raise TimeoutError(f"timed out waiting for {what}") from None
-
     async def close(self) -> None:
         for task in self._tasks:
             task.cancel()
@@ -260,12 +250,12 @@ def test_takeoff_and_land(flight):
         await drone.action.takeoff()
         await f.sleep(10.0)
         f.mark("before land")
-        f.marks["mode before land"] = (await f.first(drone.telemetry.flight_mode(),
+        f.marks["mode before land"] = (await first_match(drone.telemetry.flight_mode(),
                                                      lambda m: True, 5.0, "flight mode"),)
         await drone.action.land()
         # the example ends here; wait for what PX4 does next: touchdown and auto-disarm
-        await f.first(drone.telemetry.in_air(), lambda v: not v, 20.0, "landed")
-        await f.first(drone.telemetry.armed(), lambda v: not v, 10.0, "disarmed")
+        await first_match(drone.telemetry.in_air(), lambda v: not v, 20.0, "landed")
+        await first_match(drone.telemetry.armed(), lambda v: not v, 10.0, "disarmed")
         f.mark("end")
 
     _run(f, script)
@@ -314,7 +304,7 @@ def test_offboard_velocity_ned(flight):
             await f.sleep(seconds)
             f.mark(name)
         await drone.offboard.stop()
-        f.marks["mode after stop"] = (await f.first(
+        f.marks["mode after stop"] = (await first_match(
             drone.telemetry.flight_mode(), lambda m: m == FlightMode.HOLD, 5.0, "Hold"),)
 
     _run(f, script)
@@ -514,7 +504,7 @@ def test_goto_location(flight):
         # the example stays connected forever; wait until the vehicle holds at the point
         f.marks["arrived"] = (await _settled(f, (*GOTO_NE_M, -GOTO_UP_M), 0.1, 40.0),)
         f.mark("there")
-        f.marks["mode"] = (await f.first(drone.telemetry.flight_mode(), lambda x: True, 5.0,
+        f.marks["mode"] = (await first_match(drone.telemetry.flight_mode(), lambda x: True, 5.0,
                                          "flight mode"),)
 
     _run(f, script)
@@ -583,7 +573,7 @@ def test_mission_with_return_to_launch(flight):
         f.mark("landed")
         f.marks["finished"] = (await drone.mission.is_mission_finished(),)
         f.marks["progress"] = tuple(progress)
-        await f.first(drone.telemetry.armed(), lambda v: not v, 10.0, "disarmed")
+        await first_match(drone.telemetry.armed(), lambda v: not v, 10.0, "disarmed")
 
     _run(f, script)
     m = f.marks

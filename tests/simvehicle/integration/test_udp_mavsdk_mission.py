@@ -29,6 +29,8 @@ from simvehicle.autopilot import EstimateErrorConfig  # noqa: E402
 from simvehicle.autopilot.geo import FlatEarth  # noqa: E402
 from simvehicle.sim_cli import PX4_SITL_HOME  # noqa: E402
 
+from .streams import first_match  # noqa: E402
+
 pytestmark = [pytest.mark.timeout(150), pytest.mark.mavsdk]
 
 GEO = FlatEarth(*PX4_SITL_HOME)
@@ -47,19 +49,6 @@ def _item(n: float, e: float) -> MissionItem:
         camera_photo_distance_m=NAN, vehicle_action=MissionItem.VehicleAction.NONE)
 
 
-async def _first(agen, pred, timeout_s: float, what: str):
-    async def scan():
-        async for item in agen:
-            if pred(item):
-                return item
-        raise AssertionError(f"stream ended before {what}")
-
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise TimeoutError(f"timed out waiting for {what}") from None
-
-
 async def _track(telemetry, out: list, stop: asyncio.Event) -> None:
     async for pv in telemetry.subscribe_position_velocity_ned():
         out.append((pv.position.north_m, pv.position.east_m, pv.position.down_m))
@@ -74,7 +63,7 @@ async def _script(port: int, log: dict) -> None:
         drone = await mavsdk.first_autopilot(timeout_s=10.0)
         assert drone is not None
         telemetry, action, mission = TelemetryAsync(drone), ActionAsync(drone), MissionAsync(drone)
-        await _first(telemetry.subscribe_health_all_ok(), bool, 15.0, "health_all_ok")
+        await first_match(telemetry.subscribe_health_all_ok(), bool, 15.0, "health_all_ok")
 
         # --- the mission example
         await mission.set_return_to_launch_after_mission(True)
@@ -94,8 +83,8 @@ async def _script(port: int, log: dict) -> None:
 
         await asyncio.wait_for(follow(), 40.0)
         log["finished"] = await mission.is_mission_finished()
-        await _first(telemetry.subscribe_in_air(), lambda v: not v, 40.0, "landed after RTL")
-        await _first(telemetry.subscribe_armed(), lambda v: not v, 10.0, "disarmed")
+        await first_match(telemetry.subscribe_in_air(), lambda v: not v, 40.0, "landed after RTL")
+        await first_match(telemetry.subscribe_armed(), lambda v: not v, 10.0, "disarmed")
         stop.set()
         await asyncio.wait_for(tracker, 5.0)
         log["track"], log["progress"] = track, progress
@@ -104,18 +93,18 @@ async def _script(port: int, log: dict) -> None:
         # --- the goto example
         await action.arm()
         await action.takeoff()
-        await _first(telemetry.subscribe_in_air(), bool, 10.0, "in air")
-        await _first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 15.0,
+        await first_match(telemetry.subscribe_in_air(), bool, 10.0, "in air")
+        await first_match(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 15.0,
                      "Hold after takeoff")
         lat, lon, _ = GEO.to_global_deg(10.0, 12.0, 0.0)
         await action.goto_location(lat, lon, PX4_SITL_HOME[2] + 4.0, NAN)
-        pv = await _first(telemetry.subscribe_position_velocity_ned(),
+        pv = await first_match(telemetry.subscribe_position_velocity_ned(),
                           lambda p: math.hypot(p.position.north_m - 10.0,
                                                p.position.east_m - 12.0) < 0.2, 20.0, "goto point")
         log["goto"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
         log["goto_mode"] = await telemetry.flight_mode()
         await action.land()
-        await _first(telemetry.subscribe_in_air(), lambda v: not v, 20.0, "landed")
+        await first_match(telemetry.subscribe_in_air(), lambda v: not v, 20.0, "landed")
 
 
 def test_mavsdk_mission_with_rtl_after_mission_and_goto(sim_factory):
