@@ -10,6 +10,8 @@ Layout (every table and key optional; see ``deploy/runtime.example.toml``)::
     [safety]      any field of :class:`autonomy.safety.SafetyConfig` (min_distance_m,
                   link_loss_action, north_min_m .. east_max_m geofence, ...)
     [log]         dir (path), per_flight (bool: a new UTC-stamped subdirectory per run)
+    [navigation]  planner (bool: online map + global planner, the policy flies to its
+                  subgoals; default true), lookahead_m, resolution_m
 
 Relative paths are resolved against the config file's directory. Unknown tables or keys
 are errors (a misspelt safety setting must not be silently ignored). Every error is a
@@ -30,6 +32,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from autonomy.navigation import NavigatorConfig
 from autonomy.policy import INFERENCE_BACKENDS as INFERENCE_CHOICES
 from autonomy.runtime import RuntimeConfig
 from autonomy.safety import SafetyConfig
@@ -59,6 +62,8 @@ class FlyConfig:
     takeoff / land_at_end: arm and take off first / land after the last goal.
     goal_radius_m, max_flight_s: see :class:`autonomy.runtime.RuntimeConfig`.
     safety: the safety layer's limits.
+    planner / navigation: fly with the navigation layer (:mod:`autonomy.navigation`) and its
+    settings.
     log_dir: flight.jsonl and telemetry.tlog go here (None: no logs); with log_per_flight
     each run writes into a new ``YYYYmmddTHHMMSSZ`` subdirectory, so a restarted service
     never overwrites the log of the flight before.
@@ -79,6 +84,8 @@ class FlyConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     log_dir: Path | None = None
     log_per_flight: bool = True
+    planner: bool = True
+    navigation: NavigatorConfig = field(default_factory=NavigatorConfig)
     source: str = "defaults"
 
 
@@ -145,7 +152,7 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
                      base_dir: Path | None = None) -> FlyConfig:
     """Build a :class:`FlyConfig` from parsed TOML ``data`` (see the module docstring)."""
     base = base_dir if base_dir is not None else Path.cwd()
-    tables = ("connection", "policy", "mission", "safety", "log")
+    tables = ("connection", "policy", "mission", "safety", "log", "navigation")
     unknown = sorted(set(data) - set(tables))
     if unknown:
         raise ConfigError(f"config {source}: unknown table or key {unknown[0]!r}; known "
@@ -157,6 +164,7 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
     safety_keys = tuple(f.name for f in fields(SafetyConfig))
     saf = _Table(data, "safety", source, base, safety_keys)
     log = _Table(data, "log", source, base, ("dir", "per_flight"))
+    nav = _Table(data, "navigation", source, base, ("planner", "lookahead_m", "resolution_m"))
 
     d = FlyConfig()
     url = conn.get("url", "str", d.connect)
@@ -183,6 +191,8 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
         safety=_safety(saf),
         log_dir=log.get("dir", "path"),
         log_per_flight=log.get("per_flight", "bool", d.log_per_flight),
+        planner=nav.get("planner", "bool", d.planner),
+        navigation=_navigation(nav, d.navigation),
         source=source,
     )
 
@@ -201,6 +211,17 @@ def _goals(t: _Table) -> tuple[tuple[float, float], ...]:
                           "(two finite numbers, local NED metres)")
         out.append((float(g[0]), float(g[1])))
     return tuple(out)
+
+
+def _navigation(t: _Table, d: NavigatorConfig) -> NavigatorConfig:
+    try:
+        grid = replace(d.grid, resolution_m=t.get("resolution_m", "positive",
+                                                  d.grid.resolution_m))
+        return replace(d, grid=grid,
+                       lookahead_m=t.get("lookahead_m", "positive", d.lookahead_m))
+    except ValueError as exc:
+        key = "resolution_m" if "resolution" in str(exc) else "lookahead_m"
+        raise t.error(key, str(exc)) from None
 
 
 def _safety(t: _Table) -> SafetyConfig:
@@ -271,6 +292,8 @@ def merge_fly_args(args: argparse.Namespace, *, now: datetime | None = None
     pick("land_at_end", cfg.land_at_end)
     pick("goal_radius", cfg.goal_radius_m)
     pick("max_flight", cfg.max_flight_s)
+    if getattr(out, "planner", None) is None:
+        out.planner = "on" if cfg.planner else "off"
     if not out.goal and out.mission is None:
         out.goal = list(cfg.goals)
         out.mission = cfg.mission_file

@@ -22,6 +22,7 @@ import logging
 import math
 import sys
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 from autonomy.actions import PAPER_ACTIONS
@@ -29,7 +30,8 @@ from autonomy.config_file import INFERENCE_CHOICES, ConfigError, FlyConfig, merg
 from autonomy.link import BACKENDS, LinkError, check_url, open_link
 from autonomy.observation import ObservationSpec
 from autonomy.policy import Policy, PolicyBundleError, choose_backend
-from autonomy.runtime import TLOG, PolicyRuntime, RuntimeConfig
+from autonomy.navigation import Navigator
+from autonomy.runtime import TLOG, GoalError, PolicyRuntime, RuntimeConfig
 from autonomy.safety import SafetyShield
 
 DEFAULT_BUNDLE = Path(__file__).resolve().parents[1] / "training" / "bundled" / "default"
@@ -103,6 +105,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="file holding the signing key as 64 hex digits")
     parser.add_argument("--connect-timeout", type=float, metavar="S",
                         help=f"wall seconds to wait for a heartbeat (default {d.connect_timeout_s:g})")
+    parser.add_argument("--planner", choices=("on", "off"),
+                        help="online map + global planner; the policy flies to its subgoals "
+                             f"(default {'on' if d.planner else 'off'})")
+    parser.add_argument("--png", type=Path, metavar="FILE",
+                        help="after the flight, draw the map, the planned path and the "
+                             "trajectory here (with the planner)")
 
 
 def load_goals(args: argparse.Namespace) -> list[tuple[float, float]]:
@@ -125,6 +133,19 @@ def load_goals(args: argparse.Namespace) -> list[tuple[float, float]]:
     return goals
 
 
+def check_goals_in_fence(goals: list[tuple[float, float]], safety) -> None:
+    """A goal outside the geofence (the room's bounds) is refused before flight."""
+    lo_n, hi_n, lo_e, hi_e = (safety.north_min_m, safety.north_max_m, safety.east_min_m,
+                              safety.east_max_m)
+    if None in (lo_n, hi_n, lo_e, hi_e):
+        return
+    for k, (n, e) in enumerate(goals):
+        if not (lo_n <= n <= hi_n and lo_e <= e <= hi_e):
+            raise ValueError(f"goal {k} ({n:g}, {e:g}) m lies outside the geofence (room "
+                             f"bounds) north [{lo_n:g}, {hi_n:g}] east [{lo_e:g}, {hi_e:g}] m: "
+                             "choose a goal inside the room or widen --geofence")
+
+
 def resolve_bundle(name: str) -> Path:
     if name == "default":
         if not DEFAULT_BUNDLE.is_dir():
@@ -142,12 +163,27 @@ async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float,
     shield = SafetyShield(args.safety)
     config = RuntimeConfig(goal_radius_m=args.goal_radius, max_flight_s=args.max_flight)
     await link.connect(args.connect_timeout)
-    runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log)
+    navigator = None
+    if args.planner == "on":
+        nav_cfg = args.config.navigation
+        navigator = Navigator(replace(nav_cfg, goal_radius_m=args.goal_radius,
+                                      planner=replace(nav_cfg.planner)))
+    runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log,
+                            navigator=navigator)
     try:
         result = await runtime.run(takeoff=args.takeoff, land_at_end=args.land_at_end)
         print(f"uavnav fly: {result.status}: {result.goals_reached}/{len(goals)} goals, "
               f"{result.decisions} decisions, interventions {result.interventions}")
+        if args.png is not None and navigator is not None:
+            from autonomy.navigation.plot import plot_navigation
+
+            out = plot_navigation(navigator.snapshot(), runtime.trajectory, goals, args.png,
+                                  title=f"uavnav fly: {result.status}")
+            print(f"uavnav fly: wrote {out}")
         return 0 if result.status == "goals_reached" else 1
+    except GoalError as exc:
+        print(f"uavnav fly: {exc}", file=sys.stderr)
+        return 2
     except asyncio.CancelledError:
         print("uavnav fly: interrupted: hold, then land", file=sys.stderr)
         link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
@@ -169,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
         if args.signing_key is not None and len(bytes.fromhex(args.signing_key)) != 32:
             raise ValueError("--signing-key must be 64 hex digits (32 bytes)")
         check_url(args.connect, args.backend)
+        check_goals_in_fence(goals, args.safety)
         bundle = resolve_bundle(args.bundle)
         inference, why = choose_backend(args.inference, bundle)
         policy = Policy.load(bundle, expect_observation=ObservationSpec(),

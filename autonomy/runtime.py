@@ -1,4 +1,5 @@
-"""The policy runtime loop: telemetry -> estimator -> observation -> policy -> safety -> setpoint.
+"""The policy runtime loop: telemetry -> estimator -> map/planner (subgoal) -> observation ->
+policy -> safety -> setpoint.
 
 Timing. Decisions follow the VEHICLE clock (``time_boot_ms`` of telemetry), one per bundle
 decision period (``policy.spec.decision_period_s``); the loop never sleeps on wall time to
@@ -13,6 +14,15 @@ Safety (``autonomy.safety``). Obstacle shield and geofence only slow the setpoin
 unhealthy estimator zeroes it (the vehicle hovers in offboard, which is a hold); link loss
 (no telemetry for ``SafetyConfig.link_loss_timeout_s`` wall seconds) zeroes it, commands
 Hold (or Land) and ends the flight with status "link_lost".
+
+Navigation (``autonomy.navigation``, optional ``navigator``): each decision the newest scan
+goes into the online map from the estimate's pose, the planner routes to the current goal and
+the policy sees heading/distance to the subgoal instead of the goal. No route: the vehicle
+holds (setpoint 0, event "goal K unreachable: ..."), the map keeps updating and the flight
+goes on when a route opens, else ends at ``max_flight_s``. Each decision record carries
+``planner`` (status, subgoal, route length, whether it replanned, the path when it did);
+every ``map_log_period_s`` an event record "planner map" carries the map
+(:meth:`autonomy.navigation.Navigator.snapshot`).
 
 Logs (``log_dir``): ``flight.jsonl``, one JSON object per decision (vehicle time, estimate,
 observation, action, policy setpoint, flown setpoint, safety action and interventions) plus
@@ -35,6 +45,7 @@ import numpy as np
 from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
 from autonomy.link.base import CommandError, LinkError, VehicleLink
+from autonomy.navigation import Navigator
 from autonomy.observation import build_observation, distance_to_goal_m
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyInput, SafetyShield
@@ -61,6 +72,10 @@ class RuntimeConfig:
     slowest legitimate manoeuvre without progress: a 180 deg turn in place at the paper's
     2/12 rad/s takes 19 s.
 
+    map_log_period_s: vehicle seconds between two map snapshots in the flight log (planner).
+    unreachable_timeout_s: with a planner, a goal without a route for this long ends the
+    flight (status "unreachable"); the vehicle holds meanwhile.
+
     altitude_hold: the down velocity streamed with every decision holds the altitude the
     vehicle had when offboard started (:mod:`autonomy.altitude`: PX4's velocity control
     drifts vertically with its estimate's error); ``AltitudeHoldConfig(gain_per_s=0)``
@@ -76,12 +91,15 @@ class RuntimeConfig:
     recovery_s: float = 5.0
     recovery_seed: int = 0
     altitude_hold: AltitudeHoldConfig = AltitudeHoldConfig()
+    map_log_period_s: float = 10.0
+    unreachable_timeout_s: float = 30.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.altitude_hold, AltitudeHoldConfig):
             raise TypeError("RuntimeConfig.altitude_hold must be an AltitudeHoldConfig, got "
                             f"{type(self.altitude_hold).__name__}")
-        for name in ("stall_window_s", "stall_progress_m", "recovery_s"):
+        for name in ("stall_window_s", "stall_progress_m", "recovery_s", "map_log_period_s",
+                     "unreachable_timeout_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"RuntimeConfig.{name} must be a number >= 0, got {v!r}")
@@ -94,7 +112,7 @@ class RuntimeConfig:
 
 @dataclass
 class FlightResult:
-    """status: "goals_reached", "link_lost", "timeout" or "interrupted"."""
+    """status: "goals_reached", "link_lost", "timeout", "unreachable" or "interrupted"."""
 
     status: str
     goals_reached: int
@@ -104,6 +122,10 @@ class FlightResult:
     setpoints_sent: int
     log_dir: Path | None = None
     events: list[str] = field(default_factory=list)
+
+
+class GoalError(ValueError):
+    """A goal the runtime refuses before flight (the message says which and why)."""
 
 
 def _parse_goals(goals: Any) -> list[tuple[float, float]]:
@@ -142,8 +164,13 @@ class PolicyRuntime:
     def __init__(self, link: VehicleLink, policy: Policy, goals: Any, *,
                  shield: SafetyShield | None = None, config: RuntimeConfig | None = None,
                  estimator: VehicleEstimator | None = None,
-                 log_dir: str | Path | None = None) -> None:
+                 log_dir: str | Path | None = None,
+                 navigator: Navigator | None = None) -> None:
         self.link = link
+        self.navigator = navigator
+        self._map_logged_s = -math.inf
+        self.trajectory: list[tuple[float, float]] = []  # estimated [north, east] per decision
+        self._unreachable_logged = False
         self.policy = policy
         self.goals = _parse_goals(goals)
         self.shield = shield if shield is not None else SafetyShield()
@@ -273,12 +300,16 @@ class PolicyRuntime:
             if takeoff:
                 await self.takeoff()
             await self.wait_ready()
+            self._check_goals()
             self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
             await self.link.start_offboard()
             z, _ = reported_z(self.link.latest("LOCAL_POSITION_NED"), None)
             self.altitude.set_reference(z)
             self.event("offboard started", goals_ne_m=[list(g) for g in self.goals],
-                       hold_z_m=self.altitude.reference_z_m)
+                       hold_z_m=self.altitude.reference_z_m,
+                       planner=self.navigator is not None)
+            if self.navigator is not None:
+                self.navigator.set_goal(self.goals[self._goal_index])
             status = await self.fly()
             if status == "link_lost":
                 await self._failsafe()
@@ -290,6 +321,25 @@ class PolicyRuntime:
             raise
         finally:
             self.close()
+
+    def _check_goals(self) -> None:
+        """With a planner: map the scan seen before offboard and refuse a goal that lies in
+        or against an obstacle it shows (GoalError), before the vehicle moves."""
+        nav = self.navigator
+        t = self.link.vehicle_time_s
+        if nav is None or self._scan is None or t is None:
+            return
+        est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
+        sc = self._scan
+        nav.set_goal(self.goals[0])
+        nav.grid.update((float(est.x[0]), float(est.x[1])), est.yaw_rad, sc.distances_cm,
+                        sc.increment_deg, sc.angle_offset_deg, sc.max_distance_cm)
+        nav.costs.sync()
+        for k, goal in enumerate(self.goals):
+            why = nav.goal_problem(goal, self.config.goal_radius_m)
+            if why is not None:
+                self.event(f"goal {k} refused: {why}")
+                raise GoalError(f"goal {k} {why}; choose a goal in free space")
 
     async def _finish(self, land: bool) -> None:
         self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
@@ -340,6 +390,12 @@ class PolicyRuntime:
                     else next_t + self.period_s
                 if self.decide(t):
                     return "goals_reached"
+                nav = self.navigator
+                if nav is not None and nav.unreachable_since_s is not None and \
+                        t - nav.unreachable_since_s >= self.config.unreachable_timeout_s:
+                    self.event(f"goal {self._goal_index} unreachable for "
+                               f"{self.config.unreachable_timeout_s:g} s: giving up")
+                    return "unreachable"
 
     def decide(self, t: float) -> bool:
         """One decision at vehicle time ``t``; True when the last goal has been reached."""
@@ -358,6 +414,7 @@ class PolicyRuntime:
             vel = (float(est.x[2]), float(est.x[3]))
             if est.velocity_error_ne_m_s is not None:
                 verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
+            self.trajectory.append(pos)
             record["estimate"] = {
                 "north_m": pos[0], "east_m": pos[1], "v_north_m_s": float(est.x[2]),
                 "v_east_m_s": float(est.x[3]), "yaw_rad": yaw,
@@ -376,18 +433,26 @@ class PolicyRuntime:
                 goal = self.goals[self._goal_index]
                 dist = float(distance_to_goal_m(np.array(pos), np.array(goal))[0])
                 self._progress_ref = None
-            stochastic = self._stalled(t, dist)
+                if self.navigator is not None:
+                    self.navigator.set_goal(goal)
+                    self._unreachable_logged = False
             if healthy and self._scan is not None:
                 sc = self._scan
                 spec = self.policy.spec
                 msg = self.link.latest("OBSTACLE_DISTANCE")
                 min_cm = float(getattr(msg, "min_distance", 0)) if msg is not None else 0.0
-                obs = build_observation(spec.observation, np.array(pos), yaw, np.array(goal),
-                                        sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
-                                        min_cm, sc.max_distance_cm)[0]
-                action = int(self.policy.act(obs, deterministic=not stochastic,
-                                             rng=self._recovery_rng))
-                fwd, rate = spec.actions.to_setpoint(action)
+                target = self._navigate(t, pos, yaw, sc, min_cm, record) \
+                    if self.navigator is not None else goal
+                # progress is the route's length with a planner (a detour is progress)
+                route = record.get("planner", {}).get("route_m")
+                stochastic = self._stalled(t, dist if route is None else route)
+                if target is not None:
+                    obs = build_observation(spec.observation, np.array(pos), yaw,
+                                            np.array(target), sc.distances_cm, sc.increment_deg,
+                                            sc.angle_offset_deg, min_cm, sc.max_distance_cm)[0]
+                    action = int(self.policy.act(obs, deterministic=not stochastic,
+                                                 rng=self._recovery_rng))
+                    fwd, rate = spec.actions.to_setpoint(action)
         situation = SafetyInput(
             t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
             pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
@@ -414,6 +479,36 @@ class PolicyRuntime:
         })
         self._write(record)
         return False
+
+    def _navigate(self, t: float, pos: tuple[float, float], yaw: float, sc: RangeScan,
+                  min_cm: float, record: dict[str, Any]) -> tuple[float, float] | None:
+        """Map the scan, plan, and return the subgoal (None: no route, hold)."""
+        nav = self.navigator
+        assert nav is not None
+        d = nav.update(t, pos, yaw, sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
+                       sc.max_distance_cm, min_cm)
+        rec: dict[str, Any] = {"status": d.status, "subgoal_ne_m": d.subgoal_ne_m,
+                               "route_m": d.route_m, "replanned": d.replanned}
+        if d.replanned and nav.path_ne_m is not None:
+            p = nav.path_ne_m
+            rec["path_ne_m"] = np.vstack([p[::max(1, len(p) // 40)], p[-1:]]).round(2).tolist()
+        if d.stalled:
+            self.event("planner: stalled, blocked the cells ahead and replanned",
+                       goal_index=self._goal_index)
+        record["planner"] = rec
+        if t - self._map_logged_s >= self.config.map_log_period_s:
+            self._map_logged_s = t
+            self._write({"event": "planner map", "t_s": t, "map": nav.snapshot()})
+        if d.subgoal_ne_m is None:
+            if not self._unreachable_logged:
+                self._unreachable_logged = True
+                self.event(f"goal {self._goal_index} unreachable: {d.reason}; holding",
+                           goal_ne_m=list(self.goals[self._goal_index]))
+            return None
+        if self._unreachable_logged:
+            self._unreachable_logged = False
+            self.event(f"goal {self._goal_index}: route found again")
+        return d.subgoal_ne_m
 
     def _stalled(self, t: float, dist: float) -> bool:
         """True while a stall recovery runs (see RuntimeConfig); starts one when due."""

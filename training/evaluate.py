@@ -17,18 +17,21 @@ and a stopped setpoint is flown as the action with forward speed 0 and the same 
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from autonomy.navigation import BatchedNavigator, NavigatorConfig
 from autonomy.braking import UINT16_UNKNOWN, ResponseState, ScanArcs, admissible_speeds
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.lidar import cast, to_obstacle_distance
 from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
+from training.spl import shortest_path_length_m
 
 
 @dataclass
@@ -38,7 +41,7 @@ class EvalResult:
     collision_rate: float
     timeout_rate: float
     mean_time_to_goal_s: float | None
-    path_efficiency: float | None
+    path_length_ratio: float | None  # path flown / straight line, goal episodes (>= 1)
     scenario: str = ""
     trajectories: list[np.ndarray] = field(default_factory=list, repr=False)
     goals_ne_m: list[np.ndarray] = field(default_factory=list, repr=False)
@@ -48,6 +51,9 @@ class EvalResult:
     interventions: dict[str, int] = field(default_factory=dict)
     episodes_with_intervention: int = 0
     details: dict[str, Any] = field(default_factory=dict)
+    planner: bool = False
+    spl: float | None = None  # success weighted by path length, in [0, 1]
+    unreachable_rate: float = 0.0
 
     def to_json(self) -> dict:
         """The metrics; ``details`` holds mode-specific extras (late steps, lost vehicles)."""
@@ -55,8 +61,10 @@ class EvalResult:
             "episodes": self.episodes, "goal_rate": self.goal_rate,
             "collision_rate": self.collision_rate, "timeout_rate": self.timeout_rate,
             "mean_time_to_goal_s": self.mean_time_to_goal_s,
-            "path_efficiency": self.path_efficiency, "scenario": self.scenario,
-            "mode": self.mode, "shield": self.shield,
+            "unreachable_rate": self.unreachable_rate,
+            "path_length_ratio": self.path_length_ratio, "spl": self.spl,
+            "scenario": self.scenario, "mode": self.mode, "shield": self.shield,
+            "planner": self.planner,
             "interventions": dict(sorted(self.interventions.items())),
             "episodes_with_intervention": self.episodes_with_intervention,
             "details": self.details,
@@ -71,7 +79,8 @@ def _summarise(outcomes: list[str], times: list[float], effs: list[float], **kw:
         collision_rate=outcomes.count("collision") / k,
         timeout_rate=outcomes.count("timeout") / k,
         mean_time_to_goal_s=float(np.mean(times)) if times else None,
-        path_efficiency=float(np.mean(effs)) if effs else None, outcomes=outcomes, **kw)
+        unreachable_rate=outcomes.count("unreachable") / k,
+        path_length_ratio=float(np.mean(effs)) if effs else None, outcomes=outcomes, **kw)
 
 
 class _FastShield:
@@ -177,23 +186,82 @@ class _FastShield:
         return dict(total)
 
 
+class _FastPlanner:
+    """The navigation layer (``autonomy.navigation``) for every slot of a ``BatchedNavSim``:
+    each decision it maps the slot's last scan from its measured pose, plans, and turns the
+    observation towards the subgoal. A slot without a route holds (setpoint 0) and ends as
+    ``unreachable`` after ``unreachable_timeout_s`` without one."""
+
+    def __init__(self, config: NavigatorConfig, sim: BatchedNavSim,
+                 unreachable_timeout_s: float = 10.0) -> None:
+        self.sim = sim
+        self.nav = BatchedNavigator(config, sim.num_envs)
+        self.timeout_s = float(unreachable_timeout_s)
+        self.hold = np.zeros(sim.num_envs, dtype=bool)
+        self.cost_s: list[float] = []
+
+    def reset(self, slots: np.ndarray) -> None:
+        self.nav.reset(slots, self.sim.goal_ne_m)
+        self.hold[slots] = False
+
+    def observe(self, active: np.ndarray) -> np.ndarray:
+        sim = self.sim
+        distances, od = sim.last_scan
+        pos, yaw = sim.last_pose
+        t = sim.steps * sim.config.decision_period_s
+        sub = np.array(sim.goal_ne_m, dtype=np.float64)
+        self.hold[:] = False
+        for i in np.flatnonzero(active):
+            t0 = time.perf_counter()
+            d = self.nav.navs[i].update(float(t[i]), pos[i], float(yaw[i]), distances[i],
+                                        od.increment_deg, od.angle_offset_deg,
+                                        od.max_distance_cm, od.min_distance_cm)
+            self.cost_s.append(time.perf_counter() - t0)
+            if d.subgoal_ne_m is None:
+                self.hold[i] = True
+            else:
+                sub[i] = d.subgoal_ne_m
+        return sim.observe_toward(sub)
+
+    def given_up(self) -> np.ndarray:
+        """Slots unreachable for ``unreachable_timeout_s`` (their episodes end)."""
+        t = self.sim.steps * self.sim.config.decision_period_s
+        return np.array([nv.unreachable_since_s is not None
+                         and t[i] - nv.unreachable_since_s >= self.timeout_s
+                         for i, nv in enumerate(self.nav.navs)])
+
+    def stats(self) -> dict[str, Any]:
+        c = np.array(self.cost_s) * 1e3
+        return {"plans": self.nav.plans, "stall_blocks": self.nav.stalls,
+                "decision_ms_median": float(np.median(c)) if c.size else None,
+                "decision_ms_p99": float(np.percentile(c, 99)) if c.size else None}
+
+
 def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: int = 0,
              num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False,
-             shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0) -> EvalResult:
+             shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0,
+             planner: NavigatorConfig | None = None, spl: bool = True) -> EvalResult:
     """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
-    with every setpoint filtered by a safety shield of ``shield`` when given."""
+    with every setpoint filtered by a safety shield of ``shield`` when given, and the
+    policy flying to the subgoals of the navigation layer when ``planner`` is given.
+    ``spl``: also measure SPL against the shortest collision-free path on the true map."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     n = min(num_envs, episodes)
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
     guard = _FastShield(shield, sim, seed, scan_drop_pct) if shield is not None else None
+    plan = _FastPlanner(planner, sim) if planner is not None else None
+    spl_terms: list[float] = []
     touched = np.zeros(n, dtype=bool)
     with_intervention = 0
     quota = np.array([len(range(i, episodes, n)) for i in range(n)])
     sim.reset_slots(np.arange(n))
     obs = sim.observe()
     active = quota > 0
+    if plan is not None:
+        plan.reset(np.arange(n))
+        obs = plan.observe(active)
     outcomes: list[str] = []
     times, effs = [], []
     trajs: list[list[np.ndarray]] = [[sim.true_pose()[0][i].copy()] for i in range(n)]
@@ -206,23 +274,29 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         bar = tqdm(total=episodes, desc=f"eval {config.scenario}", unit="ep")
     while active.any():
         actions = np.asarray(policy.act(obs))
+        setpoints = None
         if guard is not None:
             actions, setpoints, hit = guard.filter(actions, active)
             touched |= hit
-            out = sim.step(actions, setpoints)
-        else:
-            out = sim.step(actions)
+        if plan is not None and plan.hold.any():
+            setpoints = np.full((n, 3), np.nan) if setpoints is None else setpoints
+            setpoints[plan.hold] = 0.0  # no route: hold where it is
+        out = sim.step(actions, setpoints)
         pos, _ = sim.true_pose()
-        done = (out.terminated | out.truncated) & active
+        gave_up = plan.given_up() & ~out.terminated if plan is not None else np.zeros(n, bool)
+        done = (out.terminated | out.truncated | gave_up) & active
         for i in np.flatnonzero(active):
             trajs[i].append(pos[i].copy())
         for i in np.flatnonzero(done):
-            reason = "goal" if out.goal[i] else "collision" if out.collision[i] else "timeout"
+            reason = "goal" if out.goal[i] else "collision" if out.collision[i] else \
+                "unreachable" if gave_up[i] else "timeout"
             outcomes.append(reason)
             if reason == "goal":
                 times.append(out.episode_length[i] * config.decision_period_s)
                 straight = float(np.hypot(*(sim.start_ne_m[i] - sim.goal_ne_m[i])))
                 effs.append(sim.path_length_m[i] / max(straight, 1e-9))
+            if spl:
+                spl_terms.append(_spl_term(sim, i, reason == "goal"))
             if len(kept) < keep_trajectories:
                 kept.append(np.array(trajs[i]))
                 goals.append(sim.goal_ne_m[i].copy())
@@ -236,19 +310,38 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             sim.reset_slots(ended)
             if guard is not None:
                 guard.forget(ended)
+            if plan is not None:
+                plan.reset(ended)
             active = quota > 0
             new = sim.observe()
             out.obs[ended] = new[ended]
             p0, _ = sim.true_pose()
             for i in ended:
                 trajs[i] = [p0[i].copy()]
-        obs = out.obs
+        obs = out.obs if plan is None else plan.observe(active)
     if bar is not None:
         bar.close()
+    details: dict[str, Any] = {}
+    if plan is not None:
+        details["planner"] = plan.stats()
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
                       goals_ne_m=goals, mode="fast", shield=guard is not None,
                       interventions=guard.counts if guard is not None else {},
-                      episodes_with_intervention=with_intervention)
+                      episodes_with_intervention=with_intervention, details=details,
+                      planner=plan is not None,
+                      spl=float(np.mean(spl_terms)) if spl_terms else None)
+
+
+def _spl_term(sim: BatchedNavSim, slot: int, success: bool) -> float:
+    """One episode's SPL term (Anderson et al. 2018): S * l / max(p, l), with l the shortest
+    collision-free path on the true map and p the path flown."""
+    if not success:
+        return 0.0
+    sc = sim.scenarios[sim.slot_room[slot]]
+    shortest = shortest_path_length_m(sc, sim.start_ne_m[slot], sim.goal_ne_m[slot])
+    if shortest is None:
+        return 0.0
+    return float(shortest / max(float(sim.path_length_m[slot]), shortest))
 
 
 def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,

@@ -156,7 +156,16 @@ class BatchedNavSim:
             od = to_obstacle_distance(ranges, self.lidar)
             distances[idx] = od.distances_cm
         pos, yaw = self._measured_pose()
-        return build_observation(self.obs_spec, pos, yaw, self.goal_ne_m, distances,
+        self.last_scan = (distances, od)
+        self.last_pose = (pos, yaw)
+        return self.observe_toward(self.goal_ne_m)
+
+    def observe_toward(self, goals_ne_m: np.ndarray) -> np.ndarray:
+        """The observation of the last :meth:`observe` (same scan, same measured pose) with
+        other goals, e.g. a planner's subgoals (N, 2); no new scan is cast."""
+        distances, od = self.last_scan
+        pos, yaw = self.last_pose
+        return build_observation(self.obs_spec, pos, yaw, goals_ne_m, distances,
                                  od.increment_deg, od.angle_offset_deg, od.min_distance_cm,
                                  od.max_distance_cm)
 

@@ -1,0 +1,276 @@
+"""Online 2-D occupancy map from the runtime's pose and range data.
+
+Frame: local NED horizontal plane, metres. Cell ``(i, j)`` covers north
+``[origin_n + i * res, origin_n + (i + 1) * res)`` and east
+``[origin_e + j * res, origin_e + (j + 1) * res)``; row index = north, column = east.
+
+Input is one scan in MAVLink OBSTACLE_DISTANCE semantics (the representation the policy
+sees, see :mod:`autonomy.observation`): ``distances_cm`` (S,) uint16, element ``k`` centred
+at ``angle_offset_deg + k * increment_deg`` clockwise from the nose (body FRD), in cm;
+65535 = unknown (the beam changes nothing), any value above ``max_distance_cm`` = free up
+to the maximum range (cleared, no hit). A reading ``r`` clears the cells the beam crosses
+up to one cell before ``r`` and marks the cell at ``r`` as hit (log-odds, Thrun et al.,
+Probabilistic Robotics ch. 9: ``l += l_hit`` / ``l += l_free``, clamped). Cells never seen
+stay at 0 (unknown).
+
+Memory: the map starts ``initial_size_m`` square around the first pose and grows in steps
+of ``grow_step_m`` towards wherever a beam, the vehicle or a goal needs it, up to
+``max_size_m`` per side. Per cell it keeps one float32 log-odds value, so a 60 x 60 m area
+at 0.2 m is 300 x 300 x 4 B = 360 kB; the largest map (``max_size_m`` 120 m at 0.2 m) is
+600 x 600 = 1.44 MB. Readings outside the largest map are clipped away.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+UINT16_UNKNOWN = 65535
+
+
+@dataclass(frozen=True)
+class OccupancyGridConfig:
+    """resolution_m: cell side. initial_size_m / grow_step_m / max_size_m: extent (square
+    side) at the start, growth step, upper bound (bounded memory). log_odds_hit /
+    log_odds_free: added per scan to a hit / crossed cell; log_odds_min / log_odds_max:
+    clamp (how fast a cell can change its mind). occupied_above: a cell is occupied when its
+    log-odds exceeds this; free_below: free when below (between: unknown)."""
+
+    resolution_m: float = 0.2
+    initial_size_m: float = 30.0
+    grow_step_m: float = 10.0
+    max_size_m: float = 120.0
+    log_odds_hit: float = 0.85
+    log_odds_free: float = -0.4
+    log_odds_min: float = -2.0
+    log_odds_max: float = 2.0
+    occupied_above: float = 0.5
+    free_below: float = -0.2
+    join_gap_m: float = 1.5
+    join_range_ratio: float = 0.15
+
+    def __post_init__(self) -> None:
+        for name in ("resolution_m", "initial_size_m", "grow_step_m", "max_size_m",
+                     "log_odds_hit", "log_odds_max"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"OccupancyGridConfig.{name} must be a positive number, "
+                                 f"got {v!r}")
+        for name in ("join_gap_m", "join_range_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"OccupancyGridConfig.{name} must be a number >= 0, got {v!r}")
+        for name in ("log_odds_free", "log_odds_min"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v < 0):
+                raise ValueError(f"OccupancyGridConfig.{name} must be a negative number, "
+                                 f"got {v!r}")
+        if self.initial_size_m > self.max_size_m:
+            raise ValueError(f"OccupancyGridConfig.initial_size_m ({self.initial_size_m}) "
+                             f"exceeds max_size_m ({self.max_size_m})")
+        if not self.log_odds_min < self.free_below < 0 < self.occupied_above < self.log_odds_max:
+            raise ValueError("OccupancyGridConfig: need log_odds_min < free_below < 0 < "
+                             "occupied_above < log_odds_max")
+        if self.resolution_m > 1.0:
+            raise ValueError(f"OccupancyGridConfig.resolution_m {self.resolution_m} m is too "
+                             "coarse for indoor doors (use <= 1 m, 0.1-0.2 m typical)")
+
+
+class OccupancyGrid:
+    """Log-odds grid that grows with the explored area (see module doc)."""
+
+    def __init__(self, config: OccupancyGridConfig | None = None) -> None:
+        self.config = config if config is not None else OccupancyGridConfig()
+        self.res = float(self.config.resolution_m)
+        self.log_odds = np.zeros((0, 0), dtype=np.float32)
+        self.origin_ne_m = np.zeros(2)
+        self.scans = 0
+        # cells whose occupied state flipped in the last update, (K, 2) int [i, j]
+        self.became_occupied = np.zeros((0, 2), dtype=np.int64)
+        self.became_free = np.zeros((0, 2), dtype=np.int64)
+        self.grew = False  # the last update moved or enlarged the array
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.log_odds.shape  # type: ignore[return-value]
+
+    @property
+    def empty(self) -> bool:
+        return self.log_odds.size == 0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.log_odds.nbytes)
+
+    def cell_of(self, pos_ne_m) -> np.ndarray:
+        """Cell indices [i, j] (int) of points (..., 2) [north, east] m (may be outside)."""
+        p = np.asarray(pos_ne_m, dtype=np.float64)
+        return np.floor((p - self.origin_ne_m) / self.res).astype(np.int64)
+
+    def center_of(self, cells) -> np.ndarray:
+        """Centres [north, east] m of cells (..., 2) [i, j]."""
+        return self.origin_ne_m + (np.asarray(cells, dtype=np.float64) + 0.5) * self.res
+
+    def inside(self, cells) -> np.ndarray:
+        c = np.asarray(cells)
+        h, w = self.shape
+        return (c[..., 0] >= 0) & (c[..., 0] < h) & (c[..., 1] >= 0) & (c[..., 1] < w)
+
+    def occupied(self) -> np.ndarray:
+        return self.log_odds > self.config.occupied_above
+
+    def free(self) -> np.ndarray:
+        return self.log_odds < self.config.free_below
+
+    def unknown(self) -> np.ndarray:
+        return ~(self.occupied() | self.free())
+
+    # ------------------------------------------------------------------ extent
+    def ensure_covers(self, lo_ne_m, hi_ne_m) -> bool:
+        """Grow (never shrink) so the box [lo, hi] is inside, within ``max_size_m`` per side
+        (the box is clipped around its centre beyond that). True when the array changed."""
+        cfg = self.config
+        lo = np.asarray(lo_ne_m, dtype=np.float64)
+        hi = np.asarray(hi_ne_m, dtype=np.float64)
+        if self.empty:
+            centre = (lo + hi) / 2.0
+            side = max(cfg.initial_size_m, float(np.max(hi - lo)) + cfg.grow_step_m)
+            side = min(side, cfg.max_size_m)
+            cells = int(math.ceil(side / self.res))
+            self.origin_ne_m = np.floor((centre - cells * self.res / 2.0) / self.res) * self.res
+            self.log_odds = np.zeros((cells, cells), dtype=np.float32)
+            return True
+        h, w = self.shape
+        cur_lo = self.origin_ne_m
+        cur_hi = self.origin_ne_m + np.array([h, w]) * self.res
+        if np.all(lo >= cur_lo) and np.all(hi <= cur_hi):
+            return False
+        max_cells = int(math.ceil(cfg.max_size_m / self.res))
+        step = int(math.ceil(cfg.grow_step_m / self.res))
+        pad_lo = np.maximum(0, np.ceil((cur_lo - lo) / self.res)).astype(int)
+        pad_hi = np.maximum(0, np.ceil((hi - cur_hi) / self.res)).astype(int)
+        pad_lo = np.where(pad_lo > 0, pad_lo + step, 0)
+        pad_hi = np.where(pad_hi > 0, pad_hi + step, 0)
+        size = np.array([h, w])
+        for ax in range(2):  # respect the bound: trim the padding, the side nearer the box first
+            over = size[ax] + pad_lo[ax] + pad_hi[ax] - max_cells
+            if over > 0:
+                cut_lo = min(pad_lo[ax], over // 2 + over % 2)
+                cut_hi = min(pad_hi[ax], over - cut_lo)
+                cut_lo = min(pad_lo[ax], over - cut_hi)
+                pad_lo[ax] -= cut_lo
+                pad_hi[ax] -= cut_hi
+        if not (pad_lo.any() or pad_hi.any()):
+            return False
+        self.log_odds = np.pad(self.log_odds, ((pad_lo[0], pad_hi[0]), (pad_lo[1], pad_hi[1])))
+        self.origin_ne_m = self.origin_ne_m - pad_lo * self.res
+        return True
+
+    def clear_beyond(self, pos_ne_m, radius_m: float) -> None:
+        """Forget (back to unknown) every cell farther than ``radius_m`` from ``pos_ne_m``:
+        the "clear costmap" recovery, for a map whose far part (joined gaps, a door seen
+        shut from afar) says there is no route."""
+        if self.empty:
+            return
+        h, w = self.shape
+        ci = self.origin_ne_m[0] + (np.arange(h) + 0.5) * self.res - float(pos_ne_m[0])
+        cj = self.origin_ne_m[1] + (np.arange(w) + 0.5) * self.res - float(pos_ne_m[1])
+        far = np.hypot(ci[:, None], cj[None, :]) > radius_m
+        self.log_odds[far] = 0.0
+        self.became_occupied = np.zeros((0, 2), dtype=np.int64)
+        self.became_free = np.zeros((0, 2), dtype=np.int64)
+
+    # ------------------------------------------------------------------ update
+    def _joins(self, sector: np.ndarray, rng_m: np.ndarray, dirs: np.ndarray, rel: np.ndarray,
+               count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Cells on the segments between the hits of ADJACENT sectors that are likely one
+        surface: both hits, nearer than ``join_gap_m`` to each other, ranges within
+        ``join_range_ratio``. A sector between them that saw farther (a door) breaks the
+        chain, because only neighbours are joined. Fills the gaps between beams on a wall
+        seen from afar, which a sparse lidar (10 deg between beams: 1.7 m at 10 m) leaves."""
+        cfg = self.config
+        nxt = np.mod(sector + 1, count)
+        pos_of = {int(s): i for i, s in enumerate(sector)}
+        pairs = [(i, pos_of[int(n)]) for i, n in enumerate(nxt) if int(n) in pos_of]
+        if not pairs:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        a, b = np.array(pairs).T
+        pa = rng_m[a, None] * dirs[a]
+        pb = rng_m[b, None] * dirs[b]
+        gap = np.hypot(*(pb - pa).T)
+        near = np.minimum(rng_m[a], rng_m[b])
+        keep = (gap <= cfg.join_gap_m) & (np.abs(rng_m[a] - rng_m[b]) <= cfg.join_range_ratio
+                                          * near)
+        if not keep.any():
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        pa, pb = pa[keep], pb[keep]
+        m = max(2, int(math.ceil(cfg.join_gap_m / (self.res / 2.0))) + 1)
+        s = np.linspace(0.0, 1.0, m)
+        pts = (pa[:, None, :] + s[None, :, None] * (pb - pa)[:, None, :]) / self.res + rel
+        return (np.floor(pts[..., 0]).astype(np.int64).ravel(),
+                np.floor(pts[..., 1]).astype(np.int64).ravel())
+
+    def _samples(self, max_m: float, step: float) -> np.ndarray:
+        key = (max_m, step)
+        if getattr(self, "_t_key", None) != key:
+            self._t_key = key
+            self._t = np.arange(0.0, max_m + step, step)
+        return self._t
+
+    def update(self, pos_ne_m, yaw_rad: float, distances_cm, increment_deg: float,
+               angle_offset_deg: float, max_distance_cm: float,
+               min_distance_cm: float = 0.0) -> None:
+        """Integrate one scan taken at ``pos_ne_m`` [north, east] m with heading ``yaw_rad``
+        (clockwise from north). Sets ``became_occupied`` / ``became_free``."""
+        cfg = self.config
+        d = np.asarray(distances_cm).reshape(-1).astype(np.float64)
+        pos = np.asarray(pos_ne_m, dtype=np.float64).reshape(2)
+        if not (np.all(np.isfinite(pos)) and math.isfinite(yaw_rad)):
+            raise ValueError(f"map update needs a finite pose, got {pos.tolist()}, {yaw_rad}")
+        known = d != UINT16_UNKNOWN
+        max_m = float(max_distance_cm) / 100.0
+        hit = known & (d <= max_distance_cm) & (d >= min_distance_cm)
+        freeb = known & (d > max_distance_cm)
+        use = hit | freeb
+        k = np.flatnonzero(use)
+        ang = yaw_rad + np.radians(angle_offset_deg + k * increment_deg)
+        rng_m = np.where(hit[k], d[k] / 100.0, max_m)
+        reach = pos + max_m * np.array([[-1.0, -1.0], [1.0, 1.0]])
+        self.grew = self.ensure_covers(reach[0] - self.res, reach[1] + self.res)
+        h, w = self.shape
+        step = self.res / 2.0
+        t = self._samples(max_m, step)
+        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # (K, 2)
+        rel = (pos - self.origin_ne_m) / self.res  # vehicle in cell units
+        tc = t / self.res
+        fi = np.floor(rel[0] + tc[None, :] * dirs[:, :1]).astype(np.int64)  # (K, T)
+        fj = np.floor(rel[1] + tc[None, :] * dirs[:, 1:]).astype(np.int64)
+        # a beam clears the cells of its samples at least one cell short of its reading
+        clear = (t[None, :] <= (rng_m[:, None] - self.res)) & (fi >= 0) & (fi < h) \
+            & (fj >= 0) & (fj < w)
+        flat_free = fi[clear] * w + fj[clear]
+        hk = hit[k]
+        hi_ = np.floor(rel[0] + rng_m[hk] / self.res * dirs[hk, 0]).astype(np.int64)
+        hj_ = np.floor(rel[1] + rng_m[hk] / self.res * dirs[hk, 1]).astype(np.int64)
+        if cfg.join_gap_m > 0 and hk.sum() > 1:
+            ji, jj = self._joins(k[hk], rng_m[hk], dirs[hk], rel, d.size)
+            hi_, hj_ = np.concatenate([hi_, ji]), np.concatenate([hj_, jj])
+        ok = (hi_ >= 0) & (hi_ < h) & (hj_ >= 0) & (hj_ < w)
+        flat_hit = hi_[ok] * w + hj_[ok]
+        lo = self.log_odds.reshape(-1)
+        # repeated indices write the same value (one update per cell and scan); a cell that
+        # is both crossed and hit takes the hit, from its value before this scan
+        old_hit = lo[flat_hit]
+        touched = np.concatenate([flat_free, flat_hit])
+        before_occ = lo[touched] > cfg.occupied_above
+        lo[flat_free] = np.maximum(lo[flat_free] + cfg.log_odds_free, cfg.log_odds_min)
+        lo[flat_hit] = np.minimum(old_hit + cfg.log_odds_hit, cfg.log_odds_max)
+        after_occ = lo[touched] > cfg.occupied_above
+        up = np.unique(touched[after_occ & ~before_occ])
+        down = np.unique(touched[before_occ & ~after_occ])
+        self.became_occupied = np.stack([up // w, up % w], axis=1)
+        self.became_free = np.stack([down // w, down % w], axis=1)
+        self.scans += 1

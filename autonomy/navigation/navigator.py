@@ -1,0 +1,393 @@
+"""The navigation layer: online map -> global plan -> the subgoal the policy flies to.
+
+Layering as in mobile robotics (Nav2: global planner, local controller, recoveries): the
+map and the planner know the building, the policy is the local controller and sees only
+heading/distance to the subgoal (through the unchanged observation) and the scan, and the
+safety shield has the last word.
+
+Per decision (``Navigator.update``, vehicle time ``t_s``, estimate pose in local NED
+[north, east] m and yaw rad clockwise from north, the newest OBSTACLE_DISTANCE):
+
+1. the scan goes into the occupancy map (:mod:`autonomy.navigation.grid`) and the cost grid
+   follows (:mod:`autonomy.navigation.planner`);
+2. A* replans when there is no plan, the goal changed, ``replan_period_s`` passed, a cell of
+   the remaining path became lethal, or the vehicle is ``off_path_m`` from the path;
+3. the subgoal is the farthest path point within ``lookahead_m`` (along the path) that is in
+   line of sight; the goal itself once it is in sight within the lookahead.
+
+No path: first a region a stall blocked is released, then the map beyond
+``clear_radius_m`` is forgotten (at most every ``clear_period_s``) and the route planned
+again; still none: status ``"unreachable"``, no subgoal; the caller holds the vehicle and
+keeps updating the map. Stall:
+when the remaining route has not shrunk by ``stall_progress_m`` in ``stall_window_s``, the
+cells just ahead of the vehicle towards the subgoal are marked blocked and the route is
+replanned around them (``stalls`` counts it) before any other recovery.
+
+``BatchedNavigator`` holds one ``Navigator`` per vehicle slot for the batched evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from autonomy.navigation.grid import OccupancyGrid, OccupancyGridConfig
+from autonomy.navigation.planner import CostGrid, PlannerConfig, astar
+
+STATUS_PATH = "path"
+STATUS_DIRECT = "direct"
+STATUS_UNREACHABLE = "unreachable"
+
+
+@dataclass(frozen=True)
+class NavigatorConfig:
+    """lookahead_m: farthest subgoal along the path. replan_period_s: replan at least this
+    often (vehicle time). off_path_m: replan when the vehicle is farther from its path.
+    goal_margin_m: the map always covers the goal plus this. stall_window_s /
+    stall_progress_m: the stall rule (0 window: off). goal_radius_m: a goal on or
+    against an obstacle is planned to the nearest free cell within this distance (the
+    runtime's and the episode's reach distance). block_radius_m: radius of the region
+    a stall blocks, centred ``block_ahead_m`` ahead of the vehicle. clear_radius_m /
+    clear_period_s: without a route, the map beyond this radius is forgotten and the route
+    planned again, at most once per period (Nav2's "clear costmap" recovery)."""
+
+    grid: OccupancyGridConfig = field(default_factory=OccupancyGridConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    lookahead_m: float = 4.0
+    goal_radius_m: float = 1.0
+    replan_period_s: float = 1.0
+    off_path_m: float = 1.5
+    goal_margin_m: float = 3.0
+    stall_window_s: float = 12.0
+    stall_progress_m: float = 0.5
+    block_radius_m: float = 0.5
+    block_ahead_m: float = 1.0
+    clear_radius_m: float = 3.0
+    clear_period_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.grid, OccupancyGridConfig):
+            raise TypeError("NavigatorConfig.grid must be an OccupancyGridConfig")
+        if not isinstance(self.planner, PlannerConfig):
+            raise TypeError("NavigatorConfig.planner must be a PlannerConfig")
+        for name in ("lookahead_m", "goal_radius_m", "replan_period_s", "off_path_m", "goal_margin_m",
+                     "stall_progress_m", "block_radius_m", "block_ahead_m", "clear_radius_m",
+                     "clear_period_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"NavigatorConfig.{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.stall_window_s) and self.stall_window_s >= 0):
+            raise ValueError(f"NavigatorConfig.stall_window_s must be >= 0, got "
+                             f"{self.stall_window_s!r}")
+
+
+@dataclass(frozen=True)
+class NavDecision:
+    """status: "path" (following a plan), "direct" (the goal is in sight within the
+    lookahead) or "unreachable" (no route on the map: hold). subgoal_ne_m: what the policy
+    flies to (None when unreachable). reason: why unreachable."""
+
+    status: str
+    subgoal_ne_m: tuple[float, float] | None
+    replanned: bool
+    route_m: float | None  # remaining route length (m), None when unreachable
+    stalled: bool = False
+    reason: str = ""
+
+
+class Navigator:
+    """Map, planner and subgoal for one vehicle. ``set_goal`` then ``update`` per decision."""
+
+    def __init__(self, config: NavigatorConfig | None = None) -> None:
+        self.config = config if config is not None else NavigatorConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the map (a new flight or episode in another place)."""
+        self.grid = OccupancyGrid(self.config.grid)
+        self.costs = CostGrid(self.grid, self.config.planner)
+        self.goal_ne_m: np.ndarray | None = None
+        self.path_ne_m: np.ndarray | None = None
+        self._idx = 0
+        self._plan_t = -math.inf
+        self._best: tuple[float, float] | None = None  # (t, remaining route m)
+        self.plans = 0
+        self.stalls = 0
+        self.clears = 0
+        self._cleared_t = -math.inf
+        self.unreachable_since_s: float | None = None
+        self.last: NavDecision | None = None
+        self._why = ""
+
+    def set_goal(self, goal_ne_m) -> None:
+        g = np.asarray(goal_ne_m, dtype=np.float64).reshape(2)
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"goal must be finite [north, east] m, got {g.tolist()}")
+        self.goal_ne_m = g
+        self.path_ne_m = None
+        self._best = None
+        self.unreachable_since_s = None
+        self.costs.unblock()
+
+    # ------------------------------------------------------------------ per decision
+    def update(self, t_s: float, pos_ne_m, yaw_rad: float, distances_cm, increment_deg: float,
+               angle_offset_deg: float, max_distance_cm: float,
+               min_distance_cm: float = 0.0) -> NavDecision:
+        if self.goal_ne_m is None:
+            raise RuntimeError("Navigator.update before set_goal")
+        pos = np.asarray(pos_ne_m, dtype=np.float64).reshape(2)
+        self.grid.update(pos, yaw_rad, distances_cm, increment_deg, angle_offset_deg,
+                         max_distance_cm, min_distance_cm)
+        m = self.config.goal_margin_m
+        self.grid.ensure_covers(np.minimum(pos, self.goal_ne_m) - m,
+                                np.maximum(pos, self.goal_ne_m) + m)
+        self.costs.sync()
+        return self.decide(t_s, pos)
+
+    def decide(self, t_s: float, pos: np.ndarray) -> NavDecision:
+        """Plan if due and pick the subgoal from the current map (no map update)."""
+        cfg = self.config
+        replanned = False
+        if self._replan_due(t_s, pos):
+            self._plan(t_s, pos)
+            replanned = True
+        if self.path_ne_m is None:
+            if self.costs.blocked.any():  # a stall's block may be what closed the route
+                self.costs.unblock()
+                self._plan(t_s, pos)
+                replanned = True
+        if self.path_ne_m is None and t_s - self._cleared_t >= cfg.clear_period_s:
+            # recovery: forget the far map (gaps the scan joined, a door seen shut from
+            # afar) and plan again optimistically; near obstacles stay
+            self._cleared_t = t_s
+            self.clears += 1
+            self.grid.clear_beyond(pos, cfg.clear_radius_m)
+            self.costs.rebuild()
+            self._plan(t_s, pos)
+            replanned = True
+        if self.path_ne_m is None:
+            if self.unreachable_since_s is None:
+                self.unreachable_since_s = t_s
+            self.last = NavDecision(STATUS_UNREACHABLE, None, replanned, None,
+                                    reason=self._why)
+            return self.last
+        self.unreachable_since_s = None
+        sub, route, direct = self._subgoal(pos)
+        stalled = False
+        if cfg.stall_window_s > 0:
+            if self._best is None or route <= self._best[1] - cfg.stall_progress_m:
+                self._best = (t_s, route)
+            elif t_s - self._best[0] >= cfg.stall_window_s:
+                stalled = True
+                self.stalls += 1
+                self._block_ahead(pos, sub)
+                self._plan(t_s, pos)
+                replanned = True
+                self._best = (t_s, route)
+                if self.path_ne_m is None:
+                    self.costs.unblock()
+                    self._plan(t_s, pos)
+                if self.path_ne_m is None:
+                    self.last = NavDecision(STATUS_UNREACHABLE, None, True, None, True, self._why)
+                    return self.last
+                sub, route, direct = self._subgoal(pos)
+        self.last = NavDecision(STATUS_DIRECT if direct else STATUS_PATH,
+                                (float(sub[0]), float(sub[1])), replanned, route, stalled)
+        return self.last
+
+    # ------------------------------------------------------------------ internals
+    def _replan_due(self, t_s: float, pos: np.ndarray) -> bool:
+        if self.path_ne_m is None or t_s - self._plan_t >= self.config.replan_period_s:
+            return True
+        rest = self.path_ne_m[self._idx:]
+        if self.costs.lethal(self.grid.cell_of(rest[1:])).any():
+            return True
+        near = float(np.hypot(*(rest[: 40] - pos).T).min())
+        return near > self.config.off_path_m
+
+    def _plan(self, t_s: float, pos: np.ndarray) -> None:
+        self._plan_t = t_s
+        self.plans += 1
+        self._idx = 0
+        g = self.grid
+        w = self.costs.plan_weights()
+        start = g.cell_of(pos)
+        goal = g.cell_of(self.goal_ne_m)
+        self.path_ne_m = None
+        if not (g.inside(start) and g.inside(goal)):
+            self._why = "the goal or the vehicle is outside the map's largest extent"
+            return
+        res = g.res
+        rad = self.config.planner.vehicle_radius_m
+        if not np.isfinite(w[start[0], start[1]]):
+            # the vehicle stands in its own inflation (noise, a tight door): let it out
+            w = w.copy() if w is self.costs.weights else w
+            r = int(math.ceil((rad + res) / res))
+            i0, j0 = max(start[0] - r, 0), max(start[1] - r, 0)
+            sub = w[i0:start[0] + r + 1, j0:start[1] + r + 1]
+            sub[~np.isfinite(sub)] = 1.0 + self.config.planner.inflation_cost * 4.0
+        if not np.isfinite(w[goal[0], goal[1]]):
+            goal = self._free_near(w, goal)
+            if goal is None:
+                self._why = (f"goal ({self.goal_ne_m[0]:.2f}, {self.goal_ne_m[1]:.2f}) m lies "
+                             "in or within the vehicle radius of mapped obstacles")
+                return
+        cells = astar(w, (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1])))
+        if cells is None:
+            self._why = "no route on the map: every way to the goal is blocked by mapped obstacles"
+            return
+        pts = g.center_of(cells)
+        pts[0] = pos
+        if np.array_equal(cells[-1], g.cell_of(self.goal_ne_m)):
+            pts[-1] = self.goal_ne_m
+        self.path_ne_m = pts
+        self._why = ""
+
+    def _free_near(self, w: np.ndarray, cell: np.ndarray) -> np.ndarray | None:
+        r = int(math.floor(self.config.goal_radius_m / self.grid.res))
+        i0, j0 = max(cell[0] - r, 0), max(cell[1] - r, 0)
+        sub = w[i0:cell[0] + r + 1, j0:cell[1] + r + 1]
+        ok = np.argwhere(np.isfinite(sub))
+        if ok.size == 0:
+            return None
+        ok = ok + (i0, j0)
+        return ok[np.argmin(np.hypot(*(ok - cell).T))]
+
+    def _subgoal(self, pos: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """(subgoal, remaining route m, goal in sight)."""
+        p = self.path_ne_m
+        assert p is not None
+        window = p[self._idx:self._idx + 60]
+        self._idx += int(np.argmin(np.hypot(*(window - pos).T)))
+        seg = np.hypot(*np.diff(p[self._idx:], axis=0).T)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        route = float(np.hypot(*(p[self._idx] - pos)) + arc[-1])
+        look = self.config.lookahead_m
+        ahead = np.flatnonzero(arc <= look)[1:] + self._idx
+        if ahead.size:
+            # every other cell (0.2-0.3 m apart), the farthest first
+            cand = ahead[::-1][::2]
+            seen = self.costs.line_of_sight(pos, p[cand])
+            if seen.any():
+                j = int(cand[np.argmax(seen)])
+                return p[j], route, j == len(p) - 1
+        # nothing in sight (the vehicle is inside the inflation): the next metre of path
+        j = min(self._idx + int(math.ceil(1.0 / self.grid.res)), len(p) - 1)
+        return p[j], route, False
+
+    def _block_ahead(self, pos: np.ndarray, toward: np.ndarray) -> None:
+        cfg = self.config
+        d = np.asarray(toward) - pos
+        n = float(np.hypot(*d))
+        if n < 1e-6:
+            return
+        centre = pos + d / n * cfg.block_ahead_m
+        g = self.grid
+        r = int(math.ceil(cfg.block_radius_m / g.res))
+        c = g.cell_of(centre)
+        ii, jj = np.mgrid[-r:r + 1, -r:r + 1]
+        disk = np.hypot(ii, jj) * g.res <= cfg.block_radius_m
+        cells = np.stack([ii[disk] + c[0], jj[disk] + c[1]], axis=1)
+        # never block the vehicle's own cell neighbourhood
+        mine = np.hypot(*(g.center_of(cells) - pos).T) > cfg.planner.vehicle_radius_m + g.res
+        self.costs.block(cells[mine])
+
+    def goal_problem(self, goal_ne_m, goal_radius_m: float) -> str | None:
+        """Why ``goal_ne_m`` cannot be reached on what the map shows so far (None: no known
+        reason): no cell within ``goal_radius_m`` of it keeps the vehicle radius from the
+        obstacles mapped (a goal inside or against an obstacle). Outside the map: None."""
+        g = self.grid
+        if g.empty:
+            return None
+        goal = np.asarray(goal_ne_m, dtype=np.float64)
+        c = g.cell_of(goal)
+        if not g.inside(c):
+            return None
+        r = int(math.ceil(goal_radius_m / g.res))
+        i0, j0 = max(c[0] - r, 0), max(c[1] - r, 0)
+        w = self.costs.weights[i0:c[0] + r + 1, j0:c[1] + r + 1]
+        ii, jj = np.mgrid[i0:i0 + w.shape[0], j0:j0 + w.shape[1]]
+        near = np.hypot(*(g.center_of(np.stack([ii, jj], -1)) - goal).transpose(2, 0, 1)) \
+            <= goal_radius_m
+        if np.isfinite(w[near]).any():
+            return None
+        occ = g.occupied()[i0:c[0] + r + 1, j0:c[1] + r + 1]
+        if not occ.any():
+            return None
+        return (f"goal ({goal[0]:.2f}, {goal[1]:.2f}) m lies inside or against an obstacle "
+                f"the lidar shows: no point within {goal_radius_m:g} m of it keeps the "
+                f"vehicle radius {self.config.planner.vehicle_radius_m:g} m clear")
+
+    # ------------------------------------------------------------------ views
+    def snapshot(self, path_points: int = 40) -> dict[str, Any]:
+        """The planner's state for a flight log: map (3 states as a base64 string of int8:
+        -1 unknown, 0 free, 1 occupied, row = north), origin, resolution, path, goal."""
+        import base64
+
+        g = self.grid
+        state = np.full(g.shape, -1, dtype=np.int8)
+        state[g.free()] = 0
+        state[g.occupied()] = 1
+        path = None
+        if self.path_ne_m is not None:
+            step = max(1, len(self.path_ne_m) // path_points)
+            path = np.vstack([self.path_ne_m[::step], self.path_ne_m[-1:]]).round(2).tolist()
+        return {"origin_ne_m": self.grid.origin_ne_m.tolist(), "resolution_m": g.res,
+                "shape": list(g.shape), "cells_b64": base64.b64encode(state.tobytes()).decode(),
+                "path_ne_m": path,
+                "goal_ne_m": None if self.goal_ne_m is None else self.goal_ne_m.tolist()}
+
+
+def decode_map(snapshot: dict[str, Any]) -> np.ndarray:
+    """The int8 state grid of :meth:`Navigator.snapshot` (-1 unknown, 0 free, 1 occupied)."""
+    import base64
+
+    raw = np.frombuffer(base64.b64decode(snapshot["cells_b64"]), dtype=np.int8)
+    return raw.reshape(snapshot["shape"])
+
+
+class BatchedNavigator:
+    """One :class:`Navigator` per vehicle slot; batched callers pass arrays."""
+
+    def __init__(self, config: NavigatorConfig | None, num_envs: int) -> None:
+        self.config = config if config is not None else NavigatorConfig()
+        self.navs = [Navigator(self.config) for _ in range(num_envs)]
+        self._done_plans = 0
+        self._done_stalls = 0
+
+    @property
+    def plans(self) -> int:
+        """Plans made over all episodes so far."""
+        return self._done_plans + sum(nv.plans for nv in self.navs)
+
+    @property
+    def stalls(self) -> int:
+        return self._done_stalls + sum(nv.stalls for nv in self.navs)
+
+    def reset(self, slots, goals_ne_m: np.ndarray) -> None:
+        for i in np.asarray(slots).reshape(-1):
+            nav = self.navs[int(i)]
+            self._done_plans += nav.plans
+            self._done_stalls += nav.stalls
+            nav.reset()
+            nav.set_goal(goals_ne_m[int(i)])
+
+    def update(self, active: np.ndarray, t_s: np.ndarray, pos_ne_m: np.ndarray,
+               yaw_rad: np.ndarray, distances_cm: np.ndarray, increment_deg: float,
+               angle_offset_deg: float, max_distance_cm: float, min_distance_cm: float = 0.0
+               ) -> tuple[np.ndarray, list[NavDecision | None]]:
+        """Subgoals (N, 2) (NaN rows where unreachable or inactive) and the decisions."""
+        n = len(self.navs)
+        sub = np.full((n, 2), np.nan)
+        out: list[NavDecision | None] = [None] * n
+        for i in np.flatnonzero(active):
+            d = self.navs[i].update(float(t_s[i]), pos_ne_m[i], float(yaw_rad[i]),
+                                    distances_cm[i], increment_deg, angle_offset_deg,
+                                    max_distance_cm, min_distance_cm)
+            out[i] = d
+            if d.subgoal_ne_m is not None:
+                sub[i] = d.subgoal_ne_m
+        return sub, out

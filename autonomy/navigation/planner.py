@@ -1,0 +1,225 @@
+"""Global planning on the online map: an inflated cost grid, grid A*, line-of-sight pruning.
+
+Costs (``CostGrid``, one float32 weight per map cell, what the A* pays to enter a cell):
+
+* a cell within ``vehicle_radius_m`` of an occupied cell's centre is lethal (``inf``);
+* between that and ``inflation_m`` the cost decays from ``1 + inflation_cost`` to 1
+  (quadratically), so routes keep off walls where they can, as Nav2's inflation layer does;
+* free cells cost 1, unknown cells ``unknown_cost`` (1.5): unknown space is optimistic,
+  so the plan explores, but a route through mapped free space is preferred to a shortcut
+  through a gap the sparse scan has not closed yet;
+* ``blocked`` cells (marked by a stall, see :mod:`autonomy.navigation.navigator`) are lethal.
+
+The weights are kept up to date incrementally from the map's ``became_occupied`` /
+``became_free`` cells (a stamp of the inflation kernel per new occupied cell, a local
+re-computation around freed ones), so an update costs what changed, not the map's size.
+
+A* is ``pyastar2d`` (a C++ grid A*, 8-connected, a move pays the weight of the cell it
+enters; chosen over scikit-image's MCP and scipy's csgraph because it searches from start to
+goal only and measured fastest on 300 x 300 grids, see docs/navigation.md). Its path is a
+chain of cells; ``prune`` keeps the farthest cell along it that is in line of sight
+(no cell closer than ``los_clearance_m`` to an occupied cell on the straight segment).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pyastar2d
+from scipy import ndimage
+
+from autonomy.navigation.grid import OccupancyGrid
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """vehicle_radius_m: lethal distance from an occupied cell centre (the vehicle's radius).
+    inflation_m / inflation_cost: soft cost zone and its peak extra cost per cell.
+    los_clearance_m: a straight shortcut must keep this from occupied cells (>= radius).
+    unknown_cost: weight of a never-seen cell (>= 1; 1 = fully optimistic)."""
+
+    vehicle_radius_m: float = 0.3
+    inflation_m: float = 1.0
+    inflation_cost: float = 6.0
+    los_clearance_m: float = 0.4
+    unknown_cost: float = 1.5
+
+    def __post_init__(self) -> None:
+        for name in ("vehicle_radius_m", "inflation_m", "los_clearance_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PlannerConfig.{name} must be a positive number, got {v!r}")
+        if not (math.isfinite(self.unknown_cost) and self.unknown_cost >= 1):
+            raise ValueError(f"PlannerConfig.unknown_cost must be >= 1, got {self.unknown_cost!r}")
+        if not (math.isfinite(self.inflation_cost) and self.inflation_cost >= 0):
+            raise ValueError(f"PlannerConfig.inflation_cost must be >= 0, got "
+                             f"{self.inflation_cost!r}")
+        if self.inflation_m < self.vehicle_radius_m:
+            raise ValueError(f"PlannerConfig.inflation_m ({self.inflation_m}) must be >= "
+                             f"vehicle_radius_m ({self.vehicle_radius_m})")
+        if self.los_clearance_m < self.vehicle_radius_m:
+            raise ValueError(f"PlannerConfig.los_clearance_m ({self.los_clearance_m}) must "
+                             f"be >= vehicle_radius_m ({self.vehicle_radius_m})")
+
+    def cost_at(self, distance_m: np.ndarray) -> np.ndarray:
+        """Weight of a cell whose centre is ``distance_m`` from the nearest occupied centre."""
+        d = np.asarray(distance_m, dtype=np.float64)
+        span = max(self.inflation_m - self.vehicle_radius_m, 1e-9)
+        f = np.clip((self.inflation_m - d) / span, 0.0, 1.0)
+        cost = 1.0 + self.inflation_cost * f * f
+        return np.where(d < self.vehicle_radius_m, np.inf, cost).astype(np.float32)
+
+
+class CostGrid:
+    """Planner weights over an :class:`OccupancyGrid`, kept in step with it by ``sync``."""
+
+    def __init__(self, grid: OccupancyGrid, config: PlannerConfig | None = None) -> None:
+        self.grid = grid
+        self.config = config if config is not None else PlannerConfig()
+        self.weights = np.ones(grid.shape, dtype=np.float32)
+        self.blocked = np.zeros(grid.shape, dtype=bool)
+        self._origin = grid.origin_ne_m.copy()
+        self.rebuild()
+
+    @cached_property
+    def _kernel(self) -> tuple[int, np.ndarray]:
+        r = int(math.ceil(self.config.inflation_m / self.grid.res))
+        ii, jj = np.mgrid[-r:r + 1, -r:r + 1]
+        return r, self.config.cost_at(np.hypot(ii, jj) * self.grid.res)
+
+    @cached_property
+    def los_limit(self) -> float:
+        """Largest weight a line-of-sight cell may have (cost at ``los_clearance_m``)."""
+        c = self.config
+        return float(c.cost_at(np.array(c.los_clearance_m))) + 1e-4
+
+    def rebuild(self) -> None:
+        """Recompute every weight from the map (a distance transform of the whole grid)."""
+        self.weights = self._weights_of(self.grid.occupied())
+        self._apply_blocked()
+
+    def _weights_of(self, occ: np.ndarray) -> np.ndarray:
+        if not occ.any():
+            return np.ones(occ.shape, dtype=np.float32)
+        d = ndimage.distance_transform_edt(~occ) * self.grid.res
+        return self.config.cost_at(d)
+
+    def _apply_blocked(self) -> None:
+        if self.blocked.any():
+            self.weights[self.blocked] = np.inf
+
+    def _follow_growth(self) -> None:
+        """The map was padded: pad the weights and blocked cells the same way."""
+        g = self.grid
+        if self.weights.size == 0:
+            self.weights = np.ones(g.shape, dtype=np.float32)
+            self.blocked = np.zeros(g.shape, dtype=bool)
+            self._origin = g.origin_ne_m.copy()
+            return
+        shift = np.rint((self._origin - g.origin_ne_m) / g.res).astype(int)
+        h, w = g.shape
+        oh, ow = self.weights.shape
+        pad = ((shift[0], h - oh - shift[0]), (shift[1], w - ow - shift[1]))
+        self.weights = np.pad(self.weights, pad, constant_values=1.0)
+        self.blocked = np.pad(self.blocked, pad, constant_values=False)
+        self._origin = g.origin_ne_m.copy()
+
+    def sync(self) -> None:
+        """Bring the weights up to date with the map's last update."""
+        g = self.grid
+        if self.weights.shape != g.shape:
+            self._follow_growth()
+        r, kernel = self._kernel
+        h, w = g.shape
+        for i, j in g.became_occupied:
+            i0, i1, j0, j1 = max(i - r, 0), min(i + r + 1, h), max(j - r, 0), min(j + r + 1, w)
+            k = kernel[i0 - i + r:i1 - i + r, j0 - j + r:j1 - j + r]
+            np.maximum(self.weights[i0:i1, j0:j1], k, out=self.weights[i0:i1, j0:j1])
+        if g.became_free.size:
+            # re-compute around the freed cells, tile by tile (freed cells can be scattered
+            # over the map; one bounding box could be all of it)
+            tile = 4 * r + 1
+            keys = np.unique(g.became_free // tile, axis=0)
+            occ_all = g.occupied()
+            for key in keys:
+                lo = key * tile - r
+                hi = key * tile + tile + r
+                self._recompute(occ_all, lo, hi)
+
+    def _recompute(self, occ_all: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Weights of cells [lo, hi) from the occupied cells up to the kernel radius beyond."""
+        r, _ = self._kernel
+        h, w = self.grid.shape
+        p0, p1 = np.maximum(lo - r, 0), np.minimum(hi + r, (h, w))
+        patch = self._weights_of(occ_all[p0[0]:p1[0], p0[1]:p1[1]])
+        a0, a1 = np.maximum(lo, 0), np.minimum(hi, (h, w))
+        if np.any(a1 <= a0):
+            return
+        self.weights[a0[0]:a1[0], a0[1]:a1[1]] = \
+            patch[a0[0] - p0[0]:a1[0] - p0[0], a0[1] - p0[1]:a1[1] - p0[1]]
+        view = self.weights[a0[0]:a1[0], a0[1]:a1[1]]
+        view[self.blocked[a0[0]:a1[0], a0[1]:a1[1]]] = np.inf
+
+    def block(self, cells: np.ndarray) -> None:
+        """Mark cells (K, 2) [i, j] lethal until :meth:`unblock` (a stall's memory)."""
+        c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        c = c[self.grid.inside(c)]
+        self.blocked[c[:, 0], c[:, 1]] = True
+        self.weights[c[:, 0], c[:, 1]] = np.inf
+
+    def unblock(self) -> None:
+        if self.blocked.any():
+            self.blocked[:] = False
+            self.rebuild()
+
+    # ------------------------------------------------------------------ queries
+    def plan_weights(self) -> np.ndarray:
+        """What A* pays per cell: the inflated weights, at least ``unknown_cost`` on cells
+        the map does not know."""
+        u = self.config.unknown_cost
+        if u <= 1.0:
+            return self.weights
+        lo = self.grid.log_odds
+        cfg = self.grid.config
+        unknown = (lo >= cfg.free_below) & (lo <= cfg.occupied_above)
+        return np.where(unknown, np.maximum(self.weights, np.float32(u)), self.weights)
+
+    def lethal(self, cells: np.ndarray) -> np.ndarray:
+        c = np.asarray(cells)
+        ok = self.grid.inside(c)
+        out = np.ones(c.shape[:-1], dtype=bool)
+        out[ok] = ~np.isfinite(self.weights[c[ok][:, 0], c[ok][:, 1]])
+        return out
+
+    def line_of_sight(self, a_ne_m: np.ndarray, b_ne_m: np.ndarray) -> np.ndarray:
+        """For segments a -> b (a (2,) or (C, 2); b (C, 2)): True where every cell the segment
+        crosses (sampled at res / 2) is inside the map with weight <= the LOS limit."""
+        b = np.asarray(b_ne_m, dtype=np.float64).reshape(-1, 2)
+        a = np.broadcast_to(np.asarray(a_ne_m, dtype=np.float64), b.shape)
+        length = np.hypot(*(b - a).T)
+        n = int(math.ceil(float(length.max(initial=0.0)) / (self.grid.res / 2.0))) + 1
+        s = np.linspace(0.0, 1.0, max(n, 2))
+        pts = a[:, None, :] + s[None, :, None] * (b - a)[:, None, :]
+        cells = self.grid.cell_of(pts)
+        ok = self.grid.inside(cells)
+        wv = np.full(ok.shape, np.inf, dtype=np.float32)
+        wv[ok] = self.weights[cells[ok][:, 0], cells[ok][:, 1]]
+        return np.all(wv <= self.los_limit, axis=1)
+
+
+def astar(weights: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+          ) -> np.ndarray | None:
+    """8-connected A* over ``weights`` (>= 1, inf = blocked): (K, 2) cells start..goal or
+    None when no path exists. A start or goal on a blocked cell is the caller's to fix."""
+    path = pyastar2d.astar_path(weights, start, goal, allow_diagonal=True)
+    if path is None or len(path) == 0:
+        return None
+    return np.asarray(path, dtype=np.int64)
+
+
+def path_length_m(points_ne_m: np.ndarray) -> float:
+    p = np.asarray(points_ne_m, dtype=np.float64).reshape(-1, 2)
+    return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
