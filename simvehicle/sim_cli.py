@@ -44,7 +44,8 @@ SpawnSpec = str | tuple[float, float, float]
 class SimSettings:
     """Everything ``uavnav sim`` needs, parsed and validated.
 
-    scenario: built-in name, TOML path or ``procedural:SEED``. instances: vehicles, instance
+    scenario: built-in name, TOML path, ``procedural:SEED`` or
+    ``procedural-building:SEED``. instances: vehicles, instance
     ``i`` on PX4 SITL's ports + i with system id ``system_id_base + i`` (PX4 SITL uses
     ``MAV_SYS_ID = instance + 1``). seed: instance ``i`` uses ``seed + i``.
     home: (lat deg, lon deg, alt m AMSL) reported as the global position of the local origin.
@@ -213,7 +214,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper-room", metavar="NAME|FILE",
                    help="built-in room (empty-room, paper-room: the curriculum's rooms; open: "
                         "200 m open space for PX4 client examples), a scenario TOML file, or "
-                        "procedural:SEED (default: paper-room)")
+                        "procedural:SEED, procedural-building:SEED (default: paper-room)")
     p.add_argument("--instances", type=int, default=1, metavar="K",
                    help="number of vehicles; instance i uses PX4 SITL's ports + i (default 1)")
     p.add_argument("--speed-factor", type=_positive, default=1.0, metavar="F",
@@ -361,9 +362,26 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
 
 
 def load_room(name_or_path: str) -> Any:
-    """A Scenario from a built-in name, a TOML path or ``procedural:SEED``."""
-    from simvehicle.world import ProceduralConfig, generate_room, load_scenario
+    """A Scenario from a built-in name, a TOML path, ``procedural:SEED`` or
+    ``procedural-building:SEED``."""
+    from simvehicle.world import (
+        BuildingConfig,
+        ProceduralConfig,
+        generate_building,
+        generate_room,
+        load_scenario,
+    )
 
+    if name_or_path.startswith("procedural-building:"):
+        text = name_or_path.split(":", 1)[1]
+        try:
+            seed = int(text)
+        except ValueError:
+            raise ValueError(
+                f"procedural building needs an integer seed, got {name_or_path!r} "
+                "(e.g. procedural-building:7)"
+            ) from None
+        return generate_building(seed, BuildingConfig())
     if name_or_path.startswith("procedural:"):
         text = name_or_path.split(":", 1)[1]
         try:

@@ -17,11 +17,21 @@ SHIELD_MIN_DISTANCE_M = 0.5  # autonomy.safety.SafetyConfig's default (checked i
 
 
 def _world_show(args: argparse.Namespace) -> int:
-    from simvehicle.world import ProceduralConfig, ScenarioError, generate_room, load_scenario
+    from simvehicle.world import (
+        BuildingConfig,
+        ProceduralConfig,
+        ScenarioError,
+        generate_building,
+        generate_room,
+        load_scenario,
+    )
     from simvehicle.world.plot import save_top_view
 
     try:
-        if args.scenario.startswith("procedural:"):
+        if args.scenario.startswith("procedural-building:"):
+            seed = int(args.scenario.split(":", 1)[1])
+            scenario = generate_building(seed, BuildingConfig())
+        elif args.scenario.startswith("procedural:"):
             seed = int(args.scenario.split(":", 1)[1])
             scenario = generate_room(ProceduralConfig(), seed=seed)
         else:
@@ -48,7 +58,8 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
     show = wsub.add_parser("show", help="describe a scenario and draw its top view")
     show.add_argument(
         "scenario",
-        help="built-in name (empty-room, paper-room), a TOML file, or procedural:SEED",
+        help="built-in name (empty-room, paper-room), a TOML file, procedural:SEED or "
+        "procedural-building:SEED",
     )
     show.add_argument("--png", help="write a top-view PNG here")
     show.add_argument("--toml", action="store_true", help="print the scenario as TOML")

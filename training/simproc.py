@@ -35,7 +35,8 @@ class SimProcessError(RuntimeError):
 class SimProcessConfig:
     """What the background simulator flies.
 
-    scenario: built-in name, TOML path or ``procedural:SEED`` (``uavnav sim --scenario``).
+    scenario: built-in name, TOML path, ``procedural:SEED`` or ``procedural-building:SEED``
+    (``uavnav sim --scenario``).
     speed_factor: simulated seconds per wall second. seed: the simulator's random seed.
     lidar_beams: lidar beams over 360 deg. sim_control: accept MAV_CMD_USER_1..5 (episode
     resets). extra_args: more ``uavnav sim`` options, passed as they are.

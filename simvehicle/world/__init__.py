@@ -1,7 +1,17 @@
-"""The simulated indoor world: scenarios, geometry, procedural rooms, top-view plots."""
+"""The simulated indoor world: scenarios, geometry, procedural rooms and buildings,
+reachability on the true map, top-view plots."""
 
+from simvehicle.world.building import FAMILIES, BuildingConfig, family_of, generate_building
 from simvehicle.world.geometry import Box, Cylinder, Geometry
 from simvehicle.world.procedural import ProceduralConfig, generate_room
+from simvehicle.world.reachability import (
+    FreeGrid,
+    components,
+    free_grid,
+    reachable,
+    shortest_path,
+    shortest_path_m,
+)
 from simvehicle.world.scenario import (
     BUILTIN_NAMES,
     Scenario,
@@ -13,14 +23,24 @@ from simvehicle.world.scenario import (
 
 __all__ = [
     "BUILTIN_NAMES",
+    "FAMILIES",
     "Box",
+    "BuildingConfig",
     "Cylinder",
+    "FreeGrid",
     "Geometry",
     "ProceduralConfig",
     "Scenario",
     "ScenarioError",
+    "components",
+    "family_of",
+    "free_grid",
+    "generate_building",
     "generate_room",
     "load_scenario",
     "parse_scenario",
+    "reachable",
     "safest_point",
+    "shortest_path",
+    "shortest_path_m",
 ]

@@ -175,3 +175,33 @@ def test_bad_settings_are_explained():
         IndoorNavEnv(scenaro="paper-room")
     with pytest.raises(ValueError, match="reward_model"):
         NavEnvConfig(reward_model=3)
+
+
+def test_building_specs_parse_to_tagged_seeds_beside_rooms():
+    from simvehicle.world import ScenarioError
+    from training.envs.scenarios import BuildingSeed, parse_spec, resolve_scenarios, scenario_of
+
+    assert parse_spec("procedural-building:3-5") == (BuildingSeed(3), BuildingSeed(4),
+                                                    BuildingSeed(5))
+    assert parse_spec("paper-room,procedural:2,procedural-building:2*2") == (
+        "paper-room", 2, BuildingSeed(2), BuildingSeed(2))
+    assert scenario_of(BuildingSeed(2)).name == "building-2"
+    assert scenario_of(2).name == "procedural-2"  # an int is still a procedural room
+    assert [s.name for s in resolve_scenarios("procedural-building:0-1")] == ["building-0",
+                                                                              "building-1"]
+    for bad in ("procedural-building:x", "procedural-building:5-3", "procedural-building:-1"):
+        with pytest.raises(ScenarioError, match="procedural-building"):
+            parse_spec(bad)
+
+
+def test_building_pool_runs_in_the_fast_env_and_selects_over_sim_control():
+    from training.envs.mavlink_env import room_pool
+
+    rooms = room_pool("procedural:4,procedural-building:7")
+    assert [r.selector for r in rooms] == [(-1.0, 4.0), (-2.0, 7.0)]
+    assert rooms[1].spec == "procedural-building:7"
+    venv = IndoorNavVecEnv(NavEnvConfig(scenario="procedural-building:0-1"), num_envs=2, seed=0)
+    venv.reset()
+    obs, _, _, _ = venv.step(np.zeros(2, dtype=np.int64))
+    assert np.isfinite(obs).all()
+    venv.close()

@@ -69,7 +69,7 @@ from simvehicle.disturbance import DisturbanceConfig
 from simvehicle.world import Scenario
 from simvehicle.world.scenario import BUILTIN_NAMES
 from training.envs.config import NavEnvConfig
-from training.envs.scenarios import parse_spec, scenario_of
+from training.envs.scenarios import BuildingSeed, parse_spec, scenario_of
 from training.envs.spaces import make_spaces
 from training.rewards import TERMS, RewardConfig, compute_rewards
 
@@ -170,7 +170,8 @@ class MavlinkEnvConfig:
 @dataclass(frozen=True)
 class Room:
     """One room of the env's pool and how sim control USER_2 selects it: ``selector`` is
-    (param1, param2) — built-in index, or (-1, seed) for a procedural room, or (NaN, NaN)
+    (param1, param2) — built-in index, or (-1, seed) for a procedural room, (-2, seed) for
+    a procedural building, or (NaN, NaN)
     for a scenario file the simulator must already fly."""
 
     scenario: Scenario
@@ -184,7 +185,9 @@ def room_pool(spec: str) -> tuple[Room, ...]:
     rooms = []
     for entry in parse_spec(spec):
         sc = scenario_of(entry)
-        if isinstance(entry, int):
+        if isinstance(entry, BuildingSeed):
+            rooms.append(Room(sc, (-2.0, float(entry.seed)), f"procedural-building:{entry.seed}"))
+        elif isinstance(entry, int):
             rooms.append(Room(sc, (-1.0, float(entry)), f"procedural:{entry}"))
         elif entry in BUILTIN_NAMES:
             rooms.append(Room(sc, (float(BUILTIN_NAMES.index(entry)), _NAN), entry))
@@ -262,7 +265,8 @@ class MavlinkNavEnv(gym.Env):
         self.rooms = room_pool(self.config.scenario)
         if len(self.rooms) > 1 and any(math.isnan(r.selector[0]) for r in self.rooms):
             raise ValueError(f"scenario {self.config.scenario!r}: a pool of rooms can only hold "
-                             "built-in and procedural rooms (sim control cannot load files)")
+                             "built-in and procedural rooms or buildings (sim control cannot load "
+                             "files)")
         self.estimator = VehicleEstimator()
         self.altitude = AltitudeHold(self.link_config.altitude_hold)
         self.shield = SafetyShield(replace(self.link_config.shield, decision_period_s=self.period_s)

@@ -2,21 +2,41 @@
 scenarios it names.
 
 Syntax: a built-in name or a TOML path; ``procedural:SEED`` or ``procedural:FIRST-LAST``
-(generated rooms); ``NAME*K`` repeats an entry K times (so it gets K times the vehicle
+(generated rooms); ``procedural-building:SEED`` or ``procedural-building:FIRST-LAST``
+(generated buildings, :mod:`simvehicle.world.building`); ``NAME*K`` repeats an entry K times (so it gets K times the vehicle
 slots); comma-joined lists make one pool: ``"paper-room*16,procedural:0-47"``.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
-from simvehicle.world import ProceduralConfig, Scenario, ScenarioError, generate_room, load_scenario
+from simvehicle.world import (
+    BuildingConfig,
+    ProceduralConfig,
+    Scenario,
+    ScenarioError,
+    generate_building,
+    generate_room,
+    load_scenario,
+)
 
 MAX_PROCEDURAL_SEED = 2**24  # sim control carries seeds as float32: exact below 2^24
 
 
-def parse_spec(spec: str) -> tuple[str | int, ...]:
-    """The entries of a spec in pool order: a name/path (str) or a procedural seed (int)."""
+class BuildingSeed(NamedTuple):
+    """A :func:`parse_spec` entry naming a procedural building (a plain int names a room)."""
+
+    seed: int
+
+
+Entry = str | int | BuildingSeed
+
+
+def parse_spec(spec: str) -> tuple[Entry, ...]:
+    """The entries of a spec in pool order: a name/path (str), a procedural room seed (int)
+    or a procedural building seed (:class:`BuildingSeed`)."""
     if "," in spec:
         return tuple(e for part in spec.split(",") for e in parse_spec(part.strip()))
     if "*" in spec:
@@ -28,24 +48,32 @@ def parse_spec(spec: str) -> tuple[str | int, ...]:
         if k < 1:
             raise ScenarioError(f"bad repetition in {spec!r}: COUNT must be >= 1")
         return parse_spec(name) * k
-    if spec.startswith("procedural:"):
-        body = spec.split(":", 1)[1]
-        try:
-            lo, hi = (int(x) for x in body.split("-", 1)) if "-" in body else (int(body),) * 2
-        except ValueError:
-            raise ScenarioError(
-                f"bad procedural spec {spec!r}: write procedural:SEED or procedural:FIRST-LAST"
-            ) from None
-        if not 0 <= lo <= hi < MAX_PROCEDURAL_SEED:
-            raise ScenarioError(f"procedural seeds in {spec!r} must satisfy 0 <= FIRST <= LAST "
-                                "< 2^24")
-        return tuple(range(lo, hi + 1))
+    for prefix in ("procedural:", "procedural-building:"):
+        if spec.startswith(prefix):
+            seeds = _seed_range(spec, prefix)
+            return tuple(BuildingSeed(k) for k in seeds) if "building" in prefix else seeds
     return (spec,)
 
 
+def _seed_range(spec: str, prefix: str) -> tuple[int, ...]:
+    body = spec[len(prefix):]
+    try:
+        lo, hi = (int(x) for x in body.split("-", 1)) if "-" in body else (int(body),) * 2
+    except ValueError:
+        raise ScenarioError(
+            f"bad {prefix[:-1]} spec {spec!r}: write {prefix}SEED or {prefix}FIRST-LAST"
+        ) from None
+    if not 0 <= lo <= hi < MAX_PROCEDURAL_SEED:
+        raise ScenarioError(f"{prefix[:-1]} seeds in {spec!r} must satisfy 0 <= FIRST <= "
+                            "LAST < 2^24")
+    return tuple(range(lo, hi + 1))
+
+
 @lru_cache(maxsize=4096)
-def scenario_of(entry: str | int) -> Scenario:
+def scenario_of(entry: Entry) -> Scenario:
     """The scenario of one :func:`parse_spec` entry (generated rooms are cached)."""
+    if isinstance(entry, BuildingSeed):
+        return generate_building(entry.seed, BuildingConfig())
     if isinstance(entry, int):
         return generate_room(ProceduralConfig(), seed=entry)
     return load_scenario(entry)
