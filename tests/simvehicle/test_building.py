@@ -153,3 +153,20 @@ def test_sim_control_loads_a_building():
     pair.command(mavlink2.MAV_CMD_USER_2, -2, 7, 0)
     assert pair.last_ack(mavlink2.MAV_CMD_USER_2).result == mavlink2.MAV_RESULT_ACCEPTED
     assert pair.ap.scenario == generate_building(7)
+
+
+def test_a_disconnected_layout_is_redrawn_then_refused(monkeypatch):
+    import simvehicle.world.building as building
+    from simvehicle.world import Box
+
+    draws = []
+
+    def split_in_two(rng, c):  # a wall across the whole building: never connected
+        draws.append(1)
+        return building._Layout(30.0, 30.0, [Box(15.0, 15.0, 0.2, 30.0 - 2e-6)], [],
+                                [(0.0, 15.0, 0.0, 30.0), (15.0, 30.0, 0.0, 30.0)])
+
+    monkeypatch.setitem(building._DRAW, "rooms", split_in_two)
+    with pytest.raises(ScenarioError, match=r"seed 0.*not connected"):
+        generate_building(0, BuildingConfig(max_tries=3))
+    assert len(draws) == 3
