@@ -131,3 +131,25 @@ def test_bad_grid_arguments_are_refused():
         free_grid(Geometry(5.0, 5.0), R, 0.0)
     with pytest.raises(ValueError, match="vehicle_radius_m"):
         free_grid(Geometry(5.0, 5.0), -1.0)
+
+
+def test_the_16_connected_search_fixes_the_way_round_that_the_chebyshev_a_star_misjudges():
+    import pyastar2d
+
+    from simvehicle.world import generate_building
+    from simvehicle.world.reachability import _length, _pulled
+
+    sc = generate_building(2)  # concave traps in an open room: many ways round
+    grid = free_grid(sc.geometry, R)
+    pts = sc.points_ne_m
+    gains = []
+    for k in range(1, 8):
+        a, b = pts[0], pts[k]
+        ca, cb = grid.to_cell(np.stack([a, b]))
+        cells = pyastar2d.astar_path(grid.weights, tuple(map(int, ca)), tuple(map(int, cb)),
+                                     allow_diagonal=True)
+        a_star_only = _length(_pulled(grid, cells, a, b))
+        length = shortest_path_m(grid, a, b)
+        assert math.dist(a, b) - 1e-9 <= length <= a_star_only + 1e-9
+        gains.append(a_star_only / length - 1)
+    assert max(gains) > 0.03  # the A* alone went a way round more than 3 % longer
