@@ -28,9 +28,9 @@ from pathlib import Path
 from autonomy.actions import PAPER_ACTIONS
 from autonomy.config_file import INFERENCE_CHOICES, ConfigError, FlyConfig, merge_fly_args
 from autonomy.link import BACKENDS, LinkError, check_url, open_link
+from autonomy.navigation import Navigator
 from autonomy.observation import ObservationSpec
 from autonomy.policy import Policy, PolicyBundleError, choose_backend
-from autonomy.navigation import Navigator
 from autonomy.runtime import TLOG, GoalError, PolicyRuntime, RuntimeConfig
 from autonomy.safety import SafetyShield
 

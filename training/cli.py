@@ -154,6 +154,7 @@ def _eval(args: argparse.Namespace) -> int:
     import logging
 
     from autonomy.link import LinkError
+    from autonomy.navigation import NavigatorConfig
     from autonomy.policy import Policy, PolicyBundleError
     from autonomy.safety import SafetyConfig
     from simvehicle.world import ScenarioError
@@ -166,33 +167,43 @@ def _eval(args: argparse.Namespace) -> int:
     episodes = args.episodes if args.episodes is not None else (
         1000 if args.mode == "fast" else 50)
     shields = {"off": [False], "on": [True], "both": [False, True]}[args.shield]
+    planners = {"off": [False], "on": [True], "both": [False, True]}[args.planner]
     results = {}
     try:
         policy = Policy.load(_resolve_bundle(args.bundle))
         spec = policy.spec
+        steps = args.max_episode_steps if args.max_episode_steps is not None else int(
+            spec.raw.get("max_episode_steps", 300))
         cfg = NavEnvConfig(scenario=args.scenario,
                            reward_model=int(spec.raw.get("reward_model", 2)),
                            lidar_beams=spec.observation.num_beams,
                            lidar_range_m=spec.observation.max_range_m,
                            decision_period_s=spec.decision_period_s,
-                           max_episode_steps=int(spec.raw.get("max_episode_steps", 300)))
-        for on in shields:
+                           max_episode_steps=steps)
+        combos = [(p, s) for p in planners for s in shields]
+        for plan_on, on in combos:
             shield = SafetyConfig(min_distance_m=args.min_distance,
                                   decision_period_s=spec.decision_period_s) if on else None
-            keep = 12 if args.png and on == shields[-1] else 0
+            planner = NavigatorConfig() if plan_on else None
+            keep = 12 if args.png and (plan_on, on) == combos[-1] else 0
             if args.mode == "fast":
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
-                               keep_trajectories=keep, progress=not args.no_progress, shield=shield)
+                               keep_trajectories=keep, progress=not args.no_progress, shield=shield,
+                               planner=planner)
             else:
                 from training.envs.mavlink_env import MavlinkEnvConfig
 
                 link = MavlinkEnvConfig(url=args.connect, speed_factor=args.speed_factor,
-                                        shield=shield,
+                                        shield=shield, planner=planner,
                                         pause_between_steps=args.pause_between_steps)
                 res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
                                        keep_trajectories=keep, progress=not args.no_progress)
                 _warn_late_steps(res.details, args.speed_factor)
-            results["shield_on" if on else "shield_off"] = res
+            key = "shield_on" if on else "shield_off"
+            if len(planners) > 1:
+                key = ("planner_on" if plan_on else "planner_off") + (
+                    f"+{key}" if len(shields) > 1 else "")
+            results[key] = res
     except (PolicyBundleError, ScenarioError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -214,17 +225,21 @@ def _eval(args: argparse.Namespace) -> int:
         return 0
     for key, res in results.items():
         t = res.mean_time_to_goal_s
-        e = res.path_efficiency
+        e = res.path_length_ratio
         extra = ""
+        if res.spl is not None:
+            extra += f"  SPL {res.spl:.3f}"
+        if res.unreachable_rate:
+            extra += f"  unreachable {res.unreachable_rate:.1%}"
         if res.shield:
-            extra = (f"  interventions {res.interventions or 'none'} in "
+            extra += (f"  interventions {res.interventions or 'none'} in "
                      f"{res.episodes_with_intervention} episodes")
         print(f"{args.scenario} [{res.mode}, {key.replace('_', ' ')}]: {res.episodes} episodes  "
               f"goal {res.goal_rate:.1%}  collision {res.collision_rate:.1%}  "
               f"timeout {res.timeout_rate:.1%}  "
               f"time to goal {t if t is None else f'{t:.1f} s'}  "
-              f"path efficiency {e if e is None else f'{e:.3f}'}{extra}")
-    if len(results) == 2:
+              f"path/straight line {e if e is None else f'{e:.3f}'}{extra}")
+    if set(results) == {"shield_off", "shield_on"}:
         print(f"goal rate without shield {results['shield_off'].goal_rate:.1%}, "
               f"with shield {results['shield_on'].goal_rate:.1%}")
     return 0
@@ -234,7 +249,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="evaluate a policy bundle (fast simulation or over MAVLink)")
     e.add_argument("bundle", help="bundle directory, or `default` for the bundled policy")
     e.add_argument("--scenario", default="paper-room",
-                   help="built-in name, TOML file, or procedural:A-B")
+                   help="built-in name, TOML file, procedural:A-B or procedural-building:A-B")
     e.add_argument("--mode", choices=["fast", "mavlink"], default="fast",
                    help="fast: the batched training simulation; mavlink: the runtime's link, "
                         "estimator and observation against `uavnav sim` over UDP")
@@ -262,6 +277,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                    help="log every start of a shield intervention to stderr")
     e.add_argument("--no-progress", action="store_true",
                    help="no progress bar on stderr (stdout stays the report or JSON)")
+    e.add_argument("--planner", choices=["off", "on", "both"], default="on",
+                   help="the navigation layer (online map + global planner; the policy flies to "
+                        "its subgoals): on (default), off (the policy alone), or both")
+    e.add_argument("--max-episode-steps", type=int, metavar="N",
+                   help="decisions before an episode times out (default: the bundle's, 300 = "
+                        "150 s; large buildings need more)")
     e.set_defaults(handler=_eval)
 
 

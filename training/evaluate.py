@@ -1,6 +1,11 @@
-"""Evaluation of a policy bundle: goal / collision / timeout rates, mean time to goal and path
-efficiency (path length / straight-line start-goal distance) over exactly N episodes,
-deterministic (argmax) actions, seeded.
+"""Evaluation of a policy bundle: goal / collision / timeout / unreachable rates, mean time
+to goal, ``path_length_ratio`` (path flown / straight-line start-goal distance, goal episodes,
+>= 1) and SPL (:mod:`training.spl`: success weighted by the shortest collision-free path on
+the true map) over exactly N episodes, deterministic (argmax) actions, seeded.
+
+With ``planner`` (fast) or ``MavlinkEnvConfig.planner`` (in the loop) the policy flies to
+the subgoals of :mod:`autonomy.navigation` (online map + global planner), as ``uavnav fly``
+does; an episode without a route for ``unreachable_timeout_s`` ends as ``unreachable``.
 
 * ``evaluate`` — fast: the batched training simulation (``training.envs.core``);
 * ``evaluate_mavlink`` — in the loop: the in-the-loop env (``training.envs.mavlink_env``),
@@ -24,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.navigation import BatchedNavigator, NavigatorConfig
 from autonomy.braking import UINT16_UNKNOWN, ResponseState, ScanArcs, admissible_speeds
+from autonomy.navigation import BatchedNavigator, NavigatorConfig
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.lidar import cast, to_obstacle_distance
@@ -346,7 +351,7 @@ def _spl_term(sim: BatchedNavSim, slot: int, success: bool) -> float:
 
 def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,
                      link: Any = None, keep_trajectories: int = 0,
-                     progress: bool = False) -> EvalResult:
+                     progress: bool = False, spl: bool = True) -> EvalResult:
     """Run exactly ``episodes`` episodes in the loop over MAVLink (``MavlinkNavEnv``).
 
     ``link`` is a ``training.envs.mavlink_env.MavlinkEnvConfig`` (None: start a simulator at
@@ -369,6 +374,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     steps = 0
     lost_texts: list[list[str]] = []
     collisions: list[dict] = []
+    spl_terms: list[float] = []
     bar = None
     if progress:
         from tqdm import tqdm
@@ -381,6 +387,8 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                                   options={"room": k % len(env.rooms)})
             traj = [info["pos_ne_m"]]
             goal_ne = info["goal_ne_m"]
+            start_ne = info["start_ne_m"]
+            room = env.rooms[k % len(env.rooms)].scenario
             while True:
                 obs, _, terminated, truncated, info = env.step(int(policy.act(obs)))
                 traj.append(info["pos_ne_m"])
@@ -392,6 +400,11 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
             if info["reason"] == "goal":
                 times.append(ep["l"] * config.decision_period_s)
                 effs.append(ep["path_length_m"] / max(ep["straight_line_m"], 1e-9))
+            if spl:
+                best = shortest_path_length_m(room, start_ne, goal_ne) \
+                    if info["reason"] == "goal" else None
+                spl_terms.append(0.0 if best is None else
+                                 best / max(float(ep["path_length_m"]), best))
             with_intervention += int(ep["steps_with_intervention"] > 0)
             if info["reason"] == "lost":
                 lost_texts.append(info.get("vehicle_texts", []))
@@ -420,4 +433,5 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
                       goals_ne_m=goals, mode="mavlink", shield=link.shield is not None,
                       interventions=counts, episodes_with_intervention=with_intervention,
-                      details=details)
+                      details=details, planner=link.planner is not None,
+                      spl=float(np.mean(spl_terms)) if spl_terms else None)

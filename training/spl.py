@@ -19,7 +19,7 @@ from simvehicle.world import Scenario
 RESOLUTION_M = 0.1
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=4)  # a 60 x 60 m grid with its search graph is ~70 MB
 def _free_grid(scenario: Scenario):
     from simvehicle.world.reachability import free_grid
 

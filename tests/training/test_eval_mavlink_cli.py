@@ -29,10 +29,12 @@ def test_eval_mode_mavlink_json_keys(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"episodes", "goal_rate", "collision_rate", "timeout_rate", "mean_time_to_goal_s",
-            "path_efficiency", "scenario"} <= set(res)
+            "path_length_ratio", "spl", "planner", "scenario"} <= set(res)
     assert res["episodes"] == 4 and res["mode"] == "mavlink" and res["shield"] is False
+    assert res["planner"] is True  # the default, as `uavnav fly`
     assert res["goal_rate"] + res["collision_rate"] + res["timeout_rate"] \
-        + res["details"]["lost_rate"] == pytest.approx(1.0)
+        + res["unreachable_rate"] + res["details"]["lost_rate"] == pytest.approx(1.0)
+    assert 0.0 <= res["spl"] <= res["goal_rate"]
     details = res["details"]
     assert {"late_steps", "offboard_recoveries", "speed_factor", "steps"} <= set(details)
     assert details["pause_between_steps"] is True and details["steps"] >= 4

@@ -62,6 +62,7 @@ from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
 from autonomy.link import CommandError, LinkError, open_link
 from autonomy.link.base import PX4_MODE_OFFBOARD
+from autonomy.navigation import Navigator, NavigatorConfig
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
 from autonomy.runtime import feed_pipeline
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
@@ -124,6 +125,9 @@ class MavlinkEnvConfig:
     altitude_hold: the down velocity sent with each step holds the altitude of the reset
       (:mod:`autonomy.altitude`, as the runtime does).
     sim_log: file for the started simulator's output (None: a temporary file).
+    planner: fly with the navigation layer (:mod:`autonomy.navigation`, as ``uavnav fly``):
+      the observation's goal is the planner's subgoal; no route: the step holds (setpoint
+      0) and after ``unreachable_timeout_s`` the episode ends as ``unreachable``.
     """
 
     url: str | None = None
@@ -139,6 +143,8 @@ class MavlinkEnvConfig:
     altitude_hold: AltitudeHoldConfig = AltitudeHoldConfig()
     pause_between_steps: bool = False
     sim_log: str | None = None
+    planner: NavigatorConfig | None = None
+    unreachable_timeout_s: float = 10.0
 
     def __post_init__(self) -> None:
         for name in ("speed_factor", "connect_timeout_s", "ready_timeout_s", "step_timeout_s"):
@@ -152,6 +158,9 @@ class MavlinkEnvConfig:
         if v is not None and not (isinstance(v, int | float) and 0 < v <= 60):
             raise ValueError("MavlinkEnvConfig.offboard_loss_timeout_s must be in (0, 60] s "
                              f"(COM_OF_LOSS_T's range) or None, got {v!r}")
+        if self.planner is not None and not isinstance(self.planner, NavigatorConfig):
+            raise ValueError("MavlinkEnvConfig.planner must be an autonomy.navigation."
+                             f"NavigatorConfig or None, got {type(self.planner).__name__}")
         if self.shield is not None and not isinstance(self.shield, SafetyConfig):
             raise ValueError("MavlinkEnvConfig.shield must be an autopilot.safety.SafetyConfig "
                              f"or None, got {type(self.shield).__name__}")
@@ -271,6 +280,9 @@ class MavlinkNavEnv(gym.Env):
         self.altitude = AltitudeHold(self.link_config.altitude_hold)
         self.shield = SafetyShield(replace(self.link_config.shield, decision_period_s=self.period_s)
                                    ) if self.link_config.shield else None
+        self.navigator = Navigator(self.link_config.planner) \
+            if self.link_config.planner is not None else None
+        self._hold = False
         self.late_steps = 0
         self.offboard_recoveries = 0
         self._lockstep_step = 0  # USER_5 run number (the simulator forgets it at each reset)
@@ -569,7 +581,15 @@ class MavlinkNavEnv(gym.Env):
         assert sc is not None and self._episode is not None
         msg = self._link.latest("OBSTACLE_DISTANCE")
         min_cm = float(getattr(msg, "min_distance", 0)) if msg is not None else 0.0
-        obs = build_observation(self.obs_spec, pos, yaw, self._episode["goal"], sc.distances_cm,
+        target = self._episode["goal"]
+        nav = self.navigator
+        if nav is not None:
+            d = nav.update(t, pos, yaw, sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
+                           sc.max_distance_cm, min_cm)
+            self._hold = d.subgoal_ne_m is None
+            if not self._hold:
+                target = np.asarray(d.subgoal_ne_m)
+        obs = build_observation(self.obs_spec, pos, yaw, target, sc.distances_cm,
                                 sc.increment_deg, sc.angle_offset_deg, min_cm,
                                 sc.max_distance_cm)[0]
         return obs, pos, yaw
@@ -623,6 +643,9 @@ class MavlinkNavEnv(gym.Env):
         self.reset_retries += attempt
         self._check_scan()
         goal = pts[b].astype(np.float64)
+        if self.navigator is not None:
+            self.navigator.reset()
+            self.navigator.set_goal(goal)
         self._episode = {"room": room, "goal": goal, "start": pts[a].astype(np.float64),
                          "steps": 0, "return": 0.0, "path_m": 0.0, "interventions": 0,
                          "radius": self.config.goal_radius_m or room.scenario.goal_radius_m}
@@ -641,6 +664,8 @@ class MavlinkNavEnv(gym.Env):
         if ep.get("done"):
             raise RuntimeError("the episode has ended: call reset() before stepping again")
         fwd_cmd, rate_cmd = self.actions.to_setpoint(int(action))
+        if self._hold:  # the planner has no route: hold where it is
+            fwd_cmd, rate_cmd = 0.0, 0.0
         res = self._call(self._a_step(fwd_cmd, rate_cmd),
                          self.link_config.step_timeout_s + 10.0)
         t = float(res["t_s"])
@@ -671,7 +696,10 @@ class MavlinkNavEnv(gym.Env):
             "nearest_m": None if sc is None else round(sc.sector_min_m(180.0), 2),
             "down_m_s": round(float(res.get("down_m_s", 0.0)), 2)})
         terminated = goal or collided or lost
-        truncated = ep["steps"] >= self.config.max_episode_steps and not terminated
+        nav = self.navigator
+        gave_up = (nav is not None and nav.unreachable_since_s is not None and not terminated
+                   and t - nav.unreachable_since_s >= self.link_config.unreachable_timeout_s)
+        truncated = (ep["steps"] >= self.config.max_episode_steps or gave_up) and not terminated
         info: dict[str, Any] = {
             "goal": goal, "collision": collided, "lost": lost, "timeout": truncated,
             "distance_m": distance, "heading_rad": heading,
@@ -684,7 +712,7 @@ class MavlinkNavEnv(gym.Env):
         if terminated or truncated:
             ep["done"] = True
             info["reason"] = ("goal" if goal else "collision" if collided else "lost" if lost
-                              else "timeout")
+                              else "unreachable" if gave_up else "timeout")
             info["is_success"] = goal
             if lost or collided:  # what the vehicle said, and the steps before
                 info["vehicle_texts"] = [f"{t:.2f} s: {x}" for t, x in self._texts]
