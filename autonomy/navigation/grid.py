@@ -15,7 +15,8 @@ stay at 0 (unknown).
 
 Memory: the map starts ``initial_size_m`` square around the first pose and grows in steps
 of ``grow_step_m`` towards wherever a beam, the vehicle or a goal needs it, up to
-``max_size_m`` per side. Per cell it keeps one float32 log-odds value, so a 60 x 60 m area
+``max_size_m`` per side; at that bound it scrolls (keeps the vehicle's surroundings and the
+goal, forgets the far side). Per cell it keeps one float32 log-odds value, so a 60 x 60 m area
 at 0.2 m is 300 x 300 x 4 B = 360 kB; the largest map (``max_size_m`` 120 m at 0.2 m) is
 600 x 600 = 1.44 MB. Readings outside the largest map are clipped away.
 """
@@ -91,6 +92,7 @@ class OccupancyGrid:
         self.became_occupied = np.zeros((0, 2), dtype=np.int64)
         self.became_free = np.zeros((0, 2), dtype=np.int64)
         self.grew = False  # the last update moved or enlarged the array
+        self.scrolled = False  # the last change dropped cells (the map is at its bound)
 
     # ------------------------------------------------------------------ geometry
     @property
@@ -130,8 +132,9 @@ class OccupancyGrid:
 
     # ------------------------------------------------------------------ extent
     def ensure_covers(self, lo_ne_m, hi_ne_m) -> bool:
-        """Grow (never shrink) so the box [lo, hi] is inside, within ``max_size_m`` per side
-        (the box is clipped around its centre beyond that). True when the array changed."""
+        """Grow so the box [lo, hi] is inside, within ``max_size_m`` per side: at the bound
+        the far side is dropped (a box larger than the bound keeps its centre). True when the
+        array changed; ``scrolled`` says whether cells were dropped."""
         cfg = self.config
         lo = np.asarray(lo_ne_m, dtype=np.float64)
         hi = np.asarray(hi_ne_m, dtype=np.float64)
@@ -150,23 +153,39 @@ class OccupancyGrid:
             return False
         max_cells = int(math.ceil(cfg.max_size_m / self.res))
         step = int(math.ceil(cfg.grow_step_m / self.res))
-        pad_lo = np.maximum(0, np.ceil((cur_lo - lo) / self.res)).astype(int)
-        pad_hi = np.maximum(0, np.ceil((hi - cur_hi) / self.res)).astype(int)
-        pad_lo = np.where(pad_lo > 0, pad_lo + step, 0)
-        pad_hi = np.where(pad_hi > 0, pad_hi + step, 0)
         size = np.array([h, w])
-        for ax in range(2):  # respect the bound: trim the padding, the side nearer the box first
-            over = size[ax] + pad_lo[ax] + pad_hi[ax] - max_cells
-            if over > 0:
-                cut_lo = min(pad_lo[ax], over // 2 + over % 2)
-                cut_hi = min(pad_hi[ax], over - cut_lo)
-                cut_lo = min(pad_lo[ax], over - cut_hi)
-                pad_lo[ax] -= cut_lo
-                pad_hi[ax] -= cut_hi
-        if not (pad_lo.any() or pad_hi.any()):
+        new_lo_c = np.zeros(2, dtype=int)  # new origin, in cells relative to the old one
+        new_size = size.copy()
+        for ax in range(2):
+            need_lo = int(math.floor((lo[ax] - cur_lo[ax]) / self.res))
+            need_hi = int(math.ceil((hi[ax] - cur_lo[ax]) / self.res))
+            a, b = 0, size[ax]
+            if need_lo < a:
+                a = need_lo - step
+            if need_hi > b:
+                b = need_hi + step
+            if b - a > max_cells:  # bounded: keep the box, drop the far side (scroll)
+                if need_hi - need_lo >= max_cells:  # the box itself is too big: its centre
+                    a = (need_lo + need_hi) // 2 - max_cells // 2
+                elif need_lo < 0:  # growing downwards: drop the upper side
+                    a = max(need_lo - step, need_hi - max_cells)
+                else:  # growing upwards: drop the lower side
+                    a = min(need_hi + step, need_lo + max_cells) - max_cells
+                b = a + max_cells
+            new_lo_c[ax], new_size[ax] = a, b - a
+        if not (new_lo_c.any() or (new_size != size).any()):
             return False
-        self.log_odds = np.pad(self.log_odds, ((pad_lo[0], pad_hi[0]), (pad_lo[1], pad_hi[1])))
-        self.origin_ne_m = self.origin_ne_m - pad_lo * self.res
+        out = np.zeros(tuple(new_size), dtype=np.float32)
+        src0 = np.maximum(new_lo_c, 0)
+        src1 = np.minimum(new_lo_c + new_size, size)
+        if np.all(src1 > src0):
+            dst0 = src0 - new_lo_c
+            dst1 = src1 - new_lo_c
+            out[dst0[0]:dst1[0], dst0[1]:dst1[1]] = self.log_odds[src0[0]:src1[0], src0[1]:src1[1]]
+        self.log_odds = out
+        self.origin_ne_m = self.origin_ne_m + new_lo_c * self.res
+        self.scrolled = self.scrolled or bool((new_lo_c > 0).any()
+                                              or (new_lo_c + new_size < size).any())
         return True
 
     def clear_beyond(self, pos_ne_m, radius_m: float) -> None:

@@ -130,7 +130,13 @@ class CostGrid:
     def sync(self) -> None:
         """Bring the weights up to date with the map's last update."""
         g = self.grid
-        if self.weights.shape != g.shape:
+        if g.scrolled:  # cells were dropped: start again from the map
+            g.scrolled = False
+            self._origin = g.origin_ne_m.copy()
+            self.blocked = np.zeros(g.shape, dtype=bool)
+            self.rebuild()
+            return
+        if self.weights.shape != g.shape or not np.allclose(self._origin, g.origin_ne_m):
             self._follow_growth()
         r, kernel = self._kernel
         h, w = g.shape

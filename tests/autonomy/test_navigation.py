@@ -1,0 +1,323 @@
+"""The navigation layer: occupancy map, cost grid + A*, navigator (autonomy.navigation)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from autonomy.navigation import (
+    STATUS_UNREACHABLE,
+    CostGrid,
+    Navigator,
+    NavigatorConfig,
+    OccupancyGrid,
+    OccupancyGridConfig,
+    PlannerConfig,
+    astar,
+    decode_map,
+)
+
+UNKNOWN = 65535
+MAX_CM = 1000.0  # 10 m range: "free" is 1001
+
+
+def scan(**sectors: int) -> np.ndarray:
+    """A 36-sector (10 deg) scan, all unknown except ``s<k>=cm``."""
+    d = np.full(36, UNKNOWN, dtype=np.uint16)
+    for k, v in sectors.items():
+        d[int(k[1:])] = v
+    return d
+
+
+def value_at(grid: OccupancyGrid, n: float, e: float) -> float:
+    i, j = grid.cell_of([n, e])
+    return float(grid.log_odds[i, j])
+
+
+# ---------------------------------------------------------------------------- map
+def test_a_known_scan_from_a_known_pose_gives_the_known_cells():
+    g = OccupancyGrid(OccupancyGridConfig(resolution_m=0.2, join_gap_m=0.0))
+    # facing north, sector 0 sees a surface 3.0 m ahead, sector 9 (90 deg right = east) 2.0 m
+    g.update([0.1, 0.1], 0.0, scan(s0=300, s9=200), 10.0, 0.0, MAX_CM)
+    cfg = g.config
+    assert value_at(g, 3.1, 0.1) == pytest.approx(cfg.log_odds_hit)  # the hit
+    assert value_at(g, 0.1, 2.1) == pytest.approx(cfg.log_odds_hit)
+    for n in np.arange(0.1, 2.8, 0.2):  # crossed: free, once per scan
+        assert value_at(g, n, 0.1) == pytest.approx(cfg.log_odds_free)
+    for n in (3.5, 5.0, 9.9):  # rays stop at hits: beyond stays unknown
+        assert value_at(g, n, 0.1) == 0.0
+    # cells no beam crossed stay unknown
+    assert value_at(g, -2.0, -2.0) == 0.0 and value_at(g, 1.5, 1.5) == 0.0
+    assert g.occupied().sum() == 2
+    # a second identical scan: still one update per cell, clamped eventually
+    for _ in range(10):
+        g.update([0.1, 0.1], 0.0, scan(s0=300, s9=200), 10.0, 0.0, MAX_CM)
+    assert value_at(g, 3.1, 0.1) == pytest.approx(cfg.log_odds_max)
+    assert value_at(g, 1.1, 0.1) == pytest.approx(cfg.log_odds_min)
+
+
+def test_unknown_beams_change_nothing_and_free_beams_clear_to_max_range():
+    g = OccupancyGrid()
+    g.update([5.0, 5.0], 0.3, np.full(36, UNKNOWN, dtype=np.uint16), 10.0, 0.0, MAX_CM)
+    assert not g.log_odds.any()
+    g.update([5.0, 5.0], 0.0, scan(s18=1001), 10.0, 0.0, MAX_CM)  # south: nothing in range
+    assert value_at(g, -4.7, 5.0) < 0 and value_at(g, 1.0, 5.0) < 0
+    assert not g.occupied().any()
+    assert value_at(g, -5.5, 5.0) == 0.0  # past the maximum range
+
+
+def test_yaw_and_sector_angles_follow_the_body_frame():
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=0.0))
+    # yaw 90 deg (facing east); sector 9 = 90 deg clockwise from the nose = south
+    g.update([0.0, 0.0], math.pi / 2, scan(s9=250), 10.0, 0.0, MAX_CM)
+    i, j = np.argwhere(g.occupied())[0]
+    assert g.center_of([i, j]) == pytest.approx([-2.5, 0.0], abs=0.15)
+
+
+def test_the_map_grows_keeps_what_it_knew_and_stays_bounded():
+    cfg = OccupancyGridConfig(resolution_m=0.2, initial_size_m=20.0, grow_step_m=10.0,
+                              max_size_m=60.0, join_gap_m=0.0)
+    g = OccupancyGrid(cfg)
+    g.update([0.0, 0.0], 0.0, scan(s0=300), 10.0, 0.0, MAX_CM)
+    before = value_at(g, 3.1, 0.1)
+    for n in range(0, 200, 5):  # fly 200 m north
+        g.update([float(n), 0.0], 0.0, scan(s0=300), 10.0, 0.0, MAX_CM)
+    assert max(g.shape) * cfg.resolution_m <= cfg.max_size_m + cfg.resolution_m
+    assert g.nbytes <= (cfg.max_size_m / cfg.resolution_m + 1) ** 2 * 4
+    h, w = g.shape
+    lo = g.origin_ne_m
+    hi = lo + np.array([h, w]) * g.res
+    assert lo[0] <= 195.0 - 10.0 and hi[0] >= 195.0 + 10.0  # scrolled with the vehicle
+    assert g.occupied()[g.cell_of([198.1, 0.1])[0], g.cell_of([198.1, 0.1])[1]]
+    # growing within the bound keeps what the map knew, in place
+    g2 = OccupancyGrid(cfg)
+    g2.update([0.0, 0.0], 0.0, scan(s0=300), 10.0, 0.0, MAX_CM)
+    g2.update([0.0, 0.0], math.pi, scan(s0=1001), 10.0, 0.0, MAX_CM)  # look south: grows
+    g2.ensure_covers([-30.0, -5.0], [0.0, 5.0])
+    assert value_at(g2, 3.1, 0.1) == pytest.approx(before)
+    assert not g2.scrolled
+
+
+def test_adjacent_hits_on_one_wall_are_joined_but_not_across_a_door():
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=1.5))
+    # a wall 5.1 m north seen by sectors 35, 0, 1 (-10, 0, +10 deg); ranges 5.1/cos(angle)
+    r = [int(510 / math.cos(math.radians(a))) for a in (-10, 0, 10)]
+    g.update([0.0, 0.0], 0.0, scan(s35=r[0], s0=r[1], s1=r[2]), 10.0, 0.0, MAX_CM)
+    row = [value_at(g, 5.1, e) > g.config.occupied_above for e in np.arange(-0.8, 0.81, 0.2)]
+    assert all(row)  # the 0.88 m gaps between beams are filled
+    g2 = OccupancyGrid(OccupancyGridConfig(join_gap_m=1.5))
+    # the middle sector looks through a door (free): its neighbours are not joined
+    g2.update([0.0, 0.0], 0.0, scan(s35=r[0], s0=1001, s1=r[2]), 10.0, 0.0, MAX_CM)
+    assert value_at(g2, 5.1, 0.0) <= 0.0 and value_at(g2, 5.1, 0.5) <= 0.0
+
+
+def test_clear_beyond_forgets_the_far_map_only():
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=0.0))
+    g.update([0.0, 0.0], 0.0, scan(s0=150, s18=800), 10.0, 0.0, MAX_CM)
+    g.clear_beyond([0.0, 0.0], 3.0)
+    assert value_at(g, 1.5, 0.0) > 0  # near hit kept
+    assert value_at(g, -8.0, 0.0) == 0.0 and value_at(g, -5.0, 0.0) == 0.0
+
+
+@pytest.mark.parametrize("bad", [dict(resolution_m=0.0), dict(resolution_m=2.0),
+                                 dict(log_odds_free=0.1), dict(initial_size_m=500.0),
+                                 dict(join_gap_m=-1.0)])
+def test_bad_map_config_names_the_field(bad):
+    with pytest.raises(ValueError, match=next(iter(bad)).split("_")[0]):
+        OccupancyGridConfig(**bad)
+
+
+def test_bad_pose_is_refused():
+    with pytest.raises(ValueError, match="finite pose"):
+        OccupancyGrid().update([math.nan, 0.0], 0.0, scan(s0=100), 10.0, 0.0, MAX_CM)
+
+
+# ---------------------------------------------------------------------------- planner
+def _grid_with(occupied: np.ndarray, res: float = 0.2) -> OccupancyGrid:
+    g = OccupancyGrid(OccupancyGridConfig(resolution_m=res))
+    g.log_odds = np.where(occupied, 1.5, -1.0).astype(np.float32)
+    return g
+
+
+def _dijkstra_cost(w: np.ndarray, start, goal) -> float:
+    """Cost of the cheapest 8-connected path where a move pays the weight it enters."""
+    h, wd = w.shape
+    rows, cols, vals = [], [], []
+    for i in range(h):
+        for j in range(wd):
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    a, b = i + di, j + dj
+                    if (di or dj) and 0 <= a < h and 0 <= b < wd and np.isfinite(w[a, b]):
+                        rows.append(i * wd + j)
+                        cols.append(a * wd + b)
+                        vals.append(w[a, b])
+    m = csr_matrix((vals, (rows, cols)), shape=(h * wd, h * wd))
+    return float(dijkstra(m, indices=start[0] * wd + start[1])[goal[0] * wd + goal[1]])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.0, 0.35))
+def test_astar_finds_the_cheapest_path_or_none(seed, density):
+    rng = np.random.default_rng(seed)
+    w = np.where(rng.random((12, 14)) < density, np.inf,
+                 1.0 + rng.integers(0, 3, (12, 14))).astype(np.float32)
+    start, goal = (0, 0), (11, 13)
+    w[start], w[goal] = 1.0, 1.0
+    best = _dijkstra_cost(w, start, goal)
+    path = astar(w, start, goal)
+    if not np.isfinite(best):
+        assert path is None
+        return
+    assert path is not None
+    assert tuple(path[0]) == start and tuple(path[-1]) == goal
+    steps = np.abs(np.diff(path, axis=0))
+    assert steps.max() <= 1 and (steps.sum(axis=1) > 0).all()  # 8-connected moves
+    cost = float(sum(w[i, j] for i, j in path[1:]))
+    assert cost == pytest.approx(best)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_inflation_is_respected_and_incremental_updates_equal_a_rebuild(seed):
+    rng = np.random.default_rng(seed)
+    g = _grid_with(np.zeros((40, 40), bool))
+    costs = CostGrid(g, PlannerConfig(vehicle_radius_m=0.3, inflation_m=0.8))
+    for _ in range(6):  # random flips, synced incrementally
+        before = g.occupied()
+        flip = rng.random(g.shape) < 0.02
+        g.log_odds[flip] = np.where(before[flip], -1.0, 1.5)
+        after = g.occupied()
+        up, down = np.argwhere(after & ~before), np.argwhere(before & ~after)
+        g.became_occupied, g.became_free = up, down
+        costs.sync()
+    inc = costs.weights.copy()
+    costs.rebuild()
+    np.testing.assert_allclose(inc, costs.weights)
+    occ = np.argwhere(g.occupied())
+    if occ.size:
+        centres = g.center_of(np.argwhere(np.isfinite(costs.weights)))
+        d = np.hypot(*(centres[:, None, :] - g.center_of(occ)[None, :, :]).transpose(2, 0, 1))
+        assert d.min() >= 0.3 - 1e-9  # no finite cell within the radius of an obstacle
+
+
+def test_plan_weights_make_unknown_cells_dearer_than_free():
+    g = _grid_with(np.zeros((10, 10), bool))
+    g.log_odds[:, 5:] = 0.0  # never seen
+    w = CostGrid(g, PlannerConfig(unknown_cost=1.5)).plan_weights()
+    assert (w[:, :5] == 1.0).all() and (w[:, 5:] == 1.5).all()
+
+
+def test_line_of_sight_is_blocked_by_inflated_cells():
+    occ = np.zeros((30, 30), bool)
+    occ[15, 5:25] = True
+    g = _grid_with(occ)
+    costs = CostGrid(g)
+    a = g.center_of([5, 15])
+    assert not costs.line_of_sight(a, g.center_of([[25, 15]]))[0]
+    assert costs.line_of_sight(a, g.center_of([[10, 2]]))[0]
+
+
+@pytest.mark.parametrize("bad", [dict(vehicle_radius_m=0.0), dict(inflation_m=0.1),
+                                 dict(unknown_cost=0.5), dict(los_clearance_m=0.1)])
+def test_bad_planner_config_is_refused(bad):
+    with pytest.raises(ValueError, match="PlannerConfig"):
+        PlannerConfig(**bad)
+
+
+# ---------------------------------------------------------------------------- navigator
+def _wall_scan_sequence(nav: Navigator, pos, yaw=0.0, n=5):
+    """A ring of surfaces 2 m away in every direction but sector 0 (free)."""
+    d = np.full(36, 200, dtype=np.uint16)
+    d[0] = 1001
+    for k in range(n):
+        out = nav.update(float(k), pos, yaw, d, 10.0, 0.0, MAX_CM)
+    return out
+
+
+def test_the_subgoal_leads_around_a_wall_through_the_door():
+    nav = Navigator(NavigatorConfig(lookahead_m=3.0))
+    occ = np.zeros((150, 150), bool)
+    occ[75, :] = True
+    occ[75, 110:118] = False  # a 1.6 m door at east 22-23.6 m
+    nav.grid.log_odds = np.where(occ, 1.5, -1.0).astype(np.float32)
+    nav.costs.rebuild()
+    nav.set_goal([25.0, 5.0])
+    d = nav.decide(0.0, np.array([5.0, 5.0]))
+    assert d.status == "path" and d.route_m > 30.0  # the long way, through the door
+    path = nav.path_ne_m
+    crossing = path[np.argmin(np.abs(path[:, 0] - 15.1))]
+    assert 22.0 <= crossing[1] <= 23.6
+    sub = np.array(d.subgoal_ne_m)
+    assert sub[1] > 5.0 and np.hypot(*(sub - [5.0, 5.0])) <= 3.0 + 1e-6
+
+
+def test_an_enclosed_goal_is_unreachable_with_the_reason():
+    nav = Navigator(NavigatorConfig(clear_period_s=10.0))
+    occ = np.zeros((150, 150), bool)
+    occ[95:106, 95] = occ[95:106, 105] = occ[95, 95:106] = occ[105, 95:106] = True
+
+    def observe_box():
+        nav.grid.log_odds = np.where(occ, 1.5, -1.0).astype(np.float32)
+        nav.costs.rebuild()
+
+    observe_box()
+    nav.set_goal([20.0, 20.0])  # inside the closed box (cells 95-105 = 19-21 m)
+    # no route: the recovery forgets the far map once and plans optimistically again
+    d = nav.decide(0.0, np.array([5.0, 5.0]))
+    assert d.status == "path" and nav.clears == 1
+    observe_box()  # seen shut again, within the clear period
+    d = nav.decide(1.0, np.array([5.0, 5.0]))
+    assert d.status == STATUS_UNREACHABLE and d.subgoal_ne_m is None
+    assert "no route" in d.reason
+    assert nav.unreachable_since_s == 1.0 and nav.clears == 1
+
+
+def test_a_goal_inside_a_mapped_obstacle_is_named():
+    nav = Navigator()
+    occ = np.zeros((150, 150), bool)
+    occ[90:111, 90:111] = True  # a 4 x 4 m block at 18-22 m
+    nav.grid.log_odds = np.where(occ, 1.5, -1.0).astype(np.float32)
+    nav.costs.rebuild()
+    why = nav.goal_problem([20.0, 20.0], 1.0)
+    assert why is not None and "(20.00, 20.00)" in why and "inside or against" in why
+    assert nav.goal_problem([10.0, 10.0], 1.0) is None  # free space
+    assert nav.goal_problem([500.0, 500.0], 1.0) is None  # not mapped: no known reason
+
+
+def test_a_stall_blocks_the_cells_ahead_and_replans():
+    nav = Navigator(NavigatorConfig(stall_window_s=2.0, stall_progress_m=0.5))
+    nav.set_goal([8.0, 0.0])
+    pos = np.array([0.0, 0.0])
+    stalled = None
+    for k in range(0, 12):  # the vehicle does not move
+        d = nav.update(float(k) * 0.5, pos, 0.0, np.full(36, 1001, np.uint16), 10.0, 0.0, MAX_CM)
+        stalled = stalled or d.stalled
+    assert stalled and nav.stalls >= 1
+    assert nav.costs.blocked.any()
+
+
+def test_snapshot_round_trips_the_map():
+    nav = Navigator()
+    nav.set_goal([1.0, 0.5])  # inside the ring of surfaces
+    _wall_scan_sequence(nav, np.array([0.0, 0.0]), n=3)
+    snap = nav.snapshot()
+    state = decode_map(snap)
+    assert state.shape == nav.grid.shape
+    assert ((state == 1) == nav.grid.occupied()).all()
+    assert ((state == 0) == nav.grid.free()).all()
+    assert snap["goal_ne_m"] == [1.0, 0.5] and snap["path_ne_m"]
+
+
+def test_navigator_refuses_a_nan_goal_and_update_before_goal():
+    nav = Navigator()
+    with pytest.raises(ValueError, match="finite"):
+        nav.set_goal([math.nan, 1.0])
+    with pytest.raises(RuntimeError, match="set_goal"):
+        nav.update(0.0, [0.0, 0.0], 0.0, scan(), 10.0, 0.0, MAX_CM)
