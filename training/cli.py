@@ -322,7 +322,61 @@ def _add_fly(sub: argparse._SubParsersAction) -> None:
 
     f = sub.add_parser("fly", help="fly a policy bundle over MAVLink (simulator, SITL, real)")
     fly_cli.add_arguments(f)
-    f.set_defaults(handler=fly_cli.run)
+    f.add_argument("--floor-plan", metavar="SCENARIO",
+                   help="the building's floor plan (a scenario: built-in name, TOML file, "
+                        "procedural-building:N) in the local frame: goals outside it or in or "
+                        "against its obstacles are refused before flight, and the geofence "
+                        "defaults to its bounds")
+    f.set_defaults(handler=_fly)
+
+
+def _fly(args: argparse.Namespace) -> int:
+    """``uavnav fly``: with ``--floor-plan``, check the goals against it first."""
+    from autonomy import fly_cli
+
+    if getattr(args, "floor_plan", None):
+        from autonomy.config_file import ConfigError, merge_fly_args
+        from simvehicle.world import ScenarioError
+        from training.envs.scenarios import parse_spec, scenario_of
+
+        try:
+            entries = parse_spec(args.floor_plan)
+            if len(entries) != 1:
+                raise ScenarioError(f"--floor-plan {args.floor_plan!r} names "
+                                    f"{len(entries)} rooms; give one")
+            plan = scenario_of(entries[0])
+            goals = fly_cli.load_goals(merge_fly_args(args))
+            problems = floor_plan_problems(plan, goals)
+        except (ScenarioError, ConfigError, ValueError) as exc:
+            print(f"uavnav fly: {exc}", file=sys.stderr)
+            return 2
+        if problems:
+            for p in problems:
+                print(f"uavnav fly: refused: {p}", file=sys.stderr)
+            return 2
+        if args.geofence is None:
+            args.geofence = (0.0, plan.size_n_m, 0.0, plan.size_e_m)
+    return fly_cli.run(args)
+
+
+def floor_plan_problems(plan, goals) -> list[str]:
+    """Why each goal cannot be flown to in ``plan`` (room frame): outside the room, or
+    closer to an obstacle than the vehicle radius (inside one included)."""
+    import numpy as np
+
+    out = []
+    for k, (n, e) in enumerate(goals):
+        if not (0.0 <= n <= plan.size_n_m and 0.0 <= e <= plan.size_e_m):
+            out.append(f"goal {k} ({n:g}, {e:g}) m lies outside the floor plan {plan.name!r} "
+                       f"(north 0-{plan.size_n_m:g} m, east 0-{plan.size_e_m:g} m)")
+            continue
+        c = float(plan.geometry.clearance(np.array([[n, e]]))[0])
+        if c < plan.vehicle_radius_m:
+            where = "inside an obstacle" if c < 0 else f"{c:.2f} m from an obstacle"
+            out.append(f"goal {k} ({n:g}, {e:g}) m lies {where} of the floor plan "
+                       f"{plan.name!r}: the vehicle (radius {plan.vehicle_radius_m:g} m) "
+                       "cannot reach it; choose a point in free space")
+    return out
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
