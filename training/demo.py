@@ -1,11 +1,15 @@
-"""``uavnav demo``: the bundled policy flies a tour of goals through paper-room.
+"""``uavnav demo``: the bundled policy flies a tour of goals through paper-room, then through
+the door of a building layout with the planner.
 
 By default the simulated vehicle runs as `uavnav sim` in the background and the policy
 runtime flies it over real UDP, exactly as it would fly PX4 SITL; ``--fast`` flies the same
 tour in the batched training simulation instead.
 
 Goals are flown in order from where the previous leg ended, several of them behind
-obstacles. Prints a table per goal (reached, time, path length, interventions) and the goal
+obstacles. Over MAVLink the runtime flies with its navigation layer (online map + global
+planner, as ``uavnav fly`` does by default); a second flight in ``cross-wall`` (a wall across
+the room, one 2 m door 17 m off the straight line) goes from (5, 5) to (25, 5) behind the
+wall and draws the map, the planned path and the trajectory (``door.png``). Prints a table per goal (reached, time, path length, interventions) and the goal
 rate, writes a top-view trajectory PNG and a JSONL flight log, and exits 0 when every goal
 was reached.
 """
@@ -107,36 +111,13 @@ def _free_udp_port() -> int:
 def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
                      scenario: str = "paper-room") -> int:
     """Start `uavnav sim` in the background and fly the tour with the runtime over UDP."""
-    import argparse
-    import subprocess
-
-    from autonomy import fly_cli
     from training.envs.scenarios import resolve_scenarios
     from training.report import plot_trajectories
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    api = _free_udp_port()
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", scenario,
-         "--speed-factor", str(speed_factor), "--port-api-remote", str(api),
-         "--port-api-local", str(_free_udp_port()), "--no-gcs"],
-        stdout=(out / "sim.log").open("w"), stderr=subprocess.STDOUT)
     t0 = time.perf_counter()
-    try:
-        parser = argparse.ArgumentParser()
-        fly_cli.add_arguments(parser)
-        argv = [bundle, "--connect", f"udpin://127.0.0.1:{api}", "--takeoff",
-                "--log", str(out), "--connect-timeout", "20"]
-        for n, e in DEMO_GOALS_NE_M:
-            argv += ["--goal", f"{n:g},{e:g}"]
-        rc = fly_cli.run(parser.parse_args(argv))
-    finally:
-        sim.terminate()
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
+    rc = _fly_in_sim(bundle, out, scenario, "first", DEMO_GOALS_NE_M, speed_factor, [])
     records = [json.loads(line) for line in (out / "flight.jsonl").read_text().splitlines()]
     decisions = [r for r in records if "event" not in r and r.get("estimate")]
     reached_events = {r.get("goal_index") for r in records
@@ -166,7 +147,52 @@ def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
     print(f"goal rate {reached}/{len(DEMO_GOALS_NE_M)} = {reached / len(DEMO_GOALS_NE_M):.0%} "
           f"(wall {time.perf_counter() - t0:.1f} s at {speed_factor:g}x)")
     print(f"wrote {png}, {out / 'flight.jsonl'} and {out / 'telemetry.tlog'}")
-    return 0 if rc == 0 and reached == len(DEMO_GOALS_NE_M) else 1
+    door = out / "door"
+    print(f"\nthrough a door: {DOOR_SCENARIO}, from {DOOR_START_NE_M} to {DOOR_GOAL_NE_M} "
+          "behind the wall, with the planner")
+    t1 = time.perf_counter()
+    door_rc = _fly_in_sim(bundle, door, DOOR_SCENARIO,
+                          f"{DOOR_START_NE_M[0]:g},{DOOR_START_NE_M[1]:g},0", [DOOR_GOAL_NE_M],
+                          speed_factor, ["--png", str(door / "door.png"), "--max-flight", "200"])
+    print(f"door flight: {'goal reached' if door_rc == 0 else 'goal NOT reached'} "
+          f"(wall {time.perf_counter() - t1:.1f} s); wrote {door / 'door.png'}")
+    return 0 if rc == 0 and door_rc == 0 and reached == len(DEMO_GOALS_NE_M) else 1
+
+
+DOOR_SCENARIO = "cross-wall"
+DOOR_START_NE_M = (5.0, 5.0)
+DOOR_GOAL_NE_M = (25.0, 5.0)
+
+
+def _fly_in_sim(bundle: str, out: Path, scenario: str, spawn: str, goals, speed_factor: float,
+                extra: list[str]) -> int:
+    """Start `uavnav sim` in the background and fly ``goals`` with `uavnav fly` over UDP."""
+    import argparse
+    import subprocess
+
+    from autonomy import fly_cli
+
+    out.mkdir(parents=True, exist_ok=True)
+    api = _free_udp_port()
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", spawn, "--scenario", scenario,
+         "--speed-factor", str(speed_factor), "--port-api-remote", str(api),
+         "--port-api-local", str(_free_udp_port()), "--no-gcs"],
+        stdout=(out / "sim.log").open("w"), stderr=subprocess.STDOUT)
+    try:
+        parser = argparse.ArgumentParser()
+        fly_cli.add_arguments(parser)
+        argv = [bundle, "--connect", f"udpin://127.0.0.1:{api}", "--takeoff",
+                "--log", str(out), "--connect-timeout", "20", *extra]
+        for n, e in goals:
+            argv += ["--goal", f"{n:g},{e:g}"]
+        return fly_cli.run(parser.parse_args(argv))
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
 
 
 def main_demo(args) -> int:

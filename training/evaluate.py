@@ -36,6 +36,7 @@ from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.lidar import cast, to_obstacle_distance
 from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
+from training.envs.scenarios import parse_spec
 from training.spl import shortest_path_length_m
 
 
@@ -253,6 +254,11 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     n = min(num_envs, episodes)
+    # every room of the pool is flown (slots go round-robin over the rooms), not only the
+    # first window a training run would fly
+    pool = len(parse_spec(config.scenario))
+    if pool > config.max_rooms:
+        config = replace(config, max_rooms=min(pool, n))
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
     guard = _FastShield(shield, sim, seed, scan_drop_pct) if shield is not None else None

@@ -211,12 +211,13 @@ class OccupancyGrid:
         chain, because only neighbours are joined. Fills the gaps between beams on a wall
         seen from afar, which a sparse lidar (10 deg between beams: 1.7 m at 10 m) leaves."""
         cfg = self.config
-        nxt = np.mod(sector + 1, count)
-        pos_of = {int(s): i for i, s in enumerate(sector)}
-        pairs = [(i, pos_of[int(n)]) for i, n in enumerate(nxt) if int(n) in pos_of]
-        if not pairs:
+        slot = np.full(count, -1, dtype=np.int64)
+        slot[sector] = np.arange(sector.size)
+        b = slot[np.mod(sector + 1, count)]
+        a = np.flatnonzero(b >= 0)
+        b = b[a]
+        if a.size == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        a, b = np.array(pairs).T
         pa = rng_m[a, None] * dirs[a]
         pb = rng_m[b, None] * dirs[b]
         gap = np.hypot(*(pb - pa).T)

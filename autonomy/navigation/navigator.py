@@ -52,7 +52,11 @@ class NavigatorConfig:
     runtime's and the episode's reach distance). block_radius_m: radius of the region
     a stall blocks, centred ``block_ahead_m`` ahead of the vehicle. clear_radius_m /
     clear_period_s: without a route, the map beyond this radius is forgotten and the route
-    planned again, at most once per period (Nav2's "clear costmap" recovery)."""
+    planned again, at most once per period (Nav2's "clear costmap" recovery).
+    rebuild_period_s: at most this often the cost grid is recomputed in full when it holds
+    stale (higher than needed) costs of freed cells.
+    coarse_above_cells / coarse_factor / local_m / local_margin_m: maps larger than this
+    many cells on a side are planned coarse to fine (see ``Navigator._route``)."""
 
     grid: OccupancyGridConfig = field(default_factory=OccupancyGridConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -67,6 +71,11 @@ class NavigatorConfig:
     block_ahead_m: float = 1.0
     clear_radius_m: float = 3.0
     clear_period_s: float = 10.0
+    rebuild_period_s: float = 30.0
+    coarse_above_cells: int = 160
+    coarse_factor: int = 4
+    local_m: float = 10.0
+    local_margin_m: float = 3.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, OccupancyGridConfig):
@@ -75,10 +84,14 @@ class NavigatorConfig:
             raise TypeError("NavigatorConfig.planner must be a PlannerConfig")
         for name in ("lookahead_m", "goal_radius_m", "replan_period_s", "off_path_m", "goal_margin_m",
                      "stall_progress_m", "block_radius_m", "block_ahead_m", "clear_radius_m",
-                     "clear_period_s"):
+                     "clear_period_s", "local_m", "local_margin_m", "rebuild_period_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"NavigatorConfig.{name} must be a positive number, got {v!r}")
+        if not (isinstance(self.coarse_factor, int) and self.coarse_factor >= 2
+                and isinstance(self.coarse_above_cells, int) and self.coarse_above_cells > 0):
+            raise ValueError("NavigatorConfig.coarse_factor must be an int >= 2 and "
+                             "coarse_above_cells an int > 0")
         if not (math.isfinite(self.stall_window_s) and self.stall_window_s >= 0):
             raise ValueError(f"NavigatorConfig.stall_window_s must be >= 0, got "
                              f"{self.stall_window_s!r}")
@@ -117,6 +130,8 @@ class Navigator:
         self.plans = 0
         self.stalls = 0
         self.clears = 0
+        self.fallbacks = 0  # coarse-to-fine plans whose window had no route
+        self._rebuilt_t = -math.inf
         self._cleared_t = -math.inf
         self.unreachable_since_s: float | None = None
         self.last: NavDecision | None = None
@@ -151,14 +166,18 @@ class Navigator:
         """Plan if due and pick the subgoal from the current map (no map update)."""
         cfg = self.config
         replanned = False
+        if self.costs.stale and t_s - self._rebuilt_t >= cfg.rebuild_period_s:
+            self._rebuilt_t = t_s
+            self.costs.rebuild()
         if self._replan_due(t_s, pos):
             self._plan(t_s, pos)
             replanned = True
-        if self.path_ne_m is None:
-            if self.costs.blocked.any():  # a stall's block may be what closed the route
-                self.costs.unblock()
-                self._plan(t_s, pos)
-                replanned = True
+        if self.path_ne_m is None and (self.costs.stale or self.costs.blocked.any()):
+            # stale costs or a stall's block may be what closed the route
+            self.costs.blocked[:] = False
+            self.costs.rebuild()
+            self._plan(t_s, pos)
+            replanned = True
         if self.path_ne_m is None and t_s - self._cleared_t >= cfg.clear_period_s:
             # recovery: forget the far map (gaps the scan joined, a door seen shut from
             # afar) and plan again optimistically; near obstacles stay
@@ -235,19 +254,73 @@ class Navigator:
                 self._why = (f"goal ({self.goal_ne_m[0]:.2f}, {self.goal_ne_m[1]:.2f}) m lies "
                              "in or within the vehicle radius of mapped obstacles")
                 return
-        cells = astar(w, (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1])))
-        if cells is None:
+        pts = self._route(w, start, goal)
+        if pts is None:
             self._why = "no route on the map: every way to the goal is blocked by mapped obstacles"
             return
-        pts = g.center_of(cells)
         pts[0] = pos
-        if np.array_equal(cells[-1], g.cell_of(self.goal_ne_m)):
+        if np.array_equal(g.cell_of(pts[-1]), g.cell_of(self.goal_ne_m)):
             pts[-1] = self.goal_ne_m
         self.path_ne_m = pts
         self._why = ""
 
-    def _free_near(self, w: np.ndarray, cell: np.ndarray) -> np.ndarray | None:
-        r = int(math.floor(self.config.goal_radius_m / self.grid.res))
+    def _route(self, w: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """Path points (K, 2) m from the start cell to the goal cell, or None.
+
+        Small maps: A* on the cells. Larger ones (more than ``coarse_above_cells`` on a
+        side): coarse to fine. A* first on blocks of ``coarse_factor`` x ``coarse_factor``
+        cells, each costing its cheapest cell (so a route in the cells is a route in the
+        blocks: no blocks route, no route at all); then A* on the cells only inside a window
+        around the vehicle and the point ``local_m`` along the block route, to that point;
+        the rest of the route is the block route. The subgoal always lies on the cell part.
+        If the window has no route the whole map is searched."""
+        g = self.grid
+        cfg = self.config
+        s, e = (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1]))
+        if max(w.shape) <= cfg.coarse_above_cells:
+            cells = astar(w, s, e)
+            return None if cells is None else g.center_of(cells)
+        f = cfg.coarse_factor
+        h, wd = w.shape
+        ph, pw = -h % f, -wd % f
+        wp = np.pad(w, ((0, ph), (0, pw)), constant_values=np.inf) if ph or pw else w
+        coarse = wp.reshape((h + ph) // f, f, (wd + pw) // f, f).min(axis=(1, 3))
+        cs, ce = (s[0] // f, s[1] // f), (e[0] // f, e[1] // f)
+        coarse[cs] = max(float(coarse[cs]), 1.0) if np.isfinite(coarse[cs]) else 1.0
+        blocks = astar(coarse, cs, ce)
+        if blocks is None:
+            return None
+        bpts = (blocks.astype(np.float64) + 0.5) * f * g.res + g.origin_ne_m
+        bpts[-1] = g.center_of(np.array(e))
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(bpts, axis=0).T))])
+        k = int(np.searchsorted(arc, cfg.local_m))
+        if k >= len(bpts) - 1:  # the goal is within the local horizon
+            k = len(bpts) - 1
+            exit_cell = np.array(e)
+        else:
+            exit_cell = self._free_near(w, g.cell_of(bpts[k]), radius_m=f * g.res)
+            if exit_cell is None:
+                cells = astar(w, s, e)
+                return None if cells is None else g.center_of(cells)
+        m = int(math.ceil(cfg.local_margin_m / g.res))
+        lo = np.maximum(np.minimum(start, exit_cell) - m, 0)
+        hi = np.minimum(np.maximum(start, exit_cell) + m + 1, (h, wd))
+        local = astar(np.ascontiguousarray(w[lo[0]:hi[0], lo[1]:hi[1]]),
+                      (s[0] - int(lo[0]), s[1] - int(lo[1])),
+                      (int(exit_cell[0] - lo[0]), int(exit_cell[1] - lo[1])))
+        if local is None:
+            self.fallbacks += 1
+            cells = astar(w, s, e)
+            return None if cells is None else g.center_of(cells)
+        fine = g.center_of(local + lo)
+        return np.vstack([fine, bpts[k + 1:]]) if k < len(bpts) - 1 else fine
+
+    def _free_near(self, w: np.ndarray, cell: np.ndarray,
+                   radius_m: float | None = None) -> np.ndarray | None:
+        """The finite cell nearest to ``cell`` within ``radius_m`` (default: the goal
+        radius), or None."""
+        r = int(math.floor((radius_m if radius_m is not None else self.config.goal_radius_m)
+                           / self.grid.res))
         i0, j0 = max(cell[0] - r, 0), max(cell[1] - r, 0)
         sub = w[i0:cell[0] + r + 1, j0:cell[1] + r + 1]
         ok = np.argwhere(np.isfinite(sub))

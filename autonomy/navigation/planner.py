@@ -12,7 +12,9 @@ Costs (``CostGrid``, one float32 weight per map cell, what the A* pays to enter 
 
 The weights are kept up to date incrementally from the map's ``became_occupied`` /
 ``became_free`` cells (a stamp of the inflation kernel per new occupied cell, a local
-re-computation around freed ones), so an update costs what changed, not the map's size.
+re-computation around a few freed ones), so an update costs what changed, not the map's
+size. When many cells are freed at once their old costs stay (higher: safe, never
+optimistic) and ``stale`` is set until the next :meth:`rebuild`.
 
 A* is ``pyastar2d`` (a C++ grid A*, 8-connected, a move pays the weight of the cell it
 enters; chosen over scikit-image's MCP and scipy's csgraph because it searches from start to
@@ -82,6 +84,8 @@ class CostGrid:
         self.weights = np.ones(grid.shape, dtype=np.float32)
         self.blocked = np.zeros(grid.shape, dtype=bool)
         self._origin = grid.origin_ne_m.copy()
+        self.max_local_frees = 8
+        self.stale = False  # some freed cells still carry their old costs
         self.rebuild()
 
     @cached_property
@@ -98,6 +102,7 @@ class CostGrid:
 
     def rebuild(self) -> None:
         """Recompute every weight from the map (a distance transform of the whole grid)."""
+        self.stale = False
         self.weights = self._weights_of(self.grid.occupied())
         self._apply_blocked()
 
@@ -145,8 +150,12 @@ class CostGrid:
             k = kernel[i0 - i + r:i1 - i + r, j0 - j + r:j1 - j + r]
             np.maximum(self.weights[i0:i1, j0:j1], k, out=self.weights[i0:i1, j0:j1])
         if g.became_free.size:
-            # re-compute around the freed cells, tile by tile (freed cells can be scattered
-            # over the map; one bounding box could be all of it)
+            if len(g.became_free) > self.max_local_frees:
+                # many cells freed at once: keep their (higher, safe) costs until the next
+                # rebuild, which the navigator asks for before it gives a goal up
+                self.stale = True
+                return
+            # re-compute around the freed cells, tile by tile
             tile = 4 * r + 1
             keys = np.unique(g.became_free // tile, axis=0)
             occ_all = g.occupied()
