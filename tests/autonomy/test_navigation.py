@@ -189,6 +189,9 @@ def test_inflation_is_respected_and_incremental_updates_equal_a_rebuild(seed):
     rng = np.random.default_rng(seed)
     g = _grid_with(np.zeros((40, 40), bool))
     costs = CostGrid(g, PlannerConfig(vehicle_radius_m=0.3, inflation_m=0.8))
+    costs.max_local_frees = 10**6  # every free re-computed locally: must equal a rebuild
+    lazy = CostGrid(g, PlannerConfig(vehicle_radius_m=0.3, inflation_m=0.8))
+    lazy.max_local_frees = 3  # mass frees keep their old costs: never below a rebuild
     for _ in range(6):  # random flips, synced incrementally
         before = g.occupied()
         flip = rng.random(g.shape) < 0.02
@@ -197,9 +200,14 @@ def test_inflation_is_respected_and_incremental_updates_equal_a_rebuild(seed):
         up, down = np.argwhere(after & ~before), np.argwhere(before & ~after)
         g.became_occupied, g.became_free = up, down
         costs.sync()
+        lazy.sync()
     inc = costs.weights.copy()
+    assert not costs.stale
     costs.rebuild()
     np.testing.assert_allclose(inc, costs.weights)
+    assert (lazy.weights >= costs.weights).all()  # conservative, never optimistic
+    if not lazy.stale:
+        np.testing.assert_allclose(lazy.weights, costs.weights)
     occ = np.argwhere(g.occupied())
     if occ.size:
         centres = g.center_of(np.argwhere(np.isfinite(costs.weights)))
