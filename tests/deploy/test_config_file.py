@@ -82,6 +82,10 @@ def test_relative_paths_are_relative_to_the_config_file(tmp_path):
     ("[connection]\nurl = \"127.0.0.1:14540\"\n", "[connection] url", "not a MAVLink URL"),
     ("[connection]\ntimeout_s = true\n", "[connection] timeout_s", "positive number"),
     ("[log]\nper_flight = 1\n", "[log] per_flight", "true or false"),
+    ("[navigation]\nplanner = \"yes\"\n", "[navigation] planner", "true or false"),
+    ("[navigation]\nresolution_m = 3.0\n", "[navigation] resolution_m", "too coarse"),
+    ("[navigation]\nlookahead_m = -1\n", "[navigation] lookahead_m", "positive number"),
+    ("[navigation]\nmap_m = 1\n", "[navigation] map_m", "unknown key"),
     ("policy = 3\n", "[policy]", "must be a table"),
     ("[vehicle]\nx = 1\n", "unknown table or key 'vehicle'", "known tables"),
 ])
@@ -91,6 +95,18 @@ def test_broken_config_names_field_and_problem(tmp_path, text, where, problem):
         load_fly_config(p)
     msg = str(exc.value)
     assert msg.startswith(f"config {p}: ") and where in msg and problem in msg, msg
+
+
+def test_navigation_table_sets_the_planner(tmp_path):
+    p = _write(tmp_path, "[navigation]\nplanner = false\nlookahead_m = 3.0\n"
+                         "resolution_m = 0.1\n")
+    cfg = load_fly_config(p)
+    assert cfg.planner is False and cfg.navigation.lookahead_m == 3.0
+    assert cfg.navigation.grid.resolution_m == 0.1
+    assert merge_fly_args(_parse(["--config", str(p), "default"])).planner == "off"
+    assert merge_fly_args(_parse(["--config", str(p), "default", "--planner", "on"])
+                          ).planner == "on"  # the flag wins
+    assert FlyConfig().planner is True  # on by default
 
 
 def test_unreadable_or_invalid_toml(tmp_path):

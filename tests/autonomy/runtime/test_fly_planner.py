@@ -78,3 +78,24 @@ def test_the_policy_alone_does_not_find_the_door(door_sim, tmp_path):
     track = np.array([[r["estimate"]["north_m"], r["estimate"]["east_m"]] for r in decisions])
     assert track[:, 0].max() < 15.0  # never got past the wall
     assert not any("planner" in r for r in decisions)
+
+
+def test_goals_outside_or_inside_obstacles_of_the_floor_plan_are_refused(capsys):
+    from training.cli import main
+
+    rc = main(["fly", "default", "--floor-plan", "paper-room", "--goal", "15,15",
+               "--goal", "40,3", "--goal", "3,3", "--connect", "udpin://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "goal 0 (15, 15) m lies inside an obstacle of the floor plan 'paper-room'" in err
+    assert "goal 1 (40, 3) m lies outside the floor plan 'paper-room'" in err
+    assert "goal 2" not in err  # (3, 3) is free
+    rc = main(["fly", "default", "--floor-plan", "no-such-room", "--goal", "1,1"])
+    assert rc == 2 and "no-such-room" in capsys.readouterr().err
+
+
+def test_a_goal_outside_the_geofence_is_refused_before_connecting(capsys):
+    rc = fly_cli.main(["default", "--geofence", "0,30,0,30", "--goal", "5,5", "--goal", "31,2",
+                       "--connect", "udpin://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "goal 1 (31, 2) m lies outside the geofence" in err
