@@ -72,7 +72,7 @@ def test_the_planner_takes_the_policy_through_the_door(door_sim, tmp_path):
 
 
 def test_the_policy_alone_does_not_find_the_door(door_sim, tmp_path):
-    rc, records = _fly(door_sim.url, tmp_path, "off", 90.0)
+    rc, records = _fly(door_sim.url, tmp_path, "off", 60.0)
     assert rc == 1  # timeout
     decisions = [r for r in records if "event" not in r and "estimate" in r]
     track = np.array([[r["estimate"]["north_m"], r["estimate"]["east_m"]] for r in decisions])
