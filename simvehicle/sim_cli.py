@@ -76,6 +76,8 @@ class SimSettings:
     bridge_relay: bool = True
     estimate_error: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
     spawn: tuple[SpawnSpec, ...] = (SPAWN_SAFE,)
+    # API-link stream rates from the first message on: (message name, Hz; 0 = off)
+    stream_rates_hz: tuple[tuple[str, float], ...] = ()
 
     def spawn_of(self, instance: int) -> SpawnSpec:
         return self.spawn[min(instance, len(self.spawn) - 1)]
@@ -108,6 +110,9 @@ class SimSettings:
         if self.bridge_url is not None and self.instances != 1:
             raise ValueError("bridge mode follows one autopilot: use --instances 1 with --bridge")
         self.endpoint.ports.check_instances(self.instances)
+        from simvehicle.autopilot.streams import check_rates
+
+        check_rates(dict(self.stream_rates_hz), "--stream-rate")
 
 
 # --------------------------------------------------------------------------- arguments
@@ -207,6 +212,18 @@ def _port(text: str) -> int:
     return v
 
 
+def _stream_rate(text: str) -> tuple[str, float]:
+    name, sep, hz = text.partition("=")
+    try:
+        rate = float(hz)
+    except ValueError:
+        rate = float("nan")
+    if not sep or not name or not (math.isfinite(rate) and rate >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected NAME=HZ (e.g. ATTITUDE=20, 0 = off), got "
+                                         f"{text!r}")
+    return name.strip().upper(), rate
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``uavnav sim`` options to ``parser``."""
     p = parser
@@ -252,6 +269,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="horizontal velocity error std per axis (m/s; default 0.18)")
     est.add_argument("--estimate-vel-tau", type=_positive, default=None, metavar="S",
                      help="its correlation time (s; default 2.5)")
+    p.add_argument("--stream-rate", type=_stream_rate, action="append", default=None,
+                   metavar="NAME=HZ",
+                   help="API-link rate of one telemetry stream from the start (Hz of "
+                        "simulated time, 0 = off), as SET_MESSAGE_INTERVAL would set it; "
+                        "repeat for more streams (default: PX4's onboard rates)")
     p.add_argument("--max-lag", type=_positive, default=0.1, metavar="SECONDS",
                    help="wall seconds the simulation may fall behind before its clock slips "
                         "(runs slower than asked instead of skipping time; default 0.1)")
@@ -354,6 +376,7 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         bridge_relay=not args.bridge_no_relay,
         estimate_error=estimate_error_from_args(args),
         spawn=tuple(args.spawn) if args.spawn else (SPAWN_SAFE,),
+        stream_rates_hz=tuple(args.stream_rate or ()),
     )
 
 
@@ -401,6 +424,7 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         mission_time_scale=max(1.0, ep.speed_factor),
         unix_time_at_boot_s=time.time(),
         estimate_error=settings.estimate_error,
+        stream_rates_hz=dict(settings.stream_rates_hz) or None,
     )
     return Autopilot(scenario, config, seed=settings.seed + instance,
                      start_pos_ne_m=(north, east), start_yaw_rad=yaw)

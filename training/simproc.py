@@ -69,6 +69,12 @@ class SimProcessConfig:
         return cmd + list(self.extra_args)
 
 
+def stream_rate_args(rates_hz: tuple[tuple[str, float], ...] | None) -> tuple[str, ...]:
+    """``uavnav sim`` options that start the API link's streams at these (message name, Hz)
+    rates, so that a simulator is never flooding its client before the client trims it."""
+    return tuple(f"--stream-rate={name}={hz:g}" for name, hz in rates_hz or ())
+
+
 def free_udp_ports(count: int) -> list[int]:
     """``count`` distinct UDP ports on 127.0.0.1 that were free a moment ago."""
     socks = []

@@ -236,7 +236,8 @@ class MavlinkNavEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, config: NavEnvConfig | None = None, link: MavlinkEnvConfig | None = None,
-                 *, actions: ActionTable = PAPER_ACTIONS, **kwargs: Any) -> None:
+                 *, actions: ActionTable = PAPER_ACTIONS, loop_thread: _LoopThread | None = None,
+                 **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
         unknown = set(kwargs) - _NAV_KEYS - _LINK_KEYS
         if unknown:
@@ -286,12 +287,24 @@ class MavlinkNavEnv(gym.Env):
         self._heartbeat_seen = False
         self._next_t: float | None = None
         self._closed = False
-        self._thread = _LoopThread()
+        # ``loop_thread``: an event loop shared with other envs (its owner stops it)
+        self._owns_thread = loop_thread is None
+        self._thread = loop_thread if loop_thread is not None else _LoopThread()
         try:
             self._connect()
         except BaseException:
             self.close()
             raise
+
+    def set_scenario(self, spec: str) -> None:
+        """Draw episodes from the rooms of ``spec`` from the next reset on (a curriculum
+        stage); sim control USER_2 moves the running simulator there."""
+        rooms = room_pool(spec)
+        if len(rooms) > 1 and any(math.isnan(r.selector[0]) for r in rooms):
+            raise ValueError(f"scenario {spec!r}: a pool of rooms can only hold built-in and "
+                             "procedural rooms (sim control cannot load files)")
+        self.config = replace(self.config, scenario=spec)
+        self.rooms = rooms
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -307,11 +320,12 @@ class MavlinkNavEnv(gym.Env):
         lc = self.link_config
         url = lc.url
         if url is None:
-            from training.simproc import SimProcess, SimProcessConfig
+            from training.simproc import SimProcess, SimProcessConfig, stream_rate_args
 
             self._sim = SimProcess(SimProcessConfig(
                 scenario=self.rooms[0].spec, speed_factor=lc.speed_factor, seed=lc.sim_seed,
-                lidar_beams=self.config.lidar_beams), log_path=lc.sim_log)
+                lidar_beams=self.config.lidar_beams,
+                extra_args=stream_rate_args(lc.stream_rates_hz)), log_path=lc.sim_log)
             self._sim.start(lc.connect_timeout_s)
             url = self._sim.url
         self._link = open_link(url, setpoint_rate_hz=lc.stream_rate_hz)
@@ -586,6 +600,14 @@ class MavlinkNavEnv(gym.Env):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        room, a, b, yaw = self._draw_episode(options)
+        t = self._call(self._a_reset_retrying(room, a, b, yaw),
+                       3 * (self.link_config.ready_timeout_s + 10.0))
+        return self._start_episode(room, a, b, t)
+
+    def _draw_episode(self, options: dict | None) -> tuple[Room, int, int, float]:
+        """(room, start index, goal index, yaw rad) of the next episode, from ``np_random``
+        unless ``options`` fix them."""
         opts = dict(options or {})
         rng = self.np_random
         k = opts.pop("room", None)
@@ -608,15 +630,26 @@ class MavlinkNavEnv(gym.Env):
                              "goal_index, yaw_rad")
         if not (0 <= a < p and 0 <= b < p and a != b):
             raise ValueError(f"start_index {a} and goal_index {b} must differ and lie in 0..{p - 1}")
+        return room, a, b, yaw
+
+    async def _a_reset_retrying(self, room: Room, a: int, b: int, yaw: float) -> float:
         for attempt in range(3):  # a loaded machine can drop an ack: the reset is idempotent
+            wait_s = self.link_config.ready_timeout_s + 10.0
             try:
-                t = self._call(self._a_reset(room, a, b, yaw),
-                               self.link_config.ready_timeout_s + 10.0)
+                t = await asyncio.wait_for(self._a_reset(room, a, b, yaw), wait_s)
                 break
+            except TimeoutError:
+                raise LinkError(f"the vehicle did not answer within {wait_s:.1f} wall seconds; "
+                                "is the simulator still running?") from None
             except CommandError as exc:
                 if exc.result is not None or attempt == 2:
                     raise
         self.reset_retries += attempt
+        return t
+
+    def _start_episode(self, room: Room, a: int, b: int, t: float):
+        """(observation, info) of an episode whose reset ended at vehicle time ``t``."""
+        pts = room.scenario.points_ne_m
         self._check_scan()
         goal = pts[b].astype(np.float64)
         self._episode = {"room": room, "goal": goal, "start": pts[a].astype(np.float64),
@@ -639,6 +672,13 @@ class MavlinkNavEnv(gym.Env):
         fwd_cmd, rate_cmd = self.actions.to_setpoint(int(action))
         res = self._call(self._a_step(fwd_cmd, rate_cmd),
                          self.link_config.step_timeout_s + 10.0)
+        return self._finish_step(fwd_cmd, res)
+
+    def _finish_step(self, fwd_cmd: float, res: dict[str, Any]):
+        """Observation, reward, terminated, truncated, info of a flown step (``_a_step``'s
+        result; ``fwd_cmd`` the table action's forward speed, m/s)."""
+        ep = self._episode
+        assert ep is not None
         t = float(res["t_s"])
         obs, pos, yaw = self._observe(t)
         ep["path_m"] += float(np.hypot(*(pos - ep["pos"])))
@@ -701,7 +741,8 @@ class MavlinkNavEnv(gym.Env):
             except (LinkError, RuntimeError, OSError):
                 pass
         self._closed = True
-        self._thread.stop()
+        if self._owns_thread:
+            self._thread.stop()
         if self._sim is not None:
             self._sim.stop()
             self._sim = None
