@@ -75,6 +75,14 @@ def _train(args: argparse.Namespace) -> int:
     if not rllib and (args.address is not None or args.num_env_runners):
         print("error: --address and --num-env-runners need --backend rllib", file=sys.stderr)
         return 2
+    if args.mode == "mavlink":
+        return _train_mavlink(args)
+    given = [f"--{a.replace('_', '-')}" for a in ("instances", "connect", "init", "n_steps",
+                                                   "speed_factor", "sim_logs")
+             if getattr(args, a) is not None]
+    if given:
+        print(f"error: {', '.join(given)} need --mode mavlink", file=sys.stderr)
+        return 2
     prefix = "rllib-" if rllib else ""
     out = args.out or f"runs/{prefix}{args.preset}-m{args.reward_model}-s{args.seed}"
     cfg = TrainConfig(preset=args.preset, reward_model=args.reward_model, seed=args.seed,
@@ -108,6 +116,58 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_mavlink(args: argparse.Namespace) -> int:
+    """``uavnav train --mode mavlink``: PPO in the loop on K simulated vehicles."""
+    import logging
+
+    from autonomy.link import LinkError
+    from autonomy.policy import PolicyBundleError
+    from training.envs.mavlink_vec import InstanceFailure
+    from training.simproc import SimProcessError
+    from training.trainer import TrainConfig
+    from training.trainer_mavlink import MavlinkTrainer, MavlinkTrainSettings
+
+    if args.backend == "rllib":
+        print("error: --mode mavlink trains with Stable-Baselines3 (--backend sb3)",
+              file=sys.stderr)
+        return 2
+    logging.basicConfig(format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    logging.getLogger("uavnav.train").setLevel(logging.INFO)
+    connect = tuple(args.connect or ())
+    instances = args.instances if args.instances is not None else (len(connect) or 2)
+    out = args.out or f"runs/mavlink-{args.preset}-m{args.reward_model}-s{args.seed}"
+    try:
+        settings = MavlinkTrainSettings(
+            instances=instances, connect=connect,
+            speed_factor=args.speed_factor if args.speed_factor is not None else 20.0,
+            init_bundle=_resolve_bundle(args.init) if args.init else None,
+            n_steps=args.n_steps, sim_log_dir=args.sim_logs)
+        cfg = TrainConfig(preset=args.preset, reward_model=args.reward_model, seed=args.seed,
+                          out_dir=out, max_iterations=args.max_iterations,
+                          progress=not args.no_progress)
+        trainer = MavlinkTrainer(cfg, settings)
+    except (PolicyBundleError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        result = trainer.run()
+    except KeyboardInterrupt:
+        return 130
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (LinkError, SimProcessError, InstanceFailure) as exc:
+        print(f"error: in-the-loop training stopped: {exc}; the last checkpoint is in "
+              f"{trainer.ckpt} (run the same command again to resume)", file=sys.stderr)
+        return 3
+    from training.summary import write_run_summary
+
+    summary = write_run_summary(trainer, result, eval_episodes=args.eval_episodes)
+    print(json.dumps(summary["final"], indent=2))
+    print(f"bundle: {result['bundle']}\nsummary: {summary['path']}")
+    return 0
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train a policy with PPO and the curriculum")
     t.add_argument("--preset", choices=["paper", "fast"], default="fast")
@@ -128,6 +188,24 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--num-env-runners", type=int, default=0,
                    help="rllib: sampling processes, the preset's vehicles split over them "
                    "(0 = sample in the driver)")
+    t.add_argument("--mode", choices=["fast", "mavlink"], default="fast",
+                   help="fast: the batched simulation; mavlink: in the loop, over MAVLink, on "
+                   "K `uavnav sim --sim-control` vehicles in lockstep (docs/training.md)")
+    t.add_argument("--instances", type=int, metavar="K",
+                   help="mavlink: simulated vehicles (default 2, or one per --connect URL)")
+    t.add_argument("--speed-factor", type=float, metavar="F",
+                   help="mavlink: speed factor of the simulators started (default 20)")
+    t.add_argument("--connect", nargs="+", action="extend", metavar="URL",
+                   help="mavlink: use these running simulators (one URL per instance, e.g. "
+                   "udpin://0.0.0.0:14540) instead of starting them")
+    t.add_argument("--init", metavar="BUNDLE",
+                   help="mavlink: start from this policy bundle's weights (`default` = the "
+                   "bundled policy); its spec must match the run's")
+    t.add_argument("--n-steps", type=int, metavar="N",
+                   help="mavlink: steps per vehicle per iteration (default: the preset's "
+                   "train batch / K)")
+    t.add_argument("--sim-logs", metavar="DIR",
+                   help="mavlink: keep the started simulators' output in DIR")
     t.set_defaults(handler=_train)
 
 

@@ -40,10 +40,11 @@ METRIC_FIELDS = [
 ]
 
 
-def write_metrics(path: Path, rows: list[dict]) -> None:
-    """(Re)write a metrics CSV with the header of :data:`METRIC_FIELDS` (both backends)."""
+def write_metrics(path: Path, rows: list[dict], fields: list[str] = METRIC_FIELDS) -> None:
+    """(Re)write a metrics CSV with the header ``fields`` (:data:`METRIC_FIELDS`, both
+    backends; the in-the-loop mode adds its own columns after them)."""
     with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
 
@@ -61,9 +62,9 @@ def stage_summary(rows: list[dict]) -> dict[str, dict]:
     return by_stage
 
 
-def append_metrics(path: Path, row: dict) -> None:
+def append_metrics(path: Path, row: dict, fields: list[str] = METRIC_FIELDS) -> None:
     with path.open("a", newline="") as f:
-        csv.DictWriter(f, fieldnames=METRIC_FIELDS).writerow(row)
+        csv.DictWriter(f, fieldnames=fields).writerow(row)
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,7 @@ class _ScaleReward(VecEnvWrapper):
 
 
 class _EpisodeCollector(BaseCallback):
-    """Collects finished-episode outcomes during a rollout."""
+    """Collects finished-episode outcomes, and the wall time of collection, during a rollout."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -106,6 +107,13 @@ class _EpisodeCollector(BaseCallback):
         self.reasons: list[str] = []
         self.returns: list[float] = []
         self.lengths: list[int] = []
+        self.collect_s = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self._t0 = time.perf_counter()
+
+    def _on_rollout_end(self) -> None:
+        self.collect_s += time.perf_counter() - self._t0
 
     def _on_step(self) -> bool:
         for info in self.locals["infos"]:
@@ -117,6 +125,9 @@ class _EpisodeCollector(BaseCallback):
 
 
 class Trainer:
+    mode = "fast"  # the batched simulation; training.trainer_mavlink: "mavlink"
+    metric_fields = METRIC_FIELDS
+
     def __init__(self, config: TrainConfig) -> None:
         self.config = config
         preset = get_preset(config.preset)
@@ -150,6 +161,27 @@ class Trainer:
                                 kl_target=p.kl_target, vf_clip=p.vf_clip, **kwargs)
         return KLPenaltyPPO("MlpPolicy", env, kl_coeff=0.0, vf_clip=None, **kwargs)
 
+    def _make_env(self, scenario: str, seed: int):
+        """(the env PPO's env wraps, the env PPO learns on) for a stage's rooms."""
+        p = self.preset.ppo
+        base = IndoorNavVecEnv(self._env_config(scenario), p.num_envs, seed=seed)
+        return base, (_ScaleReward(base, p.reward_scale) if p.reward_scale != 1.0 else base)
+
+    def _before_iteration(self, base_env, env, model, iteration: int) -> None:
+        """Large room pools fly a window at a time: the next window each iteration."""
+        if base_env.sim.rotates_rooms and iteration > 0:
+            base_env.sim.rotate_rooms()
+            model._last_obs = env.reset()
+            model._last_episode_starts = np.ones(self.preset.ppo.num_envs, dtype=bool)
+
+    def _row_extras(self, base_env, collector) -> dict:
+        """Mode-specific metrics columns of an iteration (none in the fast mode)."""
+        return {}
+
+    def _progress_text(self, row: dict) -> str:
+        return (f"{row['stage']} goal {row['goal_rate']:.0%} ma5 {row['goal_rate_ma5']:.0%} "
+                f"{row['steps_per_s']:.0f} st/s")
+
     def _seed_everything(self) -> None:
         s = self.config.seed
         random.seed(s)
@@ -159,7 +191,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ run
     def run(self) -> dict:
-        cfg, p = self.config, self.preset.ppo
+        cfg = self.config
         self._seed_everything()
         self.out.mkdir(parents=True, exist_ok=True)
         cur_state = CurriculumState(self.preset.curriculum)
@@ -172,12 +204,23 @@ class Trainer:
                 raise ValueError(
                     f"{self.out} holds a {state['backend']} run; resume it with "
                     f"`--backend {state['backend']}` or pick another --out")
+            if state.get("mode", "fast") != self.mode:
+                raise ValueError(
+                    f"{self.out} holds a --mode {state.get('mode', 'fast')} run; resume it with "
+                    f"`--mode {state.get('mode', 'fast')}` or pick another --out")
             cur_state = CurriculumState.from_json(self.preset.curriculum, state["curriculum"])
             iteration, wall_before = state["iteration"], state["wall_s"]
             rows = [r for r in _read_rows(self.metrics_csv) if int(r["iteration"]) <= iteration]
-        base_env = IndoorNavVecEnv(self._env_config(cur_state.stage.scenario), p.num_envs,
-                                   seed=cfg.seed + iteration)
-        env = _ScaleReward(base_env, p.reward_scale) if p.reward_scale != 1.0 else base_env
+        base_env, env = self._make_env(cur_state.stage.scenario, cfg.seed + iteration)
+        try:
+            return self._run(base_env, env, cur_state, iteration, wall_before, rows, resumed,
+                             state if resumed else {})
+        finally:
+            base_env.close()
+
+    def _run(self, base_env, env, cur_state, iteration, wall_before, rows, resumed,
+             state) -> dict:
+        cfg = self.config
         if resumed:
             model = KLPenaltyPPO.load(self.ckpt / "model.zip", env=env, device="cpu")
             model.kl_coeff = state["kl_coeff"]
@@ -199,26 +242,46 @@ class Trainer:
             bar = tqdm(total=cfg.max_iterations or limit, initial=iteration, unit="it",
                        desc=f"{self.preset.name}/m{cfg.reward_model}", dynamic_ncols=True)
         start = time.perf_counter()
+        try:
+            iteration = self._iterations(base_env, env, model, cur_state, iteration, wall_before,
+                                         rows, collector, bar, start)
+        except KeyboardInterrupt:
+            # the model as it stands, at the last finished iteration: `--resume` goes on there
+            self._write_checkpoint(model, self._done_curriculum, self._done_iterations,
+                                   wall_before + time.perf_counter() - start)
+            print(f"\ninterrupted: checkpoint of iteration {self._done_iterations} in "
+                  f"{self.ckpt}; run the same command again to resume", file=sys.stderr)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+        wall = wall_before + time.perf_counter() - start
+        self._checkpoint(model, cur_state, iteration, wall)
+        bundle = self.export_bundle(model, rows, wall)
+        return {"iterations": iteration, "wall_s": wall, "bundle": str(bundle),
+                "finished": cur_state.finished}
+
+    def _iterations(self, base_env, env, model, cur_state, iteration, wall_before, rows,
+                    collector, bar, start) -> int:
+        cfg, p = self.config, self.preset.ppo
+        self._done_iterations, self._done_curriculum = iteration, cur_state.to_json()
         while not cur_state.finished and (cfg.max_iterations is None or iteration < cfg.max_iterations):
             collector.reset_counts()
             t0 = time.perf_counter()
-            if base_env.sim.rotates_rooms and iteration > 0:
-                base_env.sim.rotate_rooms()
-                model._last_obs = env.reset()
-                model._last_episode_starts = np.ones(p.num_envs, dtype=bool)
+            self._before_iteration(base_env, env, model, iteration)
             model.learn(total_timesteps=p.batch_steps, reset_num_timesteps=False,
                         callback=collector, progress_bar=False)
             dt = time.perf_counter() - t0
             iteration += 1
             row = self._row(iteration, cur_state, collector, dt, p.batch_steps,
                             wall_before + time.perf_counter() - start, model)
+            row.update(self._row_extras(base_env, collector))
             switched = cur_state.record(row["goal_rate"])
             rows.append(row)
             self._append_row(row)
             self._log_tb(model, row)
             if bar is not None:
-                bar.set_postfix_str(f"{row['stage']} goal {row['goal_rate']:.0%} "
-                                    f"ma5 {row['goal_rate_ma5']:.0%} {row['steps_per_s']:.0f} st/s")
+                bar.set_postfix_str(self._progress_text(row))
                 bar.update(1)
             if switched and not cur_state.finished:
                 base_env.set_scenario(cur_state.stage.scenario)
@@ -226,13 +289,8 @@ class Trainer:
                 model._last_episode_starts = np.ones(p.num_envs, dtype=bool)
             if iteration % cfg.checkpoint_every == 0 or cur_state.finished:
                 self._checkpoint(model, cur_state, iteration, wall_before + time.perf_counter() - start)
-        if bar is not None:
-            bar.close()
-        wall = wall_before + time.perf_counter() - start
-        self._checkpoint(model, cur_state, iteration, wall)
-        bundle = self.export_bundle(model, rows, wall)
-        return {"iterations": iteration, "wall_s": wall, "bundle": str(bundle),
-                "finished": cur_state.finished}
+            self._done_iterations, self._done_curriculum = iteration, cur_state.to_json()
+        return iteration
 
     # ------------------------------------------------------------------ metrics
     def _row(self, iteration, cur_state, col, dt, steps, wall, model) -> dict:
@@ -257,10 +315,10 @@ class Trainer:
         }
 
     def _write_rows(self, rows: list[dict]) -> None:
-        write_metrics(self.metrics_csv, rows)
+        write_metrics(self.metrics_csv, rows, self.metric_fields)
 
     def _append_row(self, row: dict) -> None:
-        append_metrics(self.metrics_csv, row)
+        append_metrics(self.metrics_csv, row, self.metric_fields)
 
     def _log_tb(self, model, row: dict) -> None:
         if not self.config.tensorboard:
@@ -271,29 +329,41 @@ class Trainer:
         model.logger.dump(row["iteration"])
 
     def _checkpoint(self, model, cur_state, iteration: int, wall: float) -> None:
+        self._write_checkpoint(model, cur_state.to_json(), iteration, wall)
+
+    def _write_checkpoint(self, model, curriculum: dict, iteration: int, wall: float) -> None:
         self.ckpt.mkdir(parents=True, exist_ok=True)
         model.save(self.ckpt / "model.zip")
-        state = {"backend": "sb3", "iteration": iteration, "wall_s": wall,
-                 "kl_coeff": getattr(model, "kl_coeff", 0.0),
-                 "curriculum": cur_state.to_json()}
+        state = {"backend": "sb3", "mode": self.mode, "iteration": iteration, "wall_s": wall,
+                 "kl_coeff": getattr(model, "kl_coeff", 0.0), "curriculum": curriculum}
         tmp = self.ckpt / "state.json.tmp"
         tmp.write_text(json.dumps(state))
         tmp.replace(self.ckpt / "state.json")
 
     # ------------------------------------------------------------------ export
-    def export_bundle(self, model, rows: list[dict], wall: float) -> Path:
+    def _env_spec(self, model) -> dict:
+        """The bundle's observation and lidar entries, from the env trained on."""
         base = model.get_env()
         while hasattr(base, "venv"):
             base = base.venv
         sim = base.sim
+        return {"observation": sim.obs_spec.to_json(),
+                "lidar": {"num_beams": sim.lidar.num_beams, "max_range_m": sim.lidar.max_range_m}}
+
+    def _training_extras(self) -> dict:
+        """More ``training`` entries of the bundle's spec (mode-specific)."""
+        return {}
+
+    def export_bundle(self, model, rows: list[dict], wall: float) -> Path:
+        env_spec = self._env_spec(model)
         layers = _policy_layers(model)
         value_layers = _value_layers(model)
         by_stage = stage_summary(rows)
         spec = {
-            "observation": sim.obs_spec.to_json(),
+            "observation": env_spec["observation"],
             "actions": PAPER_ACTIONS.to_json(),
             "decision_period_s": self.preset.decision_period_s,
-            "lidar": {"num_beams": sim.lidar.num_beams, "max_range_m": sim.lidar.max_range_m},
+            "lidar": env_spec["lidar"],
             "network": {"activation": self.preset.ppo.activation},
             "reward_model": self.config.reward_model,
             "max_episode_steps": self.preset.max_episode_steps,
@@ -304,6 +374,7 @@ class Trainer:
                 "iterations": len(rows), "steps": int(rows[-1]["steps"]) if rows else 0,
                 "wall_s": wall, "stages": by_stage, "ppo": _jsonable(asdict(self.preset.ppo)),
                 "python": platform.python_version(), "torch": torch.__version__,
+                **self._training_extras(),
             },
         }
         return save_bundle(self.out / "bundle", spec, layers, value_layers)
