@@ -269,6 +269,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="horizontal velocity error std per axis (m/s; default 0.18)")
     est.add_argument("--estimate-vel-tau", type=_positive, default=None, metavar="S",
                      help="its correlation time (s; default 2.5)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="exit when the process that started this one ends (a simulator started "
+                        "by a training or evaluation run does not outlive it)")
     p.add_argument("--stream-rate", type=_stream_rate, action="append", default=None,
                    metavar="NAME=HZ",
                    help="API-link rate of one telemetry stream from the start (Hz of "
@@ -562,10 +565,27 @@ async def serve(
     return 0
 
 
+def _exit_with_parent(poll_s: float = 0.5) -> None:
+    """Exit (status 3, at once) when this process is orphaned: its starter crashed or was
+    killed before it could stop it. A thread, so that a busy event loop cannot delay it."""
+    import os
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of the ``uavnav sim`` subcommand; returns the exit status."""
     try:
         settings = settings_from_args(args)
+        if getattr(args, "exit_with_parent", False):
+            _exit_with_parent()
         return asyncio.run(serve(settings))
     except (ValueError, OSError) as e:
         print(f"uavnav sim: error: {e}", file=sys.stderr)

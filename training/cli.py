@@ -149,6 +149,12 @@ def _train_mavlink(args: argparse.Namespace) -> int:
     except (PolicyBundleError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    import signal
+
+    def interrupted(signum, frame):  # SIGTERM as Ctrl-C: a checkpoint, the simulators stopped
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupted)
     try:
         result = trainer.run()
     except KeyboardInterrupt:
@@ -160,6 +166,8 @@ def _train_mavlink(args: argparse.Namespace) -> int:
         print(f"error: in-the-loop training stopped: {exc}; the last checkpoint is in "
               f"{trainer.ckpt} (run the same command again to resume)", file=sys.stderr)
         return 3
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     from training.summary import write_run_summary
 
     summary = write_run_summary(trainer, result, eval_episodes=args.eval_episodes)

@@ -63,7 +63,8 @@ class SimProcessConfig:
         cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", self.scenario,
                "--speed-factor", repr(float(self.speed_factor)), "--seed", str(int(self.seed)),
                "--lidar-beams", str(self.lidar_beams), "--no-gcs",
-               "--port-api-remote", str(api_port), "--port-api-local", str(local_port)]
+               "--port-api-remote", str(api_port), "--port-api-local", str(local_port),
+               "--exit-with-parent"]
         if self.sim_control:
             cmd.append("--sim-control")
         return cmd + list(self.extra_args)

@@ -126,7 +126,13 @@ class MavlinkTrainer(Trainer):
     # ------------------------------------------------------------------ Trainer hooks
     def _make_env(self, scenario: str, seed: int):
         s = self.settings
-        link = MavlinkEnvConfig(speed_factor=s.speed_factor, pause_between_steps=True)
+        # A loaded machine stalls the shared event loop now and then: the offboard-loss
+        # failsafe waits a wall second (not evaluation's quarter second: in lockstep each
+        # step's setpoint goes out right before its run anyway), and a reset may wait longer
+        # than 10 s for OFFBOARD (a failed reset costs a simulator restart).
+        link = MavlinkEnvConfig(speed_factor=s.speed_factor, pause_between_steps=True,
+                                ready_timeout_s=20.0,
+                                offboard_loss_timeout_s=min(60.0, max(1.0, s.speed_factor)))
         vec = MavlinkVecConfig(instances=s.instances, urls=tuple(s.connect), link=link,
                                max_restarts=s.max_restarts, sim_log_dir=s.sim_log_dir)
         if s.sim_log_dir is not None:

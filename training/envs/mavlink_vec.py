@@ -144,7 +144,12 @@ class MavlinkVecEnv(VecEnv):
     def _make_slot(self, i: int) -> MavlinkNavEnv:
         link = self._slot_link(i)
         self._starts[i] += 1
-        return MavlinkNavEnv(self.config, link, loop_thread=self._loop)
+        env = MavlinkNavEnv(self.config, link, loop_thread=self._loop)
+        try:  # frozen until its first reset: a vehicle nobody flies costs no CPU
+            self._loop.call(env._freeze(True), 10.0)
+        except _LINK_FAILURES as exc:
+            log.warning("instance %d: could not freeze it after connecting: %s", i, exc)
+        return env
 
     def describe(self, i: int) -> str:
         """Where slot ``i``'s vehicle is (URL, and the simulator's pid when started here)."""
