@@ -10,6 +10,17 @@ median training throughput (`train_steps_per_s` = batch steps / iteration_s).
 `--backend rllib` (needs the rllib extra) times RLlib's PPO on a local Ray instance with K
 env runners (0 = sampling in the driver): `env_steps_per_s` is the steps sampled over
 RLlib's env-runner sampling time, `iteration_s` the wall time of one `algo.train()`.
+
+`--mode mavlink` times training in the loop instead (`uavnav train --mode mavlink`: K
+`uavnav sim --sim-control` instances in lockstep, trimmed streams, started on free ports):
+
+    python bench/train.py --json --mode mavlink [--instances 2] [--speed-factor 20]
+        [--iterations 4] [--steps-per-iteration 500] [--no-init]
+
+It starts from the bundled policy (episodes as long as in fine-tuning; `--no-init`: an
+untrained policy, mostly short crashes) and prints the median over iterations of the env
+steps per second during collection, the late-step rate and the lost steps and restarts of
+the whole run.
 """
 
 from __future__ import annotations
@@ -119,6 +130,48 @@ def bench_rllib_preset(name: str, iterations: int, num_env_runners: int) -> dict
         }
 
 
+def bench_mavlink(preset: str, instances: int, speed_factor: float, iterations: int,
+                  steps_per_iteration: int, init: bool) -> dict:
+    import csv
+
+    from training.bundled import default_bundle_path
+    from training.curriculum import Curriculum, Stage
+    from training.trainer import TrainConfig
+    from training.trainer_mavlink import MavlinkTrainer, MavlinkTrainSettings
+
+    warnings.filterwarnings("ignore", message=".*mini-batch size.*")
+    n_steps = max(2, steps_per_iteration // instances)
+    with tempfile.TemporaryDirectory() as tmp:
+        cur = Curriculum((Stage("bench", "paper-room", iterations=iterations),))
+        cfg = TrainConfig(preset=preset, out_dir=tmp, curriculum=cur, progress=False,
+                          tensorboard=False, max_iterations=iterations)
+        settings = MavlinkTrainSettings(
+            instances=instances, speed_factor=speed_factor, n_steps=n_steps,
+            init_bundle=str(default_bundle_path()) if init else None)
+        t0 = time.perf_counter()
+        MavlinkTrainer(cfg, settings).run()
+        wall = time.perf_counter() - t0
+        with open(Path(tmp) / "metrics.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+    steps = len(rows) * instances * n_steps
+    late = sum(int(r["late_steps"]) for r in rows)
+    return {
+        "mode": "mavlink", "preset": preset, "instances": instances,
+        "speed_factor": speed_factor, "init": "bundled policy" if init else "untrained",
+        "iterations": len(rows), "steps_per_iteration": instances * n_steps,
+        "env_steps_per_s": round(statistics.median(float(r["env_steps_per_s"]) for r in rows), 1),
+        "env_steps_per_s_each": [round(float(r["env_steps_per_s"]), 1) for r in rows],
+        "iteration_s": round(statistics.median(float(r["iteration_s"]) for r in rows), 2),
+        "late_steps": late, "late_step_rate": round(late / steps, 4),
+        "lost_steps": sum(int(r["lost_steps"]) for r in rows),
+        "restarts": sum(int(r["restarts"]) for r in rows),
+        "episodes": sum(int(r["episodes"]) for r in rows),
+        "goal_rate": round(sum(float(r["goal_rate"]) * int(r["episodes"]) for r in rows)
+                           / max(1, sum(int(r["episodes"]) for r in rows)), 3),
+        "wall_s": round(wall, 1), "load_average_1min_after": round(os.getloadavg()[0], 2),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print JSON only")
@@ -126,7 +179,18 @@ def main() -> int:
     ap.add_argument("--presets", default="fast,paper")
     ap.add_argument("--backend", choices=["sb3", "rllib"], default="sb3")
     ap.add_argument("--num-env-runners", type=int, default=0, help="rllib only")
+    ap.add_argument("--mode", choices=["fast", "mavlink"], default="fast")
+    ap.add_argument("--instances", type=int, default=2, help="mavlink only")
+    ap.add_argument("--speed-factor", type=float, default=20.0, help="mavlink only")
+    ap.add_argument("--steps-per-iteration", type=int, default=500, help="mavlink only")
+    ap.add_argument("--no-init", action="store_true", help="mavlink: untrained policy")
     args = ap.parse_args()
+    if args.mode == "mavlink":
+        res = bench_mavlink(args.presets.split(",")[0], args.instances, args.speed_factor,
+                            args.iterations, args.steps_per_iteration, not args.no_init)
+        res["machine"] = {"cpus": os.cpu_count(), "python": platform.python_version()}
+        print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+        return 0
     if args.backend == "rllib":
         results = [bench_rllib_preset(n, args.iterations, args.num_env_runners)
                    for n in args.presets.split(",")]
