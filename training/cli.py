@@ -78,7 +78,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.mode == "mavlink":
         return _train_mavlink(args)
     given = [f"--{a.replace('_', '-')}" for a in ("instances", "connect", "init", "n_steps",
-                                                   "speed_factor", "sim_logs")
+                                                   "speed_factor", "sim_logs", "scenario")
              if getattr(args, a) is not None]
     if given:
         print(f"error: {', '.join(given)} need --mode mavlink", file=sys.stderr)
@@ -116,6 +116,10 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+IN_THE_LOOP_STAGE_ITERATIONS = 10_000
+"""The one stage of `train --mode mavlink --scenario`: ended by --max-iterations (or Ctrl-C)."""
+
+
 def _train_mavlink(args: argparse.Namespace) -> int:
     """``uavnav train --mode mavlink``: PPO in the loop on K simulated vehicles."""
     import logging
@@ -142,9 +146,21 @@ def _train_mavlink(args: argparse.Namespace) -> int:
             speed_factor=args.speed_factor if args.speed_factor is not None else 20.0,
             init_bundle=_resolve_bundle(args.init) if args.init else None,
             n_steps=args.n_steps, sim_log_dir=args.sim_logs)
+        curriculum = None
+        if args.scenario:  # one stage in these rooms instead of the preset's curriculum
+            from simvehicle.world import ScenarioError
+            from training.curriculum import Curriculum, Stage
+            from training.envs.mavlink_env import room_pool
+
+            try:
+                room_pool(args.scenario)  # names the room it cannot find
+            except ScenarioError as exc:
+                raise ValueError(str(exc)) from None
+            curriculum = Curriculum((Stage("in-the-loop", args.scenario,
+                                           iterations=IN_THE_LOOP_STAGE_ITERATIONS),))
         cfg = TrainConfig(preset=args.preset, reward_model=args.reward_model, seed=args.seed,
                           out_dir=out, max_iterations=args.max_iterations,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, curriculum=curriculum)
         trainer = MavlinkTrainer(cfg, settings)
     except (PolicyBundleError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -212,6 +228,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--n-steps", type=int, metavar="N",
                    help="mavlink: steps per vehicle per iteration (default: the preset's "
                    "train batch / K)")
+    t.add_argument("--scenario", metavar="SPEC",
+                   help="mavlink: train in these rooms (built-in, procedural:A-B, pools as in "
+                   "the fast env) as one stage, ended by --max-iterations, instead of the "
+                   "preset's curriculum (fine-tuning); give it again to resume")
     t.add_argument("--sim-logs", metavar="DIR",
                    help="mavlink: keep the started simulators' output in DIR")
     t.set_defaults(handler=_train)

@@ -187,6 +187,8 @@ class MavlinkTrainer(Trainer):
             cmd += f" --init {s.init_bundle}"
         if s.n_steps:
             cmd += f" --n-steps {s.n_steps}"
+        if self.config.curriculum is not None and len(self.config.curriculum.stages) == 1:
+            cmd += f" --scenario {self.config.curriculum.stages[0].scenario}"
         extras = {"mode": "mavlink", "instances": s.instances, "speed_factor": s.speed_factor,
                   "command": cmd, "simulators": "connected" if s.connect else "started"}
         if self.init_policy is not None:

@@ -163,6 +163,8 @@ def test_init_loads_the_bundles_networks():
     (["--mode", "mavlink", "--init", "no-such-bundle"], "no spec.json"),
     (["--mode", "mavlink", "--connect", "tcp://nowhere"], "tcp"),
     (["--instances", "2"], "need --mode mavlink"),
+    (["--scenario", "paper-room"], "need --mode mavlink"),
+    (["--mode", "mavlink", "--scenario", "no-such-room"], "no-such-room"),
     (["--mode", "mavlink", "--backend", "rllib"], "Stable-Baselines3"),
 ])
 def test_cli_refuses_bad_arguments_before_starting_anything(tmp_path, capsys, argv, message):
