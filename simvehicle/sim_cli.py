@@ -77,6 +77,8 @@ class SimSettings:
     bridge_relay: bool = True
     estimate_error: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
     spawn: tuple[SpawnSpec, ...] = (SPAWN_SAFE,)
+    # API-link stream rates from the first message on: (message name, Hz; 0 = off)
+    stream_rates_hz: tuple[tuple[str, float], ...] = ()
 
     def spawn_of(self, instance: int) -> SpawnSpec:
         return self.spawn[min(instance, len(self.spawn) - 1)]
@@ -109,6 +111,9 @@ class SimSettings:
         if self.bridge_url is not None and self.instances != 1:
             raise ValueError("bridge mode follows one autopilot: use --instances 1 with --bridge")
         self.endpoint.ports.check_instances(self.instances)
+        from simvehicle.autopilot.streams import check_rates
+
+        check_rates(dict(self.stream_rates_hz), "--stream-rate")
 
 
 # --------------------------------------------------------------------------- arguments
@@ -208,6 +213,18 @@ def _port(text: str) -> int:
     return v
 
 
+def _stream_rate(text: str) -> tuple[str, float]:
+    name, sep, hz = text.partition("=")
+    try:
+        rate = float(hz)
+    except ValueError:
+        rate = float("nan")
+    if not sep or not name or not (math.isfinite(rate) and rate >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected NAME=HZ (e.g. ATTITUDE=20, 0 = off), got "
+                                         f"{text!r}")
+    return name.strip().upper(), rate
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``uavnav sim`` options to ``parser``."""
     p = parser
@@ -253,6 +270,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="horizontal velocity error std per axis (m/s; default 0.18)")
     est.add_argument("--estimate-vel-tau", type=_positive, default=None, metavar="S",
                      help="its correlation time (s; default 2.5)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="exit when the process that started this one ends (a simulator started "
+                        "by a training or evaluation run does not outlive it)")
+    p.add_argument("--stream-rate", type=_stream_rate, action="append", default=None,
+                   metavar="NAME=HZ",
+                   help="API-link rate of one telemetry stream from the start (Hz of "
+                        "simulated time, 0 = off), as SET_MESSAGE_INTERVAL would set it; "
+                        "repeat for more streams (default: PX4's onboard rates)")
     p.add_argument("--max-lag", type=_positive, default=0.1, metavar="SECONDS",
                    help="wall seconds the simulation may fall behind before its clock slips "
                         "(runs slower than asked instead of skipping time; default 0.1)")
@@ -355,6 +380,7 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         bridge_relay=not args.bridge_no_relay,
         estimate_error=estimate_error_from_args(args),
         spawn=tuple(args.spawn) if args.spawn else (SPAWN_SAFE,),
+        stream_rates_hz=tuple(args.stream_rate or ()),
     )
 
 
@@ -419,6 +445,7 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         mission_time_scale=max(1.0, ep.speed_factor),
         unix_time_at_boot_s=time.time(),
         estimate_error=settings.estimate_error,
+        stream_rates_hz=dict(settings.stream_rates_hz) or None,
     )
     return Autopilot(scenario, config, seed=settings.seed + instance,
                      start_pos_ne_m=(north, east), start_yaw_rad=yaw)
@@ -556,10 +583,27 @@ async def serve(
     return 0
 
 
+def _exit_with_parent(poll_s: float = 0.5) -> None:
+    """Exit (status 3, at once) when this process is orphaned: its starter crashed or was
+    killed before it could stop it. A thread, so that a busy event loop cannot delay it."""
+    import os
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of the ``uavnav sim`` subcommand; returns the exit status."""
     try:
         settings = settings_from_args(args)
+        if getattr(args, "exit_with_parent", False):
+            _exit_with_parent()
         return asyncio.run(serve(settings))
     except (ValueError, OSError) as e:
         print(f"uavnav sim: error: {e}", file=sys.stderr)

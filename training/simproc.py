@@ -64,10 +64,17 @@ class SimProcessConfig:
         cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", self.scenario,
                "--speed-factor", repr(float(self.speed_factor)), "--seed", str(int(self.seed)),
                "--lidar-beams", str(self.lidar_beams), "--no-gcs",
-               "--port-api-remote", str(api_port), "--port-api-local", str(local_port)]
+               "--port-api-remote", str(api_port), "--port-api-local", str(local_port),
+               "--exit-with-parent"]
         if self.sim_control:
             cmd.append("--sim-control")
         return cmd + list(self.extra_args)
+
+
+def stream_rate_args(rates_hz: tuple[tuple[str, float], ...] | None) -> tuple[str, ...]:
+    """``uavnav sim`` options that start the API link's streams at these (message name, Hz)
+    rates, so that a simulator is never flooding its client before the client trims it."""
+    return tuple(f"--stream-rate={name}={hz:g}" for name, hz in rates_hz or ())
 
 
 def free_udp_ports(count: int) -> list[int]:
