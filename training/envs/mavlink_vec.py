@@ -261,6 +261,8 @@ class MavlinkVecEnv(VecEnv):
             return out
         loop = asyncio.get_running_loop()
         fwd, rate = env.actions.to_setpoint(int(action))
+        if env._hold:  # the env's planner has no route: hold, as MavlinkNavEnv.step does
+            fwd, rate = 0.0, 0.0
         t0 = loop.time()
         wait_s = env.link_config.step_timeout_s + 10.0
         try:
