@@ -295,7 +295,7 @@ def _eval(args: argparse.Namespace) -> int:
             if args.mode == "fast":
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
                                keep_trajectories=keep, progress=not args.no_progress, shield=shield,
-                               planner=planner)
+                               planner=planner, spl=True)
             else:
                 from training.envs.mavlink_env import MavlinkEnvConfig
 
@@ -303,7 +303,8 @@ def _eval(args: argparse.Namespace) -> int:
                                         shield=shield, planner=planner,
                                         pause_between_steps=args.pause_between_steps)
                 res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
-                                       keep_trajectories=keep, progress=not args.no_progress)
+                                       keep_trajectories=keep, progress=not args.no_progress,
+                                       spl=True)
                 _warn_late_steps(res.details, args.speed_factor)
             key = "shield_on" if on else "shield_off"
             if len(planners) > 1:

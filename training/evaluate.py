@@ -246,11 +246,12 @@ class _FastPlanner:
 def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: int = 0,
              num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False,
              shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0,
-             planner: NavigatorConfig | None = None, spl: bool = True) -> EvalResult:
+             planner: NavigatorConfig | None = None, spl: bool = False) -> EvalResult:
     """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
     with every setpoint filtered by a safety shield of ``shield`` when given, and the
     policy flying to the subgoals of the navigation layer when ``planner`` is given.
-    ``spl``: also measure SPL against the shortest collision-free path on the true map."""
+    ``spl``: also measure SPL against the shortest collision-free path on the true map
+    (a grid search per new start/goal pair, ~0.05 s each; ``uavnav eval`` asks for it)."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     n = min(num_envs, episodes)
@@ -357,7 +358,7 @@ def _spl_term(sim: BatchedNavSim, slot: int, success: bool) -> float:
 
 def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,
                      link: Any = None, keep_trajectories: int = 0,
-                     progress: bool = False, spl: bool = True) -> EvalResult:
+                     progress: bool = False, spl: bool = False) -> EvalResult:
     """Run exactly ``episodes`` episodes in the loop over MAVLink (``MavlinkNavEnv``).
 
     ``link`` is a ``training.envs.mavlink_env.MavlinkEnvConfig`` (None: start a simulator at

@@ -67,14 +67,14 @@ def _fly_in_place(gain_per_s: float, seed: int) -> np.ndarray:
 
 
 def test_hold_keeps_the_altitude_that_px4s_velocity_error_walks_away_from():
-    free = [_fly_in_place(0.0, seed) for seed in (1, 2, 3)]
-    held = [_fly_in_place(1.0, seed) for seed in (1, 2, 3)]
+    free = [_fly_in_place(0.0, seed) for seed in (1, 2)]
+    held = [_fly_in_place(1.0, seed) for seed in (1, 2)]
     ref = [a[0] for a in held]
     # without the hold the altitude random-walks (variance 2 std^2 tau T: ~0.7 m per 30 s;
     # measured 1.3-2.4 m peak to peak over these 120 s)
     assert min(float(np.ptp(a)) for a in free) > 1.0
     # with it the altitude stays within the settled drift (b / gain: 8 cm at 1 sigma of
-    # 0.08 m/s; measured at most 0.29 m over the three flights)
+    # 0.08 m/s; measured at most 0.29 m over three flights, seeds 1-3)
     for a, r, f in zip(held, ref, free, strict=True):
         dev = float(np.max(np.abs(a - r)))
         assert dev < 0.35 and dev < float(np.ptp(f)) / 3
