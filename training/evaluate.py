@@ -264,7 +264,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     sim.seed(seed)
     guard = _FastShield(shield, sim, seed, scan_drop_pct) if shield is not None else None
     plan = _FastPlanner(planner, sim) if planner is not None else None
-    spl_terms: list[float] = []
+    spl_episodes: list[tuple] = []
     touched = np.zeros(n, dtype=bool)
     with_intervention = 0
     quota = np.array([len(range(i, episodes, n)) for i in range(n)])
@@ -307,8 +307,10 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                 times.append(out.episode_length[i] * config.decision_period_s)
                 straight = float(np.hypot(*(sim.start_ne_m[i] - sim.goal_ne_m[i])))
                 effs.append(sim.path_length_m[i] / max(straight, 1e-9))
-            if spl:
-                spl_terms.append(_spl_term(sim, i, reason == "goal"))
+            if spl:  # the shortest paths are searched at the end, room by room
+                spl_episodes.append((int(sim.slot_room[i]), tuple(sim.start_ne_m[i]),
+                                     tuple(sim.goal_ne_m[i]), float(sim.path_length_m[i]),
+                                     reason == "goal"))
             if len(kept) < keep_trajectories:
                 kept.append(np.array(trajs[i]))
                 goals.append(sim.goal_ne_m[i].copy())
@@ -333,6 +335,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         obs = out.obs if plan is None else plan.observe(active)
     if bar is not None:
         bar.close()
+    spl_terms = [_spl_term(sim.scenarios[room], a, b, flown, ok)
+                 for room, a, b, flown, ok in sorted(spl_episodes, key=lambda e: e[0])]
     details: dict[str, Any] = {}
     if plan is not None:
         details["planner"] = plan.stats()
@@ -344,16 +348,15 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                       spl=float(np.mean(spl_terms)) if spl_terms else None)
 
 
-def _spl_term(sim: BatchedNavSim, slot: int, success: bool) -> float:
+def _spl_term(scenario, start_ne_m, goal_ne_m, flown_m: float, success: bool) -> float:
     """One episode's SPL term (Anderson et al. 2018): S * l / max(p, l), with l the shortest
     collision-free path on the true map and p the path flown."""
     if not success:
         return 0.0
-    sc = sim.scenarios[sim.slot_room[slot]]
-    shortest = shortest_path_length_m(sc, sim.start_ne_m[slot], sim.goal_ne_m[slot])
+    shortest = shortest_path_length_m(scenario, start_ne_m, goal_ne_m)
     if shortest is None:
         return 0.0
-    return float(shortest / max(float(sim.path_length_m[slot]), shortest))
+    return float(shortest / max(flown_m, shortest))
 
 
 def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,
@@ -408,10 +411,8 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                 times.append(ep["l"] * config.decision_period_s)
                 effs.append(ep["path_length_m"] / max(ep["straight_line_m"], 1e-9))
             if spl:
-                best = shortest_path_length_m(room, start_ne, goal_ne) \
-                    if info["reason"] == "goal" else None
-                spl_terms.append(0.0 if best is None else
-                                 best / max(float(ep["path_length_m"]), best))
+                spl_terms.append(_spl_term(room, start_ne, goal_ne, float(ep["path_length_m"]),
+                                           info["reason"] == "goal"))
             with_intervention += int(ep["steps_with_intervention"] > 0)
             if info["reason"] == "lost":
                 lost_texts.append(info.get("vehicle_texts", []))

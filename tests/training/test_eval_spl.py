@@ -1,0 +1,43 @@
+"""SPL in the evaluation (training.spl, Anderson et al. 2018)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from autonomy.policy import Policy
+from training.bundled import default_bundle_path
+from training.envs.config import NavEnvConfig
+from training.envs.scenarios import scenario_of
+from training.evaluate import _spl_term, evaluate
+from training.spl import shortest_path_length_m
+
+
+def test_spl_terms_follow_the_definition():
+    room = scenario_of("empty-room")
+    straight = math.dist((3.0, 3.0), (27.0, 3.0))
+    assert _spl_term(room, (3.0, 3.0), (27.0, 3.0), 30.0, False) == 0.0  # failure: 0
+    assert _spl_term(room, (3.0, 3.0), (27.0, 3.0), 2 * straight, True) == pytest.approx(
+        0.5, abs=0.01)
+    assert _spl_term(room, (3.0, 3.0), (27.0, 3.0), straight - 1.0, True) == 1.0  # capped
+
+
+def test_the_shortest_path_goes_through_the_door():
+    # cross-wall: wall at north 15 m (0.4 m thick) from east 0 to 22 m, door at east 22-24 m
+    d = shortest_path_length_m(scenario_of("cross-wall"), (5.0, 5.0), (25.0, 5.0))
+    # the straight line is 20 m; round the wall end (22 + radius, 15) it is about 2 x 19.7 m
+    corner = (14.8 - 0.3, 22.0 + 0.3)
+    bound = math.dist((5.0, 5.0), corner) + math.dist((15.2 + 0.3, 22.3), (25.0, 5.0))
+    assert bound - 0.1 < d < bound + 1.0
+
+
+def test_fast_evaluation_reports_spl_below_the_goal_rate():
+    policy = Policy.load(default_bundle_path())
+    res = evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=12, seed=0,
+                   num_envs=12, spl=True)
+    assert res.goal_rate > 0.9
+    # nearly straight flights in an empty room
+    assert 0.8 * res.goal_rate < res.spl <= res.goal_rate
+    assert res.to_json()["spl"] == res.spl
+    assert evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=4, seed=0).spl is None
