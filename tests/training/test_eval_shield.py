@@ -75,13 +75,13 @@ def test_scan_drop_rate_is_checked():
 
 def test_cli_shield_both_reports_both_goal_rates(capsys):
     rc = main(["eval", "default", "--episodes", "10", "--shield", "both", "--json",
-               "--min-distance", "0.5"])
+               "--min-distance", "0.5", "--planner", "off"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert set(res) == {"shield_off", "shield_on"}
     assert res["shield_off"]["shield"] is False and res["shield_on"]["shield"] is True
     for r in res.values():
         assert r["episodes"] == 10 and 0.0 <= r["goal_rate"] <= 1.0
-    rc = main(["eval", "default", "--episodes", "10", "--shield", "both"])
+    rc = main(["eval", "default", "--episodes", "10", "--shield", "both", "--planner", "off"])
     text = capsys.readouterr().out
     assert rc == 0 and "goal rate without shield" in text and "with shield" in text

@@ -89,7 +89,7 @@ def sim_vehicle() -> Iterator[SimProcess]:
     finally:
         proc.terminate()
         try:
-            proc.communicate(timeout=10)
+            proc.communicate(timeout=3)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()

@@ -39,7 +39,7 @@ def door_sim() -> Iterator[SimProcess]:
     finally:
         proc.terminate()
         try:
-            proc.communicate(timeout=10)
+            proc.communicate(timeout=3)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
