@@ -151,9 +151,12 @@ def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
     print(f"\nthrough a door: {DOOR_SCENARIO}, from {DOOR_START_NE_M} to {DOOR_GOAL_NE_M} "
           "behind the wall, with the planner")
     t1 = time.perf_counter()
+    # at most 5x: the planner adds to the runtime's work per decision, and 5x is what the
+    # end-to-end test flies (tests/autonomy/runtime/test_fly_planner.py)
     door_rc = _fly_in_sim(bundle, door, DOOR_SCENARIO,
                           f"{DOOR_START_NE_M[0]:g},{DOOR_START_NE_M[1]:g},0", [DOOR_GOAL_NE_M],
-                          speed_factor, ["--png", str(door / "door.png"), "--max-flight", "200"])
+                          min(speed_factor, 5.0),
+                          ["--png", str(door / "door.png"), "--max-flight", "200"])
     print(f"door flight: {'goal reached' if door_rc == 0 else 'goal NOT reached'} "
           f"(wall {time.perf_counter() - t1:.1f} s); wrote {door / 'door.png'}")
     return 0 if rc == 0 and door_rc == 0 and reached == len(DEMO_GOALS_NE_M) else 1
