@@ -91,7 +91,6 @@ class OccupancyGrid:
         # cells whose occupied state flipped in the last update, (K, 2) int [i, j]
         self.became_occupied = np.zeros((0, 2), dtype=np.int64)
         self.became_free = np.zeros((0, 2), dtype=np.int64)
-        self.grew = False  # the last update moved or enlarged the array
         self.scrolled = False  # the last change dropped cells (the map is at its bound)
 
     # ------------------------------------------------------------------ geometry
@@ -259,7 +258,7 @@ class OccupancyGrid:
         ang = yaw_rad + np.radians(angle_offset_deg + k * increment_deg)
         rng_m = np.where(hit[k], d[k] / 100.0, max_m)
         reach = pos + max_m * np.array([[-1.0, -1.0], [1.0, 1.0]])
-        self.grew = self.ensure_covers(reach[0] - self.res, reach[1] + self.res)
+        self.ensure_covers(reach[0] - self.res, reach[1] + self.res)
         h, w = self.shape
         step = self.res / 2.0
         t = self._samples(max_m, step)

@@ -423,7 +423,9 @@ def decode_map(snapshot: dict[str, Any]) -> np.ndarray:
 
 
 class BatchedNavigator:
-    """One :class:`Navigator` per vehicle slot; batched callers pass arrays."""
+    """One :class:`Navigator` per vehicle slot: resets take slot arrays, each slot's
+    ``navs[i].update`` runs per decision (``training.evaluate`` times each), and the plan and
+    stall counts add up over the episodes."""
 
     def __init__(self, config: NavigatorConfig | None, num_envs: int) -> None:
         self.config = config if config is not None else NavigatorConfig()
@@ -447,20 +449,3 @@ class BatchedNavigator:
             self._done_stalls += nav.stalls
             nav.reset()
             nav.set_goal(goals_ne_m[int(i)])
-
-    def update(self, active: np.ndarray, t_s: np.ndarray, pos_ne_m: np.ndarray,
-               yaw_rad: np.ndarray, distances_cm: np.ndarray, increment_deg: float,
-               angle_offset_deg: float, max_distance_cm: float, min_distance_cm: float = 0.0
-               ) -> tuple[np.ndarray, list[NavDecision | None]]:
-        """Subgoals (N, 2) (NaN rows where unreachable or inactive) and the decisions."""
-        n = len(self.navs)
-        sub = np.full((n, 2), np.nan)
-        out: list[NavDecision | None] = [None] * n
-        for i in np.flatnonzero(active):
-            d = self.navs[i].update(float(t_s[i]), pos_ne_m[i], float(yaw_rad[i]),
-                                    distances_cm[i], increment_deg, angle_offset_deg,
-                                    max_distance_cm, min_distance_cm)
-            out[i] = d
-            if d.subgoal_ne_m is not None:
-                sub[i] = d.subgoal_ne_m
-        return sub, out

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,10 +77,12 @@ class SimProcess:
         return f"udpin://127.0.0.1:{self.api_port}"
 
 
-@pytest.fixture()
-def sim_vehicle() -> Iterator[SimProcess]:
+@contextmanager
+def running_sim(scenario: str = "empty-room", spawn: str = "first") -> Iterator[SimProcess]:
+    """``python -m simvehicle.sim_cli`` at speed factor 5 on free UDP ports, stopped after
+    (killed when it does not stop on SIGTERM within 3 s)."""
     remote, local = _free_port_pair()
-    cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "empty-room",
+    cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", spawn, "--scenario", scenario,
            "--speed-factor", "5", "--seed", "0", "--no-gcs",
            "--port-api-remote", str(remote), "--port-api-local", str(local)]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -93,3 +96,9 @@ def sim_vehicle() -> Iterator[SimProcess]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
+
+
+@pytest.fixture()
+def sim_vehicle() -> Iterator[SimProcess]:
+    with running_sim() as sim:
+        yield sim

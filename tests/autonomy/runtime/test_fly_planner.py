@@ -9,8 +9,6 @@ flies through the door.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from collections.abc import Iterator
 
 import numpy as np
@@ -19,7 +17,7 @@ import pytest
 from autonomy import fly_cli
 from autonomy.navigation import decode_map
 from autonomy.runtime import FLIGHT_LOG
-from tests.autonomy.runtime.conftest import REPO, SimProcess, _free_port_pair
+from tests.autonomy.runtime.conftest import SimProcess, running_sim
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -28,21 +26,8 @@ START, GOAL = (5.0, 5.0), (25.0, 5.0)
 
 @pytest.fixture()
 def door_sim() -> Iterator[SimProcess]:
-    remote, local = _free_port_pair()
-    cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--scenario", "cross-wall",
-           "--spawn", f"{START[0]},{START[1]},0", "--speed-factor", "5", "--seed", "0",
-           "--no-gcs", "--port-api-remote", str(remote), "--port-api-local", str(local)]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    try:
-        yield SimProcess(remote, proc)
-    finally:
-        proc.terminate()
-        try:
-            proc.communicate(timeout=3)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
+    with running_sim("cross-wall", f"{START[0]},{START[1]},0") as sim:
+        yield sim
 
 
 def _fly(url: str, tmp_path, planner: str, max_flight_s: float) -> tuple[int, list[dict]]:
