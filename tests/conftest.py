@@ -8,6 +8,10 @@ Caches go to a temporary directory for the suite and every process it starts:
 ``MPLCONFIGDIR`` (matplotlib's font cache and config). MAVSDK writes its component-metadata
 cache to ``$HOME/.cache/mavsdk`` and reads no other variable, so modules marked
 ``mavsdk`` run with ``HOME`` set to a temporary directory (and restored after).
+
+Property tests are deterministic: the ``uavnav`` Hypothesis profile (loaded here, before any
+test module builds its ``settings``) derandomizes every example draw and keeps no example
+database, so a run draws the same examples on every machine and remembers none.
 """
 
 from __future__ import annotations
@@ -17,6 +21,10 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("uavnav", derandomize=True, database=None)
+settings.load_profile("uavnav")
 
 REPO = Path(__file__).resolve().parents[1]
 _CACHE_DIR = tempfile.TemporaryDirectory(prefix="uavnav-test-cache-")

@@ -138,7 +138,7 @@ class Navigator:
         self._why = ""
 
     def set_goal(self, goal_ne_m) -> None:
-        g = np.asarray(goal_ne_m, dtype=np.float64).reshape(2)
+        g = np.array(goal_ne_m, dtype=np.float64).reshape(2)  # a copy: the caller may reuse its array
         if not np.all(np.isfinite(g)):
             raise ValueError(f"goal must be finite [north, east] m, got {g.tolist()}")
         self.goal_ne_m = g

@@ -7,8 +7,9 @@ from the main environment (``python -m simvehicle.sim_cli``, paper-room, speed f
 and the companion's ``uavnav fly --config`` (the example config, with the bundle, the UDP
 port and the log directory given as flags) flies the example mission to its goals.
 
-Needs the package index (pip downloads numpy, scipy, onnxruntime, ...): a minute or two.
-pip's cache lives in the scratch directory.
+Needs the package index (pip downloads what the main install's cache lacks, onnxruntime ...).
+pip uses the cache the main environment's install filled where there is one (the install
+itself still runs in full: a fresh venv, every package installed), else a scratch one.
 """
 
 from __future__ import annotations
@@ -37,6 +38,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _pip_cache_dir(work: Path) -> str:
+    """The cache the main environment's install filled (its wheels need no second download),
+    when there is one; a scratch directory otherwise (never a new directory in HOME)."""
+    if os.environ.get("PIP_CACHE_DIR"):
+        return os.environ["PIP_CACHE_DIR"]
+    r = subprocess.run([sys.executable, "-m", "pip", "cache", "dir"], capture_output=True,
+                       text=True, timeout=60)
+    found = r.stdout.strip()
+    if r.returncode == 0 and found and Path(found).is_dir():
+        return found
+    return str(work / "pip-cache")
+
+
 @pytest.fixture(scope="module")
 def companion(tmp_path_factory: pytest.TempPathFactory, exported_default: Path) -> Path:
     """Root of a scratch install made by deploy/install.sh."""
@@ -52,7 +66,7 @@ def companion(tmp_path_factory: pytest.TempPathFactory, exported_default: Path) 
             shutil.copy2(p, src / item)
     root = work / "root"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("VIRTUAL_ENV", "PYTHON"))}
-    env.update(PIP_CACHE_DIR=str(work / "pip-cache"), PIP_DISABLE_PIP_VERSION_CHECK="1",
+    env.update(PIP_CACHE_DIR=_pip_cache_dir(work), PIP_DISABLE_PIP_VERSION_CHECK="1",
                PIP_NO_INPUT="1")
     python = shutil.which("python3") or sys.executable
     r = subprocess.run(

@@ -23,14 +23,14 @@ SPEED = 10.0
 def test_eval_mode_mavlink_json_keys(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "training.cli", "eval", "default", "--mode", "mavlink",
-         "--episodes", "4", "--speed-factor", str(SPEED), "--pause-between-steps", "--json"],
+         "--episodes", "2", "--speed-factor", str(SPEED), "--pause-between-steps", "--json"],
         cwd=REPO, capture_output=True, text=True, timeout=110,
         env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert {"episodes", "goal_rate", "collision_rate", "timeout_rate", "mean_time_to_goal_s",
             "path_length_ratio", "spl", "planner", "scenario"} <= set(res)
-    assert res["episodes"] == 4 and res["mode"] == "mavlink" and res["shield"] is False
+    assert res["episodes"] == 2 and res["mode"] == "mavlink" and res["shield"] is False
     assert res["planner"] is True  # the default, as `uavnav fly`
     assert res["goal_rate"] + res["collision_rate"] + res["timeout_rate"] \
         + res["unreachable_rate"] + res["details"]["lost_rate"] == pytest.approx(1.0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,8 +34,9 @@ def test_shield_off_is_the_plain_evaluation(policy):
 
 def test_shield_on_counts_interventions_and_keeps_the_metrics(policy):
     # a long minimum distance makes the shield act in most episodes of paper-room
-    res = evaluate(policy, CFG, episodes=20, seed=4, num_envs=10,
-                   shield=SafetyConfig(min_distance_m=2.0))
+    # (episodes cut at 100 decisions: such a shield makes most of them time out)
+    res = evaluate(policy, replace(CFG, max_episode_steps=100), episodes=20, seed=4,
+                   num_envs=10, shield=SafetyConfig(min_distance_m=2.0))
     assert res.shield and res.episodes == 20
     assert sum(res.interventions.get(k, 0) for k in ("obstacle_stop", "obstacle_slow",
                                                       "obstacle_slide")) > 0

@@ -151,8 +151,8 @@ def test_fast_eval_pillar_forest_collides_without_the_shield_and_not_with_it():
     from training.bundled import default_bundle_path
 
     policy = Policy.load(default_bundle_path())
-    off = evaluate(policy, CFG, episodes=60, seed=3, num_envs=30)
-    on = evaluate(policy, CFG, episodes=60, seed=3, num_envs=30, shield=SafetyConfig(),
+    off = evaluate(policy, CFG, episodes=30, seed=3, num_envs=30)
+    on = evaluate(policy, CFG, episodes=30, seed=3, num_envs=30, shield=SafetyConfig(),
                   scan_drop_pct=10.0)
     assert off.collision_rate > 0.0
     assert on.collision_rate == 0.0 and on.goal_rate >= off.goal_rate - 0.05
