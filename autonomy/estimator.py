@@ -561,6 +561,14 @@ class VehicleEstimator:
 
     def _predict_in_place(self, t_s: float) -> None:
         dt = t_s - float(self._t)
+        if dt == 0.0:
+            # no time passes (a second message at the same stamp: ATTITUDE with
+            # LOCAL_POSITION_NED): the unscented prediction is the identity and Q is 0, so
+            # only the sigma points are redrawn from (x, P), as predict() would end
+            ukf = self.ukf
+            ukf.sigmas_f = ukf.points_fn.sigma_points(ukf.x, ukf.P)
+            ukf.x_prior, ukf.P_prior = ukf.x.copy(), ukf.P.copy()
+            return
         self.ukf.Q = self.process_noise(dt)
         # filterpy 2.0: predict() redraws sigma points from the predicted (x, P); calling it
         # (also with dt = 0) before every update keeps sigmas_f consistent with (x, P).

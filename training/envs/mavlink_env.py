@@ -86,7 +86,7 @@ MAV_SEVERITY_CRITICAL = 2
 _NAN = float("nan")
 
 TRIMMED_STREAMS_HZ: tuple[tuple[str, float], ...] = (
-    ("ATTITUDE", 20.0), ("LOCAL_POSITION_NED", 20.0), ("SYS_STATUS", 1.0),
+    ("ATTITUDE", 10.0), ("LOCAL_POSITION_NED", 10.0), ("SYS_STATUS", 1.0),
     ("EXTENDED_SYS_STATE", 2.0), ("ATTITUDE_QUATERNION", 0.0), ("ODOMETRY", 0.0),
     ("GLOBAL_POSITION_INT", 0.0), ("DISTANCE_SENSOR", 0.0), ("POSITION_TARGET_LOCAL_NED", 0.0),
     ("TIMESYNC", 0.0), ("SYSTEM_TIME", 0.0), ("BATTERY_STATUS", 0.0), ("HOME_POSITION", 0.0),
@@ -96,7 +96,9 @@ TRIMMED_STREAMS_HZ: tuple[tuple[str, float], ...] = (
     ("POSITION_TARGET_GLOBAL_INT", 0.0),
 )
 """Stream rates (Hz of vehicle time, 0 = off) the env asks for: what the pipeline reads.
-OBSTACLE_DISTANCE keeps PX4's 10 Hz. PX4's onboard defaults (ATTITUDE 100 Hz, ...) times a
+Pose and attitude at 10 Hz (five estimator updates per 0.5 s decision, sent at the same
+stamps so the second costs no prediction; at 20 Hz the filter took half of a training
+process's CPU); OBSTACLE_DISTANCE keeps PX4's 10 Hz. PX4's onboard defaults (ATTITUDE 100 Hz, ...) times a
 speed factor of 10-20 would spend more than a CPU core decoding and filtering messages
 nobody uses, and a starved event loop also starves the offboard setpoint stream."""
 
