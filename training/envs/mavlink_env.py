@@ -103,6 +103,11 @@ speed factor of 10-20 would spend more than a CPU core decoding and filtering me
 nobody uses, and a starved event loop also starves the offboard setpoint stream."""
 
 
+class VehicleNotReady(LinkError):
+    """A reset placed the vehicle but it did not come up armed in OFFBOARD at the start
+    within ``ready_timeout_s`` (it answers; it is not ready)."""
+
+
 @dataclass(frozen=True)
 class MavlinkEnvConfig:
     """How the in-the-loop env reaches its vehicle.
@@ -498,8 +503,8 @@ class MavlinkNavEnv(gym.Env):
                     await self._freeze(True)
                 self.altitude.set_reference(reported_z(link.latest("LOCAL_POSITION_NED"), t)[0])
                 return t
-        raise LinkError(f"reset: vehicle not ready after {self.link_config.ready_timeout_s} s: "
-                        f"{why}")
+        raise VehicleNotReady(f"reset: vehicle not ready after "
+                              f"{self.link_config.ready_timeout_s} s: {why}")
 
     async def _a_step(self, forward_m_s: float, yaw_rate_rad_s: float) -> dict[str, Any]:
         link = self._link
@@ -669,6 +674,11 @@ class MavlinkNavEnv(gym.Env):
                                 "is the simulator still running?") from None
             except CommandError as exc:
                 if exc.result is not None or attempt == 2:
+                    raise
+            except VehicleNotReady:
+                # a loaded machine can starve the setpoint stream the OFFBOARD switch needs:
+                # the same episode (room, points, yaw) is placed again
+                if attempt == 2:
                     raise
         self.reset_retries += attempt
         return t
