@@ -323,9 +323,14 @@ def test_offboard_velocity_ned(flight):
             ok = 0.75 * v <= got <= 1.1 * v if v > 0 else 1.1 * v <= got <= 0.75 * v
             assert ok if v else abs(got) < 0.4, (name, axis, got, v)
         moved = [end[k] - m[prev][k] for k in (1, 2, 3)]
+        before = dict((n, sp) for n, sp, _ in VELOCITY_NED_STEPS).get(prev, (0.0, 0.0, 0.0))
         for axis, v in enumerate((vn, ve, vd)):
             if v:
-                assert moved[axis] * v > 0 and abs(moved[axis]) > 2.0, (name, moved)
+                # a reversal (2 m/s one way, then the other) nets about 2.3 m in its 4 s;
+                # the marks' telemetry lags by a wall-clock jitter that is 4x in vehicle
+                # time here (a clean run once saw 1.87 m), so it needs 1.5 m
+                need = 1.5 if before[axis] * v < 0 else 2.0
+                assert moved[axis] * v > 0 and abs(moved[axis]) > need, (name, moved)
         err0, err1 = _wrap_deg(yaw - m[prev][4]), _wrap_deg(yaw - end[4])
         assert abs(err1) < max(5.0, abs(err0) - 10.0), (name, err0, err1)  # turning to yaw
         prev = name
