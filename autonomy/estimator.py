@@ -570,8 +570,8 @@ class VehicleEstimator:
             ukf.x_prior, ukf.P_prior = ukf.x.copy(), ukf.P.copy()
             return
         self.ukf.Q = self.process_noise(dt)
-        # filterpy 2.0: predict() redraws sigma points from the predicted (x, P); calling it
-        # (also with dt = 0) before every update keeps sigmas_f consistent with (x, P).
+        # filterpy 2.0: predict() redraws sigma points from the predicted (x, P); a predict
+        # (or, for dt = 0, the redraw above) before every update keeps sigmas_f consistent.
         self.ukf.predict(dt=dt, UT=_vector_ut)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         self._t = t_s

@@ -10,6 +10,7 @@ dropouts, staleness, yaw wrap, ODOMETRY frames and the goal outputs.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -566,6 +567,20 @@ def test_predict_to_extrapolates_without_touching_the_filter():
     assert est.predict_to(t - 0.1).t_s == t  # slightly earlier: the current estimate
     with pytest.raises(ValueError, match="before the estimate time"):
         est.predict_to(t - 5.0)
+
+
+def test_a_prediction_to_the_filter_time_equals_filterpys_zero_time_prediction():
+    # ATTITUDE and LOCAL_POSITION_NED share stamps: the second skips the unscented
+    # prediction (identity, Q = 0) and only redraws the sigma points
+    est, _, t = _converged()
+    ref = copy.deepcopy(est)
+    ref.ukf.Q = ref.process_noise(0.0)
+    ref.ukf.predict(dt=0.0)  # filterpy's own prediction over zero time
+    est._predict_in_place(t)
+    np.testing.assert_allclose(est.ukf.sigmas_f, ref.ukf.sigmas_f, atol=1e-9)
+    np.testing.assert_allclose(est.ukf.x, ref.ukf.x, atol=1e-9)
+    np.testing.assert_allclose(est.ukf.P, ref.ukf.P, atol=1e-9)
+    assert est.time_s == t
 
 
 def test_goal_outputs_on_a_known_state():

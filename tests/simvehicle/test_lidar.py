@@ -30,7 +30,7 @@ from simvehicle.world.scenario import load_scenario
 
 EMPTY = Geometry(30.0, 30.0)
 CFG = LidarConfig()
-PROPS = settings(max_examples=60, deadline=None, derandomize=True)  # deterministic examples
+PROPS = settings(max_examples=60, deadline=None)  # derandomized: tests/conftest.py
 
 
 def cast1(geometry, n, e, yaw, config=CFG, rng=None):

@@ -315,6 +315,7 @@ def test_offboard_velocity_ned(flight):
     # commanded way. The horizontal response and the yaw's acceleration are the PX4 SIH
     # fit (docs/simulation.md): 2 m/s level is 1.6-1.7 m/s after 4 s, a reversal from
     # 2 m/s to -2 m/s takes about 2 s, a 180 deg turn more than 4 s.
+    setpoints = {n: sp for n, sp, _ in VELOCITY_NED_STEPS}
     prev = "start"
     for name, (vn, ve, vd, yaw), _ in VELOCITY_NED_STEPS:
         end = m[name]
@@ -323,7 +324,7 @@ def test_offboard_velocity_ned(flight):
             ok = 0.75 * v <= got <= 1.1 * v if v > 0 else 1.1 * v <= got <= 0.75 * v
             assert ok if v else abs(got) < 0.4, (name, axis, got, v)
         moved = [end[k] - m[prev][k] for k in (1, 2, 3)]
-        before = dict((n, sp) for n, sp, _ in VELOCITY_NED_STEPS).get(prev, (0.0, 0.0, 0.0))
+        before = setpoints.get(prev, (0.0, 0.0, 0.0))
         for axis, v in enumerate((vn, ve, vd)):
             if v:
                 # a reversal (2 m/s one way, then the other) nets about 2.3 m in its 4 s;
