@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from scipy.linalg import lapack
 from scipy.stats import chi2
 
 from autonomy.observation import distance_to_goal_m, heading_to_goal_rad
@@ -310,25 +311,23 @@ class _Measurement:
         return len(self.idx)
 
     def hx(self, x: np.ndarray) -> np.ndarray:
-        h = x[list(self.idx)].astype(np.float64)
+        """The measurement predicted from one state (dim,) or a stack of sigma points
+        (K, dim) -> (dim_z,) or (K, dim_z)."""
+        x = np.asarray(x, dtype=np.float64)
+        h = x[..., list(self.idx)]  # a copy (fancy indexing)
         if not (self.body_velocity or self.velocity_error):
             return h
-        vn, ve = x[IDX_VN], x[IDX_VE]
+        vn, ve = x[..., IDX_VN], x[..., IDX_VE]
         if self.velocity_error:  # the source reports v + b
-            vn, ve = vn + x[IDX_BN], ve + x[IDX_BE]
-        if not self.body_velocity:
-            for k, i in enumerate(self.idx):
-                if i == IDX_VN:
-                    h[k] = vn
-                elif i == IDX_VE:
-                    h[k] = ve
-        else:
-            c, s = math.cos(x[IDX_YAW]), math.sin(x[IDX_YAW])
-            for k, i in enumerate(self.idx):
-                if i == IDX_VN:
-                    h[k] = c * vn + s * ve  # forward
-                elif i == IDX_VE:
-                    h[k] = -s * vn + c * ve  # right
+            vn, ve = vn + x[..., IDX_BN], ve + x[..., IDX_BE]
+        if self.body_velocity:
+            c, s = np.cos(x[..., IDX_YAW]), np.sin(x[..., IDX_YAW])
+            vn, ve = c * vn + s * ve, -s * vn + c * ve  # forward, right
+        for k, i in enumerate(self.idx):
+            if i == IDX_VN:
+                h[..., k] = vn
+            elif i == IDX_VE:
+                h[..., k] = ve
         return h
 
     def residual(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -389,8 +388,49 @@ def _vector_ut(
     return x, P
 
 
+class _FastSigmaPoints(MerweScaledSigmaPoints):
+    """filterpy's scaled sigma points and weights (van der Merwe), built in one step.
+
+    The same points as ``MerweScaledSigmaPoints.sigma_points`` with its default square
+    root (the upper Cholesky factor U, U^T U = (lambda + n) P, row k of U added to and
+    subtracted from x), without its per-point Python loop.
+    """
+
+    def sigma_points(self, x: Any, P: Any) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        n = self.n
+        lambda_ = self.alpha**2 * (n + self.kappa) - n
+        U = _upper_cholesky((lambda_ + n) * np.asarray(P, dtype=np.float64))
+        return np.concatenate((x[None, :], x + U, x - U))
+
+
+def _upper_cholesky(a: np.ndarray) -> np.ndarray:
+    """U with U^T U = a (what scipy.linalg.cholesky returns), by LAPACK's dpotrf directly:
+    on 8 x 8 matrices the wrappers of numpy and scipy cost four times the factorisation."""
+    u, info = lapack.dpotrf(a, lower=0, clean=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(
+            f"covariance is not positive definite (LAPACK dpotrf info {info})")
+    return u
+
+
+def _spd_inverse(s: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive-definite matrix (the innovation covariance) via
+    its Cholesky factor (dpotrf + dpotrs); numpy's general inverse where that fails."""
+    c, info = lapack.dpotrf(s, lower=0, clean=0)
+    if info == 0:
+        inv, info = lapack.dpotrs(c, np.eye(len(s)), lower=0)
+        if info == 0:
+            return inv
+    return np.linalg.inv(s)
+
+
 class _BatchUKF(UnscentedKalmanFilter):
-    """filterpy's UKF with the per-sigma-point Python loops of fx and Pxz vectorised."""
+    """filterpy's UKF with the per-sigma-point Python loops of fx, hx and Pxz vectorised.
+
+    ``fx_batch(sigmas (K, dim), dt)`` and the ``hx`` given to :meth:`update` take a whole
+    stack of sigma points; everything else is filterpy 2.0's algebra.
+    """
 
     fx_batch: Any = None
 
@@ -404,6 +444,32 @@ class _BatchUKF(UnscentedKalmanFilter):
         dx = self.residual_x(sigmas_f, x)
         dz = self.residual_z(sigmas_h, z)
         return (dx * self.Wc[:, None]).T @ dz
+
+    def update(self, z: Any, R: Any = None, UT: Any = None, hx: Any = None,
+               **hx_args: Any) -> None:
+        """filterpy's ``UnscentedKalmanFilter.update`` (same steps, same attributes set:
+        sigmas_h, S, SI, K, y, x, P, z, x_post, P_post), with ``hx`` applied to the stack
+        of prior sigma points at once. R must be given as a (dim_z, dim_z) matrix."""
+        if z is None:
+            super().update(z, R, UT, hx, **hx_args)
+            return
+        hx = self.hx if hx is None else hx
+        UT = _vector_ut if UT is None else UT
+        R = self.R if R is None else R
+        self.sigmas_h = np.atleast_2d(hx(self.sigmas_f, **hx_args))
+        zp, self.S = UT(self.sigmas_h, self.Wm, self.Wc, R, self.z_mean, self.residual_z)
+        self.SI = _spd_inverse(self.S)
+        Pxz = self.cross_variance(self.x, zp, self.sigmas_f, self.sigmas_h)
+        self.K = Pxz @ self.SI
+        self.y = self.residual_z(z, zp)
+        self.x = self.state_add(self.x, self.K @ self.y)
+        self.P = self.P - self.K @ (self.S @ self.K.T)
+        self.z = np.array(z, dtype=np.float64)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
+        self._log_likelihood = None
+        self._likelihood = None
+        self._mahalanobis = None
 
 
 def _state_mean(sigmas: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -428,7 +494,7 @@ class VehicleEstimator:
         # Sigma points may carry yaw outside [-pi, pi): every residual and mean used on
         # them wraps / averages angles on the circle, and fx wraps its output.
         self._dim = cfg.state_dim
-        self._points = MerweScaledSigmaPoints(
+        self._points = _FastSigmaPoints(
             self._dim, alpha=cfg.sigma_alpha, beta=cfg.sigma_beta, kappa=cfg.sigma_kappa
         )
         self.ukf = _BatchUKF(
@@ -502,18 +568,23 @@ class VehicleEstimator:
     def fx(self, x: np.ndarray, dt: float) -> np.ndarray:
         """Process model for one filter state (dim,) or a stack of sigma points (K, dim)."""
         x = np.asarray(x, dtype=np.float64)
-        n, e, vn, ve, yaw, rate = (x[..., i] for i in range(STATE_DIM))
-        out = np.empty_like(x)
+        out = x.copy()  # yaw rate is constant
+        n, e, vn, ve = x[..., IDX_N], x[..., IDX_E], x[..., IDX_VN], x[..., IDX_VE]
         if x.shape[-1] > STATE_DIM:
-            out[..., IDX_BN : IDX_BE + 1] = x[..., IDX_BN : IDX_BE + 1] * self._error_decay(dt)
-        th = rate * dt
+            out[..., IDX_BN : IDX_BE + 1] *= self._error_decay(dt)
+        th = x[..., IDX_YAW_RATE] * dt
         if self.config.coordinated_turn:
-            small = np.abs(th) < 1e-4
-            safe_rate = np.where(small, 1.0, rate)
-            # s = sin(th) / rate and c = (1 - cos(th)) / rate, by series for small th
-            s = np.where(small, dt * (1.0 - th * th / 6.0), np.sin(th) / safe_rate)
-            c = np.where(small, dt * (th / 2.0 - th**3 / 24.0), (1.0 - np.cos(th)) / safe_rate)
+            # s = sin(th) / rate = dt sin(th) / th and c = (1 - cos(th)) / rate
+            # = dt (1 - cos(th)) / th, by their series where |th| < 1e-4
             cos_th, sin_th = np.cos(th), np.sin(th)
+            small = np.abs(th) < 1e-4
+            if not small.any():
+                s, c = sin_th * (dt / th), (1.0 - cos_th) * (dt / th)
+            else:
+                safe_th = np.where(small, 1.0, th)
+                th2 = th * th
+                s = dt * np.where(small, 1.0 - th2 / 6.0, sin_th / safe_th)
+                c = dt * np.where(small, th * (0.5 - th2 / 24.0), (1.0 - cos_th) / safe_th)
             out[..., IDX_N] = n + s * vn - c * ve
             out[..., IDX_E] = e + c * vn + s * ve
             out[..., IDX_VN] = cos_th * vn - sin_th * ve
@@ -521,10 +592,7 @@ class VehicleEstimator:
         else:
             out[..., IDX_N] = n + vn * dt
             out[..., IDX_E] = e + ve * dt
-            out[..., IDX_VN] = vn
-            out[..., IDX_VE] = ve
-        out[..., IDX_YAW] = _wrap_array(yaw + th)
-        out[..., IDX_YAW_RATE] = rate
+        out[..., IDX_YAW] = _wrap_array(x[..., IDX_YAW] + th)
         return out
 
     def process_noise(self, dt: float) -> np.ndarray:

@@ -382,6 +382,12 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
         """One periodic tick of the setpoint stream."""
         self._transmit_setpoint()
 
+    def send_setpoint_now(self) -> None:
+        """Send the current setpoint once, now, outside the stream's schedule (a lockstep
+        client starts each simulator run with one; the stream keeps its own schedule)."""
+        self._require_open()
+        self._transmit_setpoint()
+
     def _transmit_setpoint(self) -> None:
         sp = self._setpoint
         t_ms = int((self._vehicle_time_s or 0.0) * 1000.0) & 0xFFFFFFFF

@@ -315,6 +315,40 @@ def test_filter_shapes_and_noise_matrices():
     assert -math.pi <= s.yaw_rad < math.pi and est.time_s == t
 
 
+def test_sigma_points_and_update_are_filterpys():
+    """The vectorised sigma points and update compute what filterpy's own loops do:
+    MerweScaledSigmaPoints with scipy's Cholesky, and UnscentedKalmanFilter.update with a
+    per-point hx, on the 8-state filter and a 4-component (position + velocity) message."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    est, _, t = _converged(2.0, reported_velocity_error_std_m_s=VEL_ERR_STD_M_S)
+    cfg = est.config
+    ref_points = MerweScaledSigmaPoints(est.ukf._dim_x, alpha=cfg.sigma_alpha,
+                                        beta=cfg.sigma_beta, kappa=cfg.sigma_kappa)
+    np.testing.assert_allclose(est._points.sigma_points(est.ukf.x, est.ukf.P),
+                               ref_points.sigma_points(est.ukf.x, est.ukf.P), atol=1e-12)
+    np.testing.assert_allclose(est._points.Wm, ref_points.Wm)
+    np.testing.assert_allclose(est._points.Wc, ref_points.Wc)
+
+    ref = copy.deepcopy(est)
+    est._predict_in_place(t + 0.05)
+    ref._predict_in_place(t + 0.05)
+    x = est.ukf.x
+    z = np.array([x[0] + 0.05, x[1] - 0.04, x[2] + x[6] + 0.1, x[3] + x[7] - 0.05])
+    R = np.diag([0.01, 0.01, 0.04, 0.04])
+    from autonomy.estimator import IDX_E, IDX_N, IDX_VE, IDX_VN, _Measurement
+
+    meas = _Measurement("local_position", t + 0.05, z.copy(), np.diag(R).copy(),
+                        (IDX_N, IDX_E, IDX_VN, IDX_VE), velocity_error=True)
+    est.ukf.update(z, R=R, hx=meas.hx)  # the whole stack at once
+    UnscentedKalmanFilter.update(ref.ukf, z, R=R, hx=meas.hx)  # filterpy: point by point
+    for name in ("x", "P", "S", "SI", "K", "y", "sigmas_h"):
+        np.testing.assert_allclose(getattr(est.ukf, name), getattr(ref.ukf, name),
+                                   atol=1e-10, err_msg=name)
+    with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
+        est._points.sigma_points(est.ukf.x, -np.eye(est.ukf._dim_x))
+
+
 def test_process_model_turns_velocity_with_yaw_rate():
     est = VehicleEstimator(_config())
     x = np.array([0.0, 0.0, 1.0, 0.0, 0.0, math.pi / 2])  # north at 1 m/s, turning right

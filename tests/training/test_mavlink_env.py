@@ -150,6 +150,15 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
             lp = env._link.latest("LOCAL_POSITION_NED")
             return np.array([lp.x, lp.y])
 
+        scan_stamps: list[float] = []
+        feed = env._feed
+
+        def counting_feed(msg):
+            if msg.get_type() == "OBSTACLE_DISTANCE":
+                scan_stamps.append(msg.time_usec / 1e6)
+            feed(msg)
+
+        env._feed = counting_feed
         prev = reported_ne()
         moved = []
         for _ in range(6):
@@ -158,11 +167,34 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
             assert not (term or trunc) and not info["late"]
             moved.append(float(np.hypot(*(reported_ne() - prev))))
             prev = reported_ne()
+            # the observation's scan is the one the run ended with, stamped at its end
+            assert env._scan.t_s == pytest.approx(env._link.vehicle_time_s, abs=1e-3)
         # from rest the vehicle accelerates towards 1 m/s; a step covers at most 0.5 m
         # however long the agent took, where a free-running vehicle would fly 3 m
         assert max(moved) < 0.6 and moved[-1] > 0.25, moved
+        # scans trimmed to lockstep_scan_rate_hz (2 Hz: one per 0.5 s step), not 10 Hz
+        assert 6 <= len(scan_stamps) <= 2 * 6 + 1, scan_stamps
     finally:
         env.close()
+
+
+def test_lockstep_trims_the_scan_and_setpoint_streams():
+    free = MavlinkEnvConfig(speed_factor=20.0)
+    lockstep = MavlinkEnvConfig(speed_factor=20.0, pause_between_steps=True)
+    assert free.stream_rate_hz == 100.0 and lockstep.stream_rate_hz == 25.0
+    assert dict(free.requested_stream_rates())["OBSTACLE_DISTANCE"] == 10.0
+    rates = lockstep.requested_stream_rates()
+    assert dict(rates)["OBSTACLE_DISTANCE"] == 2.0
+    assert [n for n, _ in rates].count("OBSTACLE_DISTANCE") == 1
+    assert dict(rates)["ATTITUDE"] == dict(free.requested_stream_rates())["ATTITUDE"]
+    from autonomy.navigation import NavigatorConfig
+
+    planned = MavlinkEnvConfig(pause_between_steps=True, planner=NavigatorConfig())
+    assert dict(planned.requested_stream_rates())["OBSTACLE_DISTANCE"] == 10.0  # the map
+    kept = MavlinkEnvConfig(pause_between_steps=True, lockstep_scan_rate_hz=None)
+    assert dict(kept.requested_stream_rates())["OBSTACLE_DISTANCE"] == 10.0
+    with pytest.raises(ValueError, match="lockstep_scan_rate_hz"):
+        MavlinkEnvConfig(lockstep_scan_rate_hz=0.0)
 
 
 def test_shield_stops_before_the_wall(sim):
@@ -215,9 +247,12 @@ def test_estimator_reinitialisation_next_to_a_wall_holds_and_backs_away(sim):
         e.reset(seed=0, options={"start_index": start, "goal_index": 0, "yaw_rad": 0.0})
         e._call(e._link.command_long(USER_PLACE, 29.45, 3.0, 0.0, 1.0, math.nan,
                                      what="place beside the wall"), 5.0)
+        t_place = e._link.vehicle_time_s
 
         def nearest_m() -> float:
-            return e._scan.sector_min_m(180.0)
+            # a first step that ends before any scan taken after the place arrived still
+            # sees the old scan (3 m to the wall): it is not a range beside the wall
+            return e._scan.sector_min_m(180.0) if e._scan.t_s > t_place else math.nan
 
         hover = 12  # the agent asks for no motion
         holds, backoffs, ranges = 0, 0, []
@@ -226,7 +261,8 @@ def test_estimator_reinitialisation_next_to_a_wall_holds_and_backs_away(sim):
             held = "estimator_unhealthy" in info["interventions"]
             holds += held
             backoffs += "hold_backoff" in info["interventions"]
-            ranges.append(nearest_m())
+            if not math.isnan(r := nearest_m()):
+                ranges.append(r)
             assert not (term and info["reason"] == "collision"), ranges
             if holds and not held:
                 break

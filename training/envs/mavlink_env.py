@@ -93,12 +93,13 @@ TRIMMED_STREAMS_HZ: tuple[tuple[str, float], ...] = (
     ("GPS_GLOBAL_ORIGIN", 0.0), ("ESTIMATOR_STATUS", 0.0), ("ATTITUDE_TARGET", 0.0),
     ("GPS_RAW_INT", 0.0), ("SERVO_OUTPUT_RAW", 0.0), ("SCALED_PRESSURE", 0.0),
     ("VIBRATION", 0.0), ("MISSION_CURRENT", 0.0), ("PING", 0.0),
-    ("POSITION_TARGET_GLOBAL_INT", 0.0),
+    ("POSITION_TARGET_GLOBAL_INT", 0.0), ("OBSTACLE_DISTANCE", 10.0),
 )
 """Stream rates (Hz of vehicle time, 0 = off) the env asks for: what the pipeline reads.
 Pose and attitude at 10 Hz (five estimator updates per 0.5 s decision, sent at the same
 stamps so the second costs no prediction; at 20 Hz the filter took half of a training
-process's CPU); OBSTACLE_DISTANCE keeps PX4's 10 Hz. PX4's onboard defaults (ATTITUDE 100 Hz, ...) times a
+process's CPU); OBSTACLE_DISTANCE at PX4's 10 Hz, named so that an env connecting to a
+simulator another client trimmed (``lockstep_scan_rate_hz``) gets it back. PX4's onboard defaults (ATTITUDE 100 Hz, ...) times a
 speed factor of 10-20 would spend more than a CPU core decoding and filtering messages
 nobody uses, and a starved event loop also starves the offboard setpoint stream."""
 
@@ -119,9 +120,15 @@ class MavlinkEnvConfig:
     ready_timeout_s: wall seconds a reset waits for a healthy estimate in OFFBOARD.
     step_timeout_s: wall seconds a step waits for the vehicle clock to reach its deadline.
     setpoint_rate_hz: offboard stream rate (wall Hz); None = max(25, 5 x speed_factor), so
-      the stream stays above 5 Hz of vehicle time (PX4 needs > 2 Hz).
+      the stream stays above 5 Hz of vehicle time (PX4 needs > 2 Hz); in lockstep
+      (``pause_between_steps``) None = 25: every run starts with a setpoint sent for it and
+      the vehicle clock stands still between runs, so a faster stream only loads both ends.
     stream_rates_hz: (message name, Hz) pairs requested with SET_MESSAGE_INTERVAL at
       connect (0 = off); None = keep the autopilot's defaults.
+    lockstep_scan_rate_hz: in lockstep without a planner, OBSTACLE_DISTANCE at this rate
+      (vehicle Hz) instead of ``stream_rates_hz``'s: a step reads only the scan of the frame
+      each run ends with, so the scans in between are cast, sent and decoded for nothing;
+      None = ``stream_rates_hz`` as given.
     offboard_loss_timeout_s: COM_OF_LOSS_T (vehicle seconds) to set at connect; None = for a
       simulator the env starts max(1, 0.25 x speed_factor), i.e. a quarter wall second
       without setpoints (PX4's 1 s at 20x is 50 wall ms: one scheduling hiccup of a loaded
@@ -145,6 +152,7 @@ class MavlinkEnvConfig:
     step_timeout_s: float = 10.0
     setpoint_rate_hz: float | None = None
     stream_rates_hz: tuple[tuple[str, float], ...] | None = TRIMMED_STREAMS_HZ
+    lockstep_scan_rate_hz: float | None = 2.0
     offboard_loss_timeout_s: float | None = None
     shield: SafetyConfig | None = None
     altitude_hold: AltitudeHoldConfig = AltitudeHoldConfig()
@@ -176,11 +184,28 @@ class MavlinkEnvConfig:
                 raise ValueError(f"MavlinkEnvConfig.stream_rates_hz entry ({name!r}, {hz!r}) "
                                  "needs a MAVLink message name and a rate >= 0 Hz")
 
+        v = self.lockstep_scan_rate_hz
+        if v is not None and not (isinstance(v, int | float) and 0 < v <= 50):
+            raise ValueError("MavlinkEnvConfig.lockstep_scan_rate_hz must be in (0, 50] Hz or "
+                             f"None, got {v!r}")
+
     @property
     def stream_rate_hz(self) -> float:
         if self.setpoint_rate_hz is not None:
             return float(self.setpoint_rate_hz)
+        if self.pause_between_steps:
+            return 25.0
         return max(25.0, 5.0 * float(self.speed_factor))
+
+    def requested_stream_rates(self) -> tuple[tuple[str, float], ...] | None:
+        """The (message name, Hz) pairs the env asks for: ``stream_rates_hz``, with
+        OBSTACLE_DISTANCE at ``lockstep_scan_rate_hz`` in lockstep without a planner."""
+        rates = self.stream_rates_hz
+        if not (self.pause_between_steps and self.planner is None
+                and self.lockstep_scan_rate_hz is not None):
+            return rates
+        kept = tuple((n, hz) for n, hz in rates or () if n != "OBSTACLE_DISTANCE")
+        return kept + (("OBSTACLE_DISTANCE", float(self.lockstep_scan_rate_hz)),)
 
 
 @dataclass(frozen=True)
@@ -348,7 +373,7 @@ class MavlinkNavEnv(gym.Env):
             self._sim = SimProcess(SimProcessConfig(
                 scenario=self.rooms[0].spec, speed_factor=lc.speed_factor, seed=lc.sim_seed,
                 lidar_beams=self.config.lidar_beams,
-                extra_args=stream_rate_args(lc.stream_rates_hz)), log_path=lc.sim_log)
+                extra_args=stream_rate_args(lc.requested_stream_rates())), log_path=lc.sim_log)
             self._sim.start(lc.connect_timeout_s)
             url = self._sim.url
         self._link = open_link(url, setpoint_rate_hz=lc.stream_rate_hz)
@@ -371,7 +396,7 @@ class MavlinkNavEnv(gym.Env):
                 raise LinkError("the vehicle refuses sim control (MAV_CMD_USER_1..5): start the "
                                 "simulator with `uavnav sim --sim-control`") from None
             raise
-        for name, hz in self.link_config.stream_rates_hz or ():
+        for name, hz in self.link_config.requested_stream_rates() or ():
             msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
             interval_us = -1.0 if hz == 0 else 1e6 / hz
             for attempt in range(3):  # untrimmed streams can flood a busy machine at first
@@ -518,11 +543,14 @@ class MavlinkNavEnv(gym.Env):
             right_m_s = 0.0
         down = self.altitude.down_m_s(*reported_z(link.latest("LOCAL_POSITION_NED"),
                                                   link.vehicle_time_s))
+        sent = link.setpoints_sent
         link.set_velocity_body(forward_m_s, right_m_s, down, yaw_rate_rad_s)
         out["setpoint"] = (forward_m_s, yaw_rate_rad_s)
         out["down_m_s"] = down
         pause = self.link_config.pause_between_steps
         if pause:
+            if link.setpoints_sent == sent:  # unchanged: the run still starts with its own
+                link.send_setpoint_now()
             # lockstep: the simulator flies exactly one period, then freezes by itself, so a
             # slow agent or a loaded machine cannot stretch the step; numbered, so that a
             # resend after a late ack does not run the step twice
