@@ -22,6 +22,7 @@ and a stopped setpoint is flown as the action with forward speed 0 and the same 
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
@@ -38,6 +39,8 @@ from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
 from training.envs.scenarios import parse_spec
 from training.spl import shortest_path_length_m
+
+log = logging.getLogger("uavnav.eval")
 
 
 @dataclass
@@ -361,7 +364,8 @@ def _spl_term(scenario, start_ne_m, goal_ne_m, flown_m: float, success: bool) ->
 
 def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,
                      link: Any = None, keep_trajectories: int = 0,
-                     progress: bool = False, spl: bool = False) -> EvalResult:
+                     progress: bool = False, spl: bool = False,
+                     max_restarts: int = 5) -> EvalResult:
     """Run exactly ``episodes`` episodes in the loop over MAVLink (``MavlinkNavEnv``).
 
     ``link`` is a ``training.envs.mavlink_env.MavlinkEnvConfig`` (None: start a simulator at
@@ -369,8 +373,21 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     room ``k % len(pool)`` of ``config.scenario``; starts, goals and yaws come from ``seed``.
     Time to goal counts decision periods, as in the fast evaluation; positions are the
     runtime's estimates.
+
+    A link that fails mid-episode (a command unanswered after its resends, a stopped vehicle
+    clock, a simulator that exited) is not the policy's outcome: the env is closed, a new
+    one is made (a simulator it started is started again; a ``link.url`` is reconnected),
+    logged on ``uavnav.eval`` (WARNING), and the episode is flown again with the same start,
+    goal and yaw (the draws are replayed from ``seed``). ``details["restarts"]`` counts
+    them; more than ``max_restarts`` raise the last failure.
     """
+    import gymnasium as gym
+
+    from autonomy.link import LinkError
     from training.envs.mavlink_env import MavlinkEnvConfig, MavlinkNavEnv
+    from training.simproc import SimProcessError
+
+    failures = (LinkError, OSError, TimeoutError, SimProcessError)
 
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
@@ -390,20 +407,46 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
         from tqdm import tqdm
 
         bar = tqdm(total=episodes, desc=f"eval mavlink {config.scenario}", unit="ep")
+    restarts = 0
+    carried = {"late_steps": 0, "offboard_recoveries": 0}
+    carried_counts: Counter = Counter()
     env = MavlinkNavEnv(config, link)
+    replay = False
     try:
-        for k in range(episodes):
-            obs, info = env.reset(seed=seed if k == 0 else None,
-                                  options={"room": k % len(env.rooms)})
-            traj = [info["pos_ne_m"]]
-            goal_ne = info["goal_ne_m"]
-            start_ne = info["start_ne_m"]
-            room = env.rooms[k % len(env.rooms)].scenario
-            while True:
-                obs, _, terminated, truncated, info = env.step(int(policy.act(obs)))
-                traj.append(info["pos_ne_m"])
-                if terminated or truncated:
-                    break
+        k = 0
+        while k < episodes:
+            try:
+                if replay:  # a new env: its draws replayed up to episode k
+                    gym.Env.reset(env, seed=seed)
+                    for j in range(k):
+                        env._draw_episode({"room": j % len(env.rooms)})
+                    replay = False
+                obs, info = env.reset(seed=seed if k == 0 else None,
+                                      options={"room": k % len(env.rooms)})
+                traj = [info["pos_ne_m"]]
+                goal_ne = info["goal_ne_m"]
+                start_ne = info["start_ne_m"]
+                room = env.rooms[k % len(env.rooms)].scenario
+                while True:
+                    obs, _, terminated, truncated, info = env.step(int(policy.act(obs)))
+                    traj.append(info["pos_ne_m"])
+                    if terminated or truncated:
+                        break
+            except failures as exc:
+                if restarts >= max_restarts:
+                    raise
+                restarts += 1
+                log.warning("episode %d: the link failed (%s); restarting the simulator link "
+                            "(restart %d of at most %d) and flying the episode again",
+                            k, exc, restarts, max_restarts)
+                carried["late_steps"] += env.late_steps
+                carried["offboard_recoveries"] += env.offboard_recoveries
+                if env.shield is not None:
+                    carried_counts.update(env.shield.counts)
+                env.close()
+                env = MavlinkNavEnv(config, link)
+                replay = True
+                continue
             ep = info["episode"]
             steps += int(ep["l"])
             outcomes.append(info["reason"])
@@ -424,11 +467,16 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                 goals.append(np.asarray(goal_ne).copy())
             if bar is not None:
                 bar.update(1)
-        counts = dict(env.shield.counts) if env.shield is not None else {}
+            k += 1
+        if env.shield is not None:
+            carried_counts.update(env.shield.counts)
+        counts = dict(carried_counts) if env.shield is not None else {}
         details = {"speed_factor": None if link.url else link.speed_factor,
                    "lost_rate": outcomes.count("lost") / len(outcomes),
-                   "steps": steps, "late_steps": env.late_steps,
-                   "offboard_recoveries": env.offboard_recoveries,
+                   "steps": steps, "late_steps": carried["late_steps"] + env.late_steps,
+                   "offboard_recoveries": carried["offboard_recoveries"]
+                   + env.offboard_recoveries,
+                   "restarts": restarts,
                    "pause_between_steps": link.pause_between_steps,
                    # per lost episode, the vehicle's last STATUSTEXTs (why it disarmed)
                    "lost_vehicle_texts": lost_texts,
