@@ -95,8 +95,11 @@ def test_open_scenario_boots_at_its_centre_with_px4s_local_origin(sim_factory, c
     assert c.set_mode(PX4_MAIN_OFFBOARD).result == M.MAV_RESULT_ACCEPTED
     c.setpoint = (M.MAV_FRAME_LOCAL_NED, MASK_POSITION_YAW,
                   (5.0, 10.0, -5.0, 0, 0, 0, 0, 0, 0, 0.0, 0.0))
+    # arrived and holding there (a report taken while flying through the target's 0.1 m
+    # would be followed by the vehicle still moving: a clean-clone run saw it 2.2 m on)
     c.pump(6.0, until=lambda: (q := c.latest_from_autopilot("LOCAL_POSITION_NED")) is not None
-           and math.hypot(q.x - 5.0, q.y - 10.0) < 0.1 and abs(q.z + 5.0) < 0.1)
+           and math.hypot(q.x - 5.0, q.y - 10.0) < 0.1 and abs(q.z + 5.0) < 0.1
+           and math.hypot(q.vx, q.vy, q.vz) < 0.1)
     p = c.local_position()
     assert (p.x, p.y, p.z) == pytest.approx((5.0, 10.0, -5.0), abs=0.15)
     assert sim.call(lambda: sim.endpoint.core.position) == pytest.approx(
