@@ -498,7 +498,7 @@ class VehicleEstimator:
             self._dim, alpha=cfg.sigma_alpha, beta=cfg.sigma_beta, kappa=cfg.sigma_kappa
         )
         self.ukf = _BatchUKF(
-            dim_x=self._dim, dim_z=2, dt=0.0, hx=lambda x: x[:2], fx=self.fx,
+            dim_x=self._dim, dim_z=2, dt=0.0, hx=lambda x: x[..., :2], fx=self.fx,
             points=self._points, x_mean_fn=_state_mean, residual_x=_state_residual,
             state_add=_state_add,
         )
