@@ -383,11 +383,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     """
     import gymnasium as gym
 
-    from autonomy.link import LinkError
-    from training.envs.mavlink_env import MavlinkEnvConfig, MavlinkNavEnv
-    from training.simproc import SimProcessError
-
-    failures = (LinkError, OSError, TimeoutError, SimProcessError)
+    from training.envs.mavlink_env import LINK_FAILURES, MavlinkEnvConfig, MavlinkNavEnv
 
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
@@ -432,7 +428,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                     traj.append(info["pos_ne_m"])
                     if terminated or truncated:
                         break
-            except failures as exc:
+            except LINK_FAILURES as exc:
                 if restarts >= max_restarts:
                     raise
                 restarts += 1

@@ -73,6 +73,7 @@ from training.envs.config import NavEnvConfig
 from training.envs.scenarios import BuildingSeed, parse_spec, scenario_of
 from training.envs.spaces import make_spaces
 from training.rewards import TERMS, RewardConfig, compute_rewards
+from training.simproc import SimProcessError
 
 ENV_ID = "uavnav/IndoorNavMavlink-v0"
 log = logging.getLogger("uavnav.mavlink_env")
@@ -102,6 +103,13 @@ process's CPU); OBSTACLE_DISTANCE at PX4's 10 Hz, named so that an env connectin
 simulator another client trimmed (``lockstep_scan_rate_hz``) gets it back. PX4's onboard defaults (ATTITUDE 100 Hz, ...) times a
 speed factor of 10-20 would spend more than a CPU core decoding and filtering messages
 nobody uses, and a starved event loop also starves the offboard setpoint stream."""
+
+
+LINK_FAILURES: tuple[type[BaseException], ...] = (LinkError, OSError, TimeoutError,
+                                                  SimProcessError)
+"""What a failed link raises (an unanswered command, a stopped vehicle clock, a socket
+error, a simulator that exited): the failures the trainer and the in-the-loop evaluation
+recover from by restarting the env."""
 
 
 class VehicleNotReady(LinkError):

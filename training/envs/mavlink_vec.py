@@ -47,14 +47,16 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from autonomy.link import LinkError
 from training.envs.config import NavEnvConfig
-from training.envs.mavlink_env import MavlinkEnvConfig, MavlinkNavEnv, _LoopThread
-from training.simproc import SimProcessError
+from training.envs.mavlink_env import (
+    LINK_FAILURES,
+    MavlinkEnvConfig,
+    MavlinkNavEnv,
+    _LoopThread,
+)
 
 log = logging.getLogger("uavnav.train")
 
-_LINK_FAILURES = (LinkError, OSError, TimeoutError, SimProcessError)
 
 
 class InstanceFailure(RuntimeError):
@@ -147,7 +149,7 @@ class MavlinkVecEnv(VecEnv):
         env = MavlinkNavEnv(self.config, link, loop_thread=self._loop)
         try:  # frozen until its first reset: a vehicle nobody flies costs no CPU
             self._loop.call(env._freeze(True), 10.0)
-        except _LINK_FAILURES as exc:
+        except LINK_FAILURES as exc:
             log.warning("instance %d: could not freeze it after connecting: %s", i, exc)
         return env
 
@@ -181,7 +183,7 @@ class MavlinkVecEnv(VecEnv):
                 self.envs[i] = env
                 log.warning("%s: back up", self.describe(i))
                 return
-            except _LINK_FAILURES as exc:
+            except LINK_FAILURES as exc:
                 last = exc
                 log.warning("instance %d: restart failed: %s", i, exc)
         raise InstanceFailure(f"instance {i} could not be restarted: {last}")
@@ -205,7 +207,7 @@ class MavlinkVecEnv(VecEnv):
             try:
                 obs, _ = self._loop.call(self._a_reset_slot(i), self._reset_wait_s())
                 return obs
-            except _LINK_FAILURES as exc:
+            except LINK_FAILURES as exc:
                 self._restart(i, f"reset failed: {exc}")
                 self._seed_slot(i)
 
@@ -231,7 +233,7 @@ class MavlinkVecEnv(VecEnv):
         results = self._loop.call(all_slots(), self._reset_wait_s())
         for i, res in enumerate(results):
             if isinstance(res, BaseException):
-                if not isinstance(res, _LINK_FAILURES):
+                if not isinstance(res, LINK_FAILURES):
                     raise res
                 self._restart(i, f"reset failed: {res}")
                 self._seed_slot(i)
@@ -270,7 +272,7 @@ class MavlinkVecEnv(VecEnv):
         except TimeoutError:
             out["failed"] = f"no answer within {wait_s:.1f} wall s"
             return out
-        except _LINK_FAILURES as exc:
+        except LINK_FAILURES as exc:
             out["failed"] = str(exc)
             return out
         out["late"] = bool(res["late"]) or loop.time() - t0 > self.vec.late_step_wall_s
@@ -279,7 +281,7 @@ class MavlinkVecEnv(VecEnv):
         if terminated or truncated:
             try:
                 out["reset_obs"] = (await self._a_reset_slot(i))[0]
-            except _LINK_FAILURES as exc:
+            except LINK_FAILURES as exc:
                 out["reset_failed"] = str(exc)
         return out
 
@@ -340,7 +342,7 @@ class MavlinkVecEnv(VecEnv):
             try:
                 obs, _ = self._loop.call(self._a_reset_slot(i), self._reset_wait_s())
                 return obs
-            except _LINK_FAILURES as exc:
+            except LINK_FAILURES as exc:
                 why = f"{why}; then the reset failed: {exc}"
         self._restart(i, why)
         self._seed_slot(i)
