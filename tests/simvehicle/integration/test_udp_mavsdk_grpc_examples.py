@@ -283,7 +283,9 @@ VELOCITY_NED_STEPS = [
     ("south facing west", (-2.0, 0.0, 0.0, 270.0), 4.0),
     ("west facing east", (0.0, -2.0, 0.0, 90.0), 4.0),
     ("east", (0.0, 2.0, 0.0, 90.0), 4.0),
-    ("face south", (0.0, 0.0, 0.0, 180.0), 2.0),
+    # held 4 s so that the turn back north starts from rest at 180 deg: after 2 s it was
+    # still turning (130 deg), and a slow run saw it 140 deg 4 s after the reversal
+    ("face south", (0.0, 0.0, 0.0, 180.0), 4.0),
     ("down facing north", (0.0, 0.0, 1.0, 0.0), 4.0),
 ]
 
