@@ -28,10 +28,10 @@ from simvehicle.world.geometry import Geometry
 
 from .config import DynamicsConfig, DynamicsParams, as_params
 from .dynamics import (
-    SubstepIntegrator,
     check_dt,
     check_setpoints,
     horizontal_speed_bound,
+    make_integrator,
     substep_count,
 )
 from .state import VehicleState
@@ -266,7 +266,7 @@ def step_with_known_clearance(
         raise ValueError(f"vehicle_radius_m must be > 0, got {vehicle_radius_m!r}")
     if geometry is None:
         nsub = substep_count(state, dt, params)
-        integ = SubstepIntegrator(sp, params, dt / nsub, wind_ne_m_s)
+        integ = make_integrator(sp, params, dt / nsub, wind_ne_m_s)
         integ.load(state, dt)
         for _ in range(nsub):
             integ.advance()
@@ -276,7 +276,7 @@ def step_with_known_clearance(
     travel = params.max_substep_travel_radius_frac * radius
     nsub = substep_count(state, dt, params, travel, wind_ne_m_s, speed_bound_m_s=bound)
     h = dt / nsub
-    integ = SubstepIntegrator(sp, params, h, wind_ne_m_s)
+    integ = make_integrator(sp, params, h, wind_ne_m_s)
     integ.load(state, dt)
     collided = np.zeros(n, dtype=bool)
     # First sub-step at which each vehicle could be in contact (1 = right away); checking

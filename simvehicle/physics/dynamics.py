@@ -407,6 +407,159 @@ class SubstepIntegrator:
                 a[2, below] = np.minimum(a[2, below], 0.0)
 
 
+
+class ScalarSubstepIntegrator:
+    """``SubstepIntegrator`` for a batch of one vehicle, in Python floats.
+
+    The simulator steps one vehicle (``uavnav sim``, every in-the-loop env), where each of
+    the batched integrator's ~45 numpy calls per sub-step costs about a microsecond on a
+    one-element array; here each is a float operation. The same operations in the same
+    order: + - * / min max are IEEE-exact either way; cos, sin and hypot come from the C
+    library in both (``math`` and numpy's float64 loops), so results agree to the last bit
+    or within an ulp of them (``tests/simvehicle/test_physics.py`` compares the two).
+    Same interface: ``load``, ``advance``, ``positions`` (a (3, 1) array kept current after
+    every sub-step), ``ws.history_buffer``, ``store``.
+    """
+
+    def __init__(
+        self,
+        setpoints: np.ndarray,
+        params: DynamicsParams,
+        h_s: float,
+        wind_ne_m_s: np.ndarray | None,
+    ) -> None:
+        p = params
+        if setpoints.shape[0] != 1:
+            raise ValueError(f"ScalarSubstepIntegrator steps one vehicle, got {setpoints.shape[0]}")
+        fwd, right, vz_sp, rate_sp = (float(v) for v in setpoints[0])
+
+        def one(arr: np.ndarray) -> float:
+            return float(np.asarray(arr).reshape(-1)[0])
+
+        speed = math.hypot(fwd, right)
+        scale = min(1.0, one(p.vel_max_xy_m_s) / max(speed, _TINY))
+        self._fwd = fwd * scale
+        self._right = right * scale
+        self._lag_sp_z = min(max(vz_sp, -one(p.vel_max_up_m_s)), one(p.vel_max_down_m_s))
+        rate_max = one(p.yaw_rate_max_rad_s)
+        self._lag_sp_r = min(max(rate_sp, -rate_max), rate_max)
+        if wind_ne_m_s is None:
+            self._wind = None
+        else:
+            w = np.asarray(wind_ne_m_s, dtype=np.float64)
+            if w.shape != (1, 2):
+                raise ValueError(f"wind_ne_m_s must have shape (1, 2) [north, east], got {w.shape}")
+            d = one(p.drag_xy_1_s)
+            self._wind = (float(w[0, 0]) * d, float(w[0, 1]) * d)
+        g = _gains(p, h_s, 1)
+        self._h, self._half_h, self._inv_h = float(g.h), float(g.half_h), float(g.inv_h)
+        self._kp, self._ki_h, self._arw = one(g.kp), one(g.ki_h), one(g.arw)
+        self._decay_m1, self._phi = one(g.drag_decay_m1), one(g.drag_phi)
+        self._acc_max, self._jerk_step = one(g.acc_max_xy), one(g.jerk_step)
+        self._gain_z, self._gain_r = float(g.lag_gain[0, 0]), float(g.lag_gain[1, 0])
+        self._hi_z, self._hi_r = float(g.lag_hi[0, 0]), float(g.lag_hi[1, 0])
+        self.ws = _workspace(1)
+        self._pos = np.empty((3, 1))
+        self.check_ground = True
+
+    def load(self, s: VehicleState, duration_s: float | None = None) -> None:
+        """Take a one-vehicle state (``s`` itself is not touched); see ``SubstepIntegrator``."""
+        pos, vel = s.pos_ned_m[0], s.vel_ned_m_s[0]
+        self._x = [float(pos[0]), float(pos[1]), float(pos[2]), float(s.yaw_rad[0])]
+        self._v = [float(vel[0]), float(vel[1]), float(vel[2]), float(s.yaw_rate_rad_s[0])]
+        self._a = [0.0, 0.0, 0.0, 0.0]
+        thr, vint = s.thrust_acc_ne_m_s2[0], s.vel_int_ne_m_s2[0]
+        self._thr = [float(thr[0]), float(thr[1])]
+        self._vint = [float(vint[0]), float(vint[1])]
+        self._pos[:, 0] = self._x[:3]
+        if duration_s is None:
+            self.check_ground = True
+        else:
+            down = max(max(self._v[2], self._lag_sp_z), 0.0)
+            self.check_ground = self._x[2] + down * duration_s >= -1e-9
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Current NED position, (3, 1), updated in place by every ``advance``."""
+        return self._pos
+
+    def store(self) -> VehicleState:
+        """The state as a new one-vehicle ``VehicleState`` (yaw wrapped to [-pi, pi))."""
+        x, v, a = self._x, self._v, self._a
+        return VehicleState(
+            pos_ned_m=np.array([x[:3]]),
+            vel_ned_m_s=np.array([v[:3]]),
+            acc_ned_m_s2=np.array([a[:3]]),
+            yaw_rad=wrap_angle(np.array([x[3]])),
+            yaw_rate_rad_s=np.array([v[3]]),
+            thrust_acc_ne_m_s2=np.array([self._thr]),
+            vel_int_ne_m_s2=np.array([self._vint]),
+        )
+
+    def advance(self) -> None:
+        """One sub-step: ``SubstepIntegrator.advance``'s operations on floats."""
+        x, v, a, thr, vint = self._x, self._v, self._a, self._thr, self._vint
+        c, s = math.cos(x[3]), math.sin(x[3])
+        err_n = c * self._fwd + s * -self._right - v[0]
+        err_e = s * self._fwd + c * self._right - v[1]
+        kp = self._kp
+        cmd_n = err_n * kp + vint[0]
+        cmd_e = err_e * kp + vint[1]
+        s1 = min(self._acc_max / max(math.hypot(cmd_n, cmd_e), _TINY), 1.0) - 1.0
+        s2 = self._arw * s1
+        vint[0] = vint[0] + (err_n + cmd_n * s2) * self._ki_h
+        vint[1] = vint[1] + (err_e + cmd_e * s2) * self._ki_h
+        s1 = s1 + 1.0
+        cmd_n = cmd_n * s1 - thr[0]
+        cmd_e = cmd_e * s1 - thr[1]
+        s1 = min(self._jerk_step / max(math.hypot(cmd_n, cmd_e), _TINY), 1.0)
+        cmd_n = cmd_n * s1
+        cmd_e = cmd_e * s1
+        f_n = thr[0] + cmd_n * 0.5
+        f_e = thr[1] + cmd_e * 0.5
+        thr[0] = thr[0] + cmd_n
+        thr[1] = thr[1] + cmd_e
+        if self._wind is not None:
+            f_n = f_n + self._wind[0]
+            f_e = f_e + self._wind[1]
+        decay, phi, inv_h = self._decay_m1, self._phi, self._inv_h
+        a[0] = (v[0] * decay + f_n * phi) * inv_h
+        a[1] = (v[1] * decay + f_e * phi) * inv_h
+        a[2] = min(max((self._lag_sp_z - v[2]) * self._gain_z, -self._hi_z), self._hi_z)
+        a[3] = min(max((self._lag_sp_r - v[3]) * self._gain_r, -self._hi_r), self._hi_r)
+        half_h, h = self._half_h, self._h
+        for k in range(4):
+            xk = x[k] + v[k] * half_h
+            vk = v[k] + a[k] * h
+            x[k] = xk + vk * half_h
+            v[k] = vk
+        if self.check_ground and x[2] > 0.0:
+            x[2] = 0.0
+            v[2] = min(v[2], 0.0)
+            a[2] = min(a[2], 0.0)
+        pos = self._pos
+        pos[0, 0] = x[0]
+        pos[1, 0] = x[1]
+        pos[2, 0] = x[2]
+
+
+def make_integrator(
+    setpoints: np.ndarray,
+    params: DynamicsParams,
+    h_s: float,
+    wind_ne_m_s: np.ndarray | None,
+) -> SubstepIntegrator | ScalarSubstepIntegrator:
+    """The integrator for this batch: the float one for one vehicle, else the batched one."""
+    if setpoints.shape[0] == 1 and USE_SCALAR_PATH:
+        return ScalarSubstepIntegrator(setpoints, params, h_s, wind_ne_m_s)
+    return SubstepIntegrator(setpoints, params, h_s, wind_ne_m_s)
+
+
+USE_SCALAR_PATH = True
+"""Step batches of one vehicle with ``ScalarSubstepIntegrator`` (False: the batched one;
+the tests compare the two)."""
+
+
 def step_dynamics(
     state: VehicleState,
     setpoints: np.ndarray,
@@ -426,7 +579,7 @@ def step_dynamics(
     sp = check_setpoints(setpoints, n)
     dt = check_dt(dt_s)
     nsub = substep_count(state, dt, params)
-    integ = SubstepIntegrator(sp, params, dt / nsub, wind_ne_m_s)
+    integ = make_integrator(sp, params, dt / nsub, wind_ne_m_s)
     integ.load(state, dt)
     for _ in range(nsub):
         integ.advance()

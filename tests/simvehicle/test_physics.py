@@ -390,6 +390,44 @@ def assert_same_step(a, b):
         np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=name)
 
 
+
+def test_one_vehicle_float_path_equals_the_batched_path(monkeypatch):
+    """A batch of one steps in Python floats (ScalarSubstepIntegrator): the same operations
+    as the batched integrator, so the same flights, collisions and stops, to rounding."""
+    from simvehicle.physics import dynamics
+
+    geom = busy_room()
+    integ = dynamics.make_integrator(np.zeros((1, 4)), DynamicsParams.from_config(
+        DynamicsConfig()), 0.02, None)
+    assert isinstance(integ, dynamics.ScalarSubstepIntegrator)
+    batch, sp = mixed_batch(12, seed=6)
+    sp[:, 0] *= 3.0
+    sp[:4, 2] = 2.0  # some descend to the ground
+    batch.pos_ned_m[:4, 2] = -0.3
+    rng = np.random.default_rng(6)
+    collided = 0
+    for i in range(12):
+        wind = rng.normal(0.0, 0.5, (1, 2)) if i % 2 else None
+        flights = []
+        for scalar in (True, False):
+            monkeypatch.setattr(dynamics, "USE_SCALAR_PATH", scalar)
+            state, hits = batch.select([i]), []
+            for k in range(60):
+                turn = sp[i : i + 1].copy()
+                turn[0, 3] *= (-1) ** (k // 20)
+                state, res = step_with_collisions(state, turn, 0.04 + 0.3 * (k % 7 == 0),
+                                                  DynamicsConfig(), geom, 0.3, wind)
+                hits.append(res.collided[0])
+            flights.append((state, hits))
+        (a, ha), (b, hb) = flights
+        assert ha == hb
+        collided += any(ha)
+        for name in ("pos_ned_m", "vel_ned_m_s", "acc_ned_m_s2", "yaw_rad", "yaw_rate_rad_s",
+                     "thrust_acc_ne_m_s2", "vel_int_ne_m_s2"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-12,
+                                       err_msg=name)
+    assert 0 < collided < 12
+
 @pytest.mark.parametrize("dt", [0.05, 0.5])
 def test_skipping_provably_clear_checks_gives_identical_results(monkeypatch, dt):
     from simvehicle.physics import collision
