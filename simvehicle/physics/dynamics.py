@@ -209,6 +209,50 @@ class _Gains:
     lag_gain: np.ndarray
     lag_hi: np.ndarray
     lag_lo: np.ndarray
+    floats: _FloatGains | None  # the same for a batch of one, as Python floats
+
+
+@dataclass(frozen=True, slots=True)
+class _FloatGains:
+    """``_Gains`` of a batch of one as floats, with the setpoint limits and drag that
+    ``ScalarSubstepIntegrator`` needs (built once per parameter set and sub-step)."""
+
+    h: float
+    half_h: float
+    inv_h: float
+    kp: float
+    ki_h: float
+    arw: float
+    drag_decay_m1: float
+    drag_phi: float
+    acc_max_xy: float
+    jerk_step: float
+    gain_z: float
+    gain_r: float
+    hi_z: float
+    hi_r: float
+    drag_xy: float
+    vel_max_xy: float
+    vel_max_up: float
+    vel_max_down: float
+    yaw_rate_max: float
+
+
+def _first(value: np.ndarray | float) -> float:
+    return float(np.asarray(value).reshape(-1)[0])
+
+
+def _float_gains(p: DynamicsParams, h_s: float, lag_gain: np.ndarray,
+                 lag_hi: np.ndarray, **shared: np.ndarray) -> _FloatGains:
+    return _FloatGains(
+        h=h_s, half_h=0.5 * h_s, inv_h=1.0 / h_s,
+        **{k: _first(v) for k, v in shared.items()},
+        gain_z=float(lag_gain[0, 0]), gain_r=float(lag_gain[1, 0]),
+        hi_z=float(lag_hi[0, 0]), hi_r=float(lag_hi[1, 0]),
+        drag_xy=_first(p.drag_xy_1_s), vel_max_xy=_first(p.vel_max_xy_m_s),
+        vel_max_up=_first(p.vel_max_up_m_s), vel_max_down=_first(p.vel_max_down_m_s),
+        yaw_rate_max=_first(p.yaw_rate_max_rad_s),
+    )
 
 
 _GAINS_CACHE: dict[tuple[int, float, int], tuple[DynamicsParams, _Gains]] = {}
@@ -228,10 +272,8 @@ def _gains(p: DynamicsParams, h_s: float, n: int) -> _Gains:
     # v(h) = v e^(-d h) + f (1 - e^(-d h)) / d for a constant force f per unit mass.
     decay_m1 = np.expm1(-d * h_s)
     lag_hi = _rows(n, p.acc_max_z_m_s2, p.yaw_acc_max_rad_s2)
-    gains = _Gains(
-        h=np.array(h_s),
-        half_h=np.array(0.5 * h_s),
-        inv_h=np.array(1.0 / h_s),
+    lag_gain = _rows(n, -np.expm1(-h_s / p.tau_z_s) / h_s, -np.expm1(-h_s / p.tau_yaw_s) / h_s)
+    shared = dict(
         kp=_operand(1.0 / p.tau_xy_s, n, 2),
         ki_h=_operand(p.ki_xy_1_s2 * h_s, n, 2),
         arw=_operand(2.0 * p.tau_xy_s, n),
@@ -239,11 +281,16 @@ def _gains(p: DynamicsParams, h_s: float, n: int) -> _Gains:
         drag_phi=_operand(np.where(d > 0.0, -decay_m1 / np.where(d > 0.0, d, 1.0), h_s), n, 2),
         acc_max_xy=_operand(p.acc_max_xy_m_s2, n),
         jerk_step=_operand(p.jerk_max_xy_m_s3 * h_s, n),
-        lag_gain=_rows(
-            n, -np.expm1(-h_s / p.tau_z_s) / h_s, -np.expm1(-h_s / p.tau_yaw_s) / h_s
-        ),
+    )
+    gains = _Gains(
+        h=np.array(h_s),
+        half_h=np.array(0.5 * h_s),
+        inv_h=np.array(1.0 / h_s),
+        **shared,
+        lag_gain=lag_gain,
         lag_hi=lag_hi,
         lag_lo=-lag_hi,
+        floats=_float_gains(p, h_s, lag_gain, lag_hi, **shared) if n == 1 else None,
     )
     if len(_GAINS_CACHE) >= 16:
         _GAINS_CACHE.clear()
@@ -428,36 +475,24 @@ class ScalarSubstepIntegrator:
         h_s: float,
         wind_ne_m_s: np.ndarray | None,
     ) -> None:
-        p = params
         if setpoints.shape[0] != 1:
             raise ValueError(f"ScalarSubstepIntegrator steps one vehicle, got {setpoints.shape[0]}")
         fwd, right, vz_sp, rate_sp = (float(v) for v in setpoints[0])
-
-        def one(arr: np.ndarray) -> float:
-            return float(np.asarray(arr).reshape(-1)[0])
-
-        speed = math.hypot(fwd, right)
-        scale = min(1.0, one(p.vel_max_xy_m_s) / max(speed, _TINY))
+        g = _gains(params, h_s, 1).floats
+        assert g is not None
+        self._g = g
+        scale = min(1.0, g.vel_max_xy / max(math.hypot(fwd, right), _TINY))
         self._fwd = fwd * scale
         self._right = right * scale
-        self._lag_sp_z = min(max(vz_sp, -one(p.vel_max_up_m_s)), one(p.vel_max_down_m_s))
-        rate_max = one(p.yaw_rate_max_rad_s)
-        self._lag_sp_r = min(max(rate_sp, -rate_max), rate_max)
+        self._lag_sp_z = min(max(vz_sp, -g.vel_max_up), g.vel_max_down)
+        self._lag_sp_r = min(max(rate_sp, -g.yaw_rate_max), g.yaw_rate_max)
         if wind_ne_m_s is None:
             self._wind = None
         else:
             w = np.asarray(wind_ne_m_s, dtype=np.float64)
             if w.shape != (1, 2):
                 raise ValueError(f"wind_ne_m_s must have shape (1, 2) [north, east], got {w.shape}")
-            d = one(p.drag_xy_1_s)
-            self._wind = (float(w[0, 0]) * d, float(w[0, 1]) * d)
-        g = _gains(p, h_s, 1)
-        self._h, self._half_h, self._inv_h = float(g.h), float(g.half_h), float(g.inv_h)
-        self._kp, self._ki_h, self._arw = one(g.kp), one(g.ki_h), one(g.arw)
-        self._decay_m1, self._phi = one(g.drag_decay_m1), one(g.drag_phi)
-        self._acc_max, self._jerk_step = one(g.acc_max_xy), one(g.jerk_step)
-        self._gain_z, self._gain_r = float(g.lag_gain[0, 0]), float(g.lag_gain[1, 0])
-        self._hi_z, self._hi_r = float(g.lag_hi[0, 0]), float(g.lag_hi[1, 0])
+            self._wind = (float(w[0, 0]) * g.drag_xy, float(w[0, 1]) * g.drag_xy)
         self.ws = _workspace(1)
         self._pos = np.empty((3, 1))
         self.check_ground = True
@@ -502,17 +537,18 @@ class ScalarSubstepIntegrator:
         c, s = math.cos(x[3]), math.sin(x[3])
         err_n = c * self._fwd + s * -self._right - v[0]
         err_e = s * self._fwd + c * self._right - v[1]
-        kp = self._kp
+        g = self._g
+        kp = g.kp
         cmd_n = err_n * kp + vint[0]
         cmd_e = err_e * kp + vint[1]
-        s1 = min(self._acc_max / max(math.hypot(cmd_n, cmd_e), _TINY), 1.0) - 1.0
-        s2 = self._arw * s1
-        vint[0] = vint[0] + (err_n + cmd_n * s2) * self._ki_h
-        vint[1] = vint[1] + (err_e + cmd_e * s2) * self._ki_h
+        s1 = min(g.acc_max_xy / max(math.hypot(cmd_n, cmd_e), _TINY), 1.0) - 1.0
+        s2 = g.arw * s1
+        vint[0] = vint[0] + (err_n + cmd_n * s2) * g.ki_h
+        vint[1] = vint[1] + (err_e + cmd_e * s2) * g.ki_h
         s1 = s1 + 1.0
         cmd_n = cmd_n * s1 - thr[0]
         cmd_e = cmd_e * s1 - thr[1]
-        s1 = min(self._jerk_step / max(math.hypot(cmd_n, cmd_e), _TINY), 1.0)
+        s1 = min(g.jerk_step / max(math.hypot(cmd_n, cmd_e), _TINY), 1.0)
         cmd_n = cmd_n * s1
         cmd_e = cmd_e * s1
         f_n = thr[0] + cmd_n * 0.5
@@ -522,12 +558,12 @@ class ScalarSubstepIntegrator:
         if self._wind is not None:
             f_n = f_n + self._wind[0]
             f_e = f_e + self._wind[1]
-        decay, phi, inv_h = self._decay_m1, self._phi, self._inv_h
+        decay, phi, inv_h = g.drag_decay_m1, g.drag_phi, g.inv_h
         a[0] = (v[0] * decay + f_n * phi) * inv_h
         a[1] = (v[1] * decay + f_e * phi) * inv_h
-        a[2] = min(max((self._lag_sp_z - v[2]) * self._gain_z, -self._hi_z), self._hi_z)
-        a[3] = min(max((self._lag_sp_r - v[3]) * self._gain_r, -self._hi_r), self._hi_r)
-        half_h, h = self._half_h, self._h
+        a[2] = min(max((self._lag_sp_z - v[2]) * g.gain_z, -g.hi_z), g.hi_z)
+        a[3] = min(max((self._lag_sp_r - v[3]) * g.gain_r, -g.hi_r), g.hi_r)
+        half_h, h = g.half_h, g.h
         for k in range(4):
             xk = x[k] + v[k] * half_h
             vk = v[k] + a[k] * h

@@ -58,7 +58,6 @@ from training.envs.mavlink_env import (
 log = logging.getLogger("uavnav.train")
 
 
-
 class InstanceFailure(RuntimeError):
     """A simulator instance could not be brought back (or failed too often)."""
 
