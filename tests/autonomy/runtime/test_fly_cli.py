@@ -81,8 +81,11 @@ def test_bad_bundle_path_exits_2_with_a_message(tmp_path):
 
 def test_sigint_holds_then_lands_and_exits_130(sim_vehicle, tmp_path):
     log_dir = tmp_path / "flight"
+    # four far legs (about 110 m): on a loaded machine the wall second below can be many
+    # simulated ones, and a mission that ends before the interrupt exits 0, not 130
     proc = _fly("default", "--connect", sim_vehicle.url, "--takeoff", "--goal", "25,25",
-                "--max-flight", "60", "--log", str(log_dir))
+                "--goal", "5,5", "--goal", "25,25", "--goal", "5,5",
+                "--max-flight", "300", "--log", str(log_dir))
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr], daemon=True)
     reader.start()

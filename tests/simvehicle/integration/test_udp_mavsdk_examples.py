@@ -48,6 +48,33 @@ async def _ned(telemetry) -> tuple[float, float, float]:
     return pv.position.north_m, pv.position.east_m, pv.position.down_m
 
 
+async def _settled_ned(telemetry, min_sim_s: float, timeout_sim_s: float = 40.0,
+                       calm_sim_s: float = 1.0, speed_m_s: float = 0.1
+                       ) -> tuple[float, float, float]:
+    """The local NED position once the vehicle has come to rest: after at least
+    ``min_sim_s`` simulated seconds, the first sample that ends ``calm_sim_s`` of samples
+    all slower than ``speed_m_s``. The sleeps are wall-timed (sim seconds / SPEED), so on
+    a loaded machine the simulation falls behind them; waiting for rest instead of reading
+    at a fixed mark keeps a slow run from being read mid-overshoot."""
+    await _sim_sleep(min_sim_s)
+    loop = asyncio.get_running_loop()
+    calm_since = None
+
+    def still(pv) -> bool:
+        nonlocal calm_since
+        v = pv.velocity
+        now = loop.time()
+        if math.hypot(v.north_m_s, v.east_m_s, v.down_m_s) >= speed_m_s:
+            calm_since = None
+            return False
+        calm_since = now if calm_since is None else calm_since
+        return now - calm_since >= calm_sim_s / SPEED
+
+    pv = await first_match(telemetry.subscribe_position_velocity_ned(), still,
+                           timeout_sim_s / SPEED, "the vehicle at rest")
+    return pv.position.north_m, pv.position.east_m, pv.position.down_m
+
+
 async def _script(port: int, log: dict) -> None:
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
@@ -70,8 +97,7 @@ async def _script(port: int, log: dict) -> None:
         log["square"] = []
         for n, e, d, yaw in square:
             await offboard.set_position_ned(PositionNedYaw(n, e, d, yaw))
-            await _sim_sleep(10.0)
-            log["square"].append(await _ned(telemetry))
+            log["square"].append(await _settled_ned(telemetry, 10.0))
 
         # offboard_velocity_ned: 2 m/s north for 4 s, then east
         await offboard.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
@@ -94,8 +120,7 @@ async def _script(port: int, log: dict) -> None:
         lon = lon0 + math.degrees(20.0 / (6371000.0 * math.cos(math.radians(lat0))))
         await offboard.set_position_global(PositionGlobalYaw(
             lat0, lon, 4.0, 0.0, PositionGlobalYaw.AltitudeType.REL_HOME))
-        await _sim_sleep(12.0)
-        log["global"] = await _ned(telemetry)
+        log["global"] = await _settled_ned(telemetry, 12.0)
 
         await offboard.stop()
         await action.land()
@@ -112,9 +137,9 @@ def test_mavsdk_offboard_examples_fly_in_the_open_scenario(sim_factory):
     assert {"MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "RTL_RETURN_ALT", "COM_OBL_RC_ACT"} <= log["params"]
     for got, (n, e, d, _) in zip(log["square"], [(0, 0, -5, 0), (5, 0, -5, 0), (5, 10, -5, 0),
                                                  (0, 10, -5, 0)], strict=True):
-        # 10 s per corner: the offboard position loop (P with a braking profile, up to
-        # MPC_XY_VEL_MAX) is within 0.6 m by then (0.5 m measured on the 10 m leg)
-        assert got == pytest.approx((n, e, d), abs=0.6)
+        # each corner read once the vehicle is at rest (10 s at least): the offboard
+        # position loop (P with a braking profile, up to MPC_XY_VEL_MAX) has settled there
+        assert got == pytest.approx((n, e, d), abs=0.3)
     (s0, s1) = log["vel_ned"]
     assert 5.0 < s1[0] - s0[0] < 10.0  # about 4 s (wall-timed) at 2 m/s north, then stopped
     assert abs(s1[1] - s0[1]) < 0.3 and abs(s1[2] - s0[2]) < 0.3
