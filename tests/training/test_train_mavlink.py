@@ -6,7 +6,6 @@ checkpoint / resume, Ctrl-C, a killed simulator), not learning.
 
 from __future__ import annotations
 
-import _thread
 import csv
 import json
 import logging
@@ -49,7 +48,9 @@ def _settings(**kw) -> MavlinkTrainSettings:
 
 
 class _InterruptAfter(MavlinkTrainer):
-    """Ctrl-C (KeyboardInterrupt in the main thread) once the env has flown ``steps``."""
+    """Ctrl-C (KeyboardInterrupt in the main thread) once the env has flown ``steps``: raised
+    by the env's step_wait in the main thread, so the step it lands in does not depend on
+    how a loaded machine schedules a watcher thread."""
 
     def __init__(self, *a, steps: int, **kw) -> None:
         super().__init__(*a, **kw)
@@ -57,13 +58,15 @@ class _InterruptAfter(MavlinkTrainer):
 
     def _make_env(self, scenario, seed):
         base, env = super()._make_env(scenario, seed)
+        step_wait = base.step_wait
 
-        def watch():
-            while base.steps < self.interrupt_steps:
-                time.sleep(0.01)
-            _thread.interrupt_main()
+        def interrupted_step_wait():
+            out = step_wait()
+            if base.steps >= self.interrupt_steps:
+                raise KeyboardInterrupt
+            return out
 
-        threading.Thread(target=watch, daemon=True).start()
+        base.step_wait = interrupted_step_wait
         return base, env
 
 
