@@ -56,7 +56,14 @@ class NavigatorConfig:
     rebuild_period_s: at most this often the cost grid is recomputed in full when it holds
     stale (higher than needed) costs of freed cells.
     coarse_above_cells / coarse_factor / local_m / local_margin_m: maps larger than this
-    many cells on a side are planned coarse to fine (see ``Navigator._route``)."""
+    many cells on a side are planned coarse to fine (see ``Navigator._route``).
+    switch_gain: a periodic replan replaces a route that is still open only when the new
+    route costs less than (1 - switch_gain) times what the rest of the old one costs on the
+    same weights (hysteresis: two routes of about the same cost, e.g. a known door and an
+    optimistic unknown wall, do not take turns and swing the vehicle back and forth;
+    0 = always take the newest route). block_ttl_s: a stall's block is released after
+    this long (vehicle time), so that blocks do not pile up around a vehicle that stalls
+    again and again in one place (a door it reaches later from a better side)."""
 
     grid: OccupancyGridConfig = field(default_factory=OccupancyGridConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -76,6 +83,8 @@ class NavigatorConfig:
     coarse_factor: int = 4
     local_m: float = 10.0
     local_margin_m: float = 3.0
+    switch_gain: float = 0.15
+    block_ttl_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, OccupancyGridConfig):
@@ -84,7 +93,8 @@ class NavigatorConfig:
             raise TypeError("NavigatorConfig.planner must be a PlannerConfig")
         for name in ("lookahead_m", "goal_radius_m", "replan_period_s", "off_path_m", "goal_margin_m",
                      "stall_progress_m", "block_radius_m", "block_ahead_m", "clear_radius_m",
-                     "clear_period_s", "local_m", "local_margin_m", "rebuild_period_s"):
+                     "clear_period_s", "local_m", "local_margin_m", "rebuild_period_s",
+                     "block_ttl_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"NavigatorConfig.{name} must be a positive number, got {v!r}")
@@ -92,6 +102,9 @@ class NavigatorConfig:
                 and isinstance(self.coarse_above_cells, int) and self.coarse_above_cells > 0):
             raise ValueError("NavigatorConfig.coarse_factor must be an int >= 2 and "
                              "coarse_above_cells an int > 0")
+        if not (isinstance(self.switch_gain, int | float) and 0 <= self.switch_gain < 1):
+            raise ValueError(f"NavigatorConfig.switch_gain must be in [0, 1), got "
+                             f"{self.switch_gain!r}")
         if not (math.isfinite(self.stall_window_s) and self.stall_window_s >= 0):
             raise ValueError(f"NavigatorConfig.stall_window_s must be >= 0, got "
                              f"{self.stall_window_s!r}")
@@ -131,6 +144,10 @@ class Navigator:
         self.stalls = 0
         self.clears = 0
         self.fallbacks = 0  # coarse-to-fine plans whose window had no route
+        self.kept = 0  # periodic replans that kept the old route (``switch_gain``)
+        # stall blocks: (vehicle time, centre [north, east] m); metres, not cells, since
+        # the map's origin moves when it grows
+        self._blocks: list[tuple[float, np.ndarray]] = []
         self._rebuilt_t = -math.inf
         self._cleared_t = -math.inf
         self.unreachable_since_s: float | None = None
@@ -146,6 +163,7 @@ class Navigator:
         self._best = None
         self.unreachable_since_s = None
         self.costs.unblock()
+        self._blocks = []
 
     # ------------------------------------------------------------------ per decision
     def update(self, t_s: float, pos_ne_m, yaw_rad: float, distances_cm, increment_deg: float,
@@ -166,15 +184,19 @@ class Navigator:
         """Plan if due and pick the subgoal from the current map (no map update)."""
         cfg = self.config
         replanned = False
+        if self._blocks and t_s - self._blocks[0][0] >= cfg.block_ttl_s:
+            self._expire_blocks(t_s)
         if self.costs.stale and t_s - self._rebuilt_t >= cfg.rebuild_period_s:
             self._rebuilt_t = t_s
             self.costs.rebuild()
-        if self._replan_due(t_s, pos):
-            self._plan(t_s, pos)
+        due = self._replan_due(t_s, pos)
+        if due:
+            self._plan(t_s, pos, periodic=due == "periodic")
             replanned = True
         if self.path_ne_m is None and (self.costs.stale or self.costs.blocked.any()):
             # stale costs or a stall's block may be what closed the route
             self.costs.blocked[:] = False
+            self._blocks = []
             self.costs.rebuild()
             self._plan(t_s, pos)
             replanned = True
@@ -202,12 +224,13 @@ class Navigator:
             elif t_s - self._best[0] >= cfg.stall_window_s:
                 stalled = True
                 self.stalls += 1
-                self._block_ahead(pos, sub)
+                self._block_ahead(pos, sub, t_s)
                 self._plan(t_s, pos)
                 replanned = True
                 self._best = (t_s, route)
                 if self.path_ne_m is None:
                     self.costs.unblock()
+                    self._blocks = []
                     self._plan(t_s, pos)
                 if self.path_ne_m is None:
                     self.last = NavDecision(STATUS_UNREACHABLE, None, True, None, True, self._why)
@@ -218,18 +241,42 @@ class Navigator:
         return self.last
 
     # ------------------------------------------------------------------ internals
-    def _replan_due(self, t_s: float, pos: np.ndarray) -> bool:
-        if self.path_ne_m is None or t_s - self._plan_t >= self.config.replan_period_s:
-            return True
+    def _replan_due(self, t_s: float, pos: np.ndarray) -> str:
+        """"" (not due), "forced" (no plan, a lethal cell on the rest of it, off the path)
+        or "periodic" (``replan_period_s`` passed)."""
+        if self.path_ne_m is None:
+            return "forced"
         rest = self.path_ne_m[self._idx:]
         if self.costs.lethal(self.grid.cell_of(rest[1:])).any():
-            return True
+            return "forced"
         near = float(np.hypot(*(rest[: 40] - pos).T).min())
-        return near > self.config.off_path_m
+        if near > self.config.off_path_m:
+            return "forced"
+        return "periodic" if t_s - self._plan_t >= self.config.replan_period_s else ""
 
-    def _plan(self, t_s: float, pos: np.ndarray) -> None:
+    def route_cost(self, points_ne_m: np.ndarray, weights: np.ndarray) -> float:
+        """What A* would pay along the polyline ``points_ne_m`` (K, 2) m on ``weights``:
+        the weights of the cells under samples every half cell, times half a cell (in
+        cell units, as A*'s costs); inf where it leaves the map or crosses a lethal cell."""
+        p = np.asarray(points_ne_m, dtype=np.float64).reshape(-1, 2)
+        if len(p) < 2:
+            return 0.0
+        g = self.grid
+        seg = np.hypot(*np.diff(p, axis=0).T)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        step = g.res / 2.0
+        s = np.arange(0.0, arc[-1] + step / 2, step)
+        pts = np.stack([np.interp(s, arc, p[:, 0]), np.interp(s, arc, p[:, 1])], axis=1)
+        cells = g.cell_of(pts)
+        ok = g.inside(cells)
+        if not ok.all():
+            return math.inf
+        return float(weights[cells[:, 0], cells[:, 1]].astype(np.float64).sum() * 0.5)
+
+    def _plan(self, t_s: float, pos: np.ndarray, periodic: bool = False) -> None:
         self._plan_t = t_s
         self.plans += 1
+        old, old_idx = self.path_ne_m, self._idx
         self._idx = 0
         g = self.grid
         w = self.costs.plan_weights()
@@ -261,6 +308,14 @@ class Navigator:
         pts[0] = pos
         if np.array_equal(g.cell_of(pts[-1]), g.cell_of(self.goal_ne_m)):
             pts[-1] = self.goal_ne_m
+        if periodic and old is not None and self.config.switch_gain > 0:
+            rest = np.vstack([pos, old[old_idx + 1:]])
+            if self.route_cost(pts, w) > (1.0 - self.config.switch_gain) * \
+                    self.route_cost(rest, w):
+                self.kept += 1  # not enough cheaper: the vehicle stays on its route
+                self.path_ne_m, self._idx = old, old_idx
+                self._why = ""
+                return
         self.path_ne_m = pts
         self._why = ""
 
@@ -351,7 +406,32 @@ class Navigator:
         j = min(self._idx + int(math.ceil(1.0 / self.grid.res)), len(p) - 1)
         return p[j], route, False
 
-    def _block_ahead(self, pos: np.ndarray, toward: np.ndarray) -> None:
+    def _expire_blocks(self, t_s: float) -> None:
+        ttl = self.config.block_ttl_s
+        old = [c for t, c in self._blocks if t_s - t >= ttl]
+        self._blocks = [(t, c) for t, c in self._blocks if t_s - t < ttl]
+        if not self.costs.blocked.any():
+            self._blocks = []
+            return
+        cells = np.concatenate([self._disc(c) for c in old])
+        if self._blocks:  # a cell of a younger block stays blocked
+            live = np.concatenate([self._disc(c) for _, c in self._blocks])
+            h, w = self.grid.shape
+            keep = np.isin(cells[:, 0] * (w + 1) + cells[:, 1], live[:, 0] * (w + 1) + live[:, 1])
+            cells = cells[~keep]
+        self.costs.release(cells)
+
+    def _disc(self, centre_ne_m: np.ndarray) -> np.ndarray:
+        """Cells (K, 2) within ``block_radius_m`` of a centre."""
+        g = self.grid
+        rad = self.config.block_radius_m
+        r = int(math.ceil(rad / g.res))
+        c = g.cell_of(centre_ne_m)
+        ii, jj = np.mgrid[-r:r + 1, -r:r + 1]
+        disk = np.hypot(ii, jj) * g.res <= rad
+        return np.stack([ii[disk] + c[0], jj[disk] + c[1]], axis=1)
+
+    def _block_ahead(self, pos: np.ndarray, toward: np.ndarray, t_s: float) -> None:
         cfg = self.config
         d = np.asarray(toward) - pos
         n = float(np.hypot(*d))
@@ -359,14 +439,11 @@ class Navigator:
             return
         centre = pos + d / n * cfg.block_ahead_m
         g = self.grid
-        r = int(math.ceil(cfg.block_radius_m / g.res))
-        c = g.cell_of(centre)
-        ii, jj = np.mgrid[-r:r + 1, -r:r + 1]
-        disk = np.hypot(ii, jj) * g.res <= cfg.block_radius_m
-        cells = np.stack([ii[disk] + c[0], jj[disk] + c[1]], axis=1)
+        cells = self._disc(centre)
         # never block the vehicle's own cell neighbourhood
         mine = np.hypot(*(g.center_of(cells) - pos).T) > cfg.planner.vehicle_radius_m + g.res
         self.costs.block(cells[mine])
+        self._blocks.append((t_s, centre))
 
     def goal_problem(self, goal_ne_m, goal_radius_m: float) -> str | None:
         """Why ``goal_ne_m`` cannot be reached on what the map shows so far (None: no known

@@ -185,6 +185,15 @@ class CostGrid:
         self.blocked[c[:, 0], c[:, 1]] = True
         self.weights[c[:, 0], c[:, 1]] = np.inf
 
+    def release(self, cells: np.ndarray) -> None:
+        """Unmark blocked cells (K, 2) [i, j] and recompute the weights around them."""
+        c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        c = c[self.grid.inside(c)]
+        if c.size == 0:
+            return
+        self.blocked[c[:, 0], c[:, 1]] = False
+        self._recompute(self.grid.occupied(), c.min(axis=0), c.max(axis=0) + 1)
+
     def unblock(self) -> None:
         if self.blocked.any():
             self.blocked[:] = False

@@ -311,6 +311,66 @@ def test_a_stall_blocks_the_cells_ahead_and_replans():
     assert nav.costs.blocked.any()
 
 
+def _two_door_nav(config: NavigatorConfig) -> tuple[Navigator, np.ndarray]:
+    """A wall across north 15 m of a 30 x 30 m map with doors at east 8-9.6 m and
+    20.4-22 m, symmetric about east 15 m; the goal at (25, 15)."""
+    nav = Navigator(config)
+    occ = np.zeros((150, 150), bool)
+    occ[75, :] = True
+    occ[75, 40:48] = occ[75, 102:110] = False
+    nav.grid.log_odds = np.where(occ, 1.5, -1.0).astype(np.float32)
+    nav.costs.rebuild()
+    nav.set_goal([25.0, 15.0])
+    return nav, occ
+
+
+def _door_east_m(nav: Navigator) -> float:
+    path = nav.path_ne_m
+    return float(path[np.argmin(np.abs(path[:, 0] - 15.1))][1])
+
+
+@pytest.mark.parametrize("gain", [0.0, 0.15])
+def test_a_periodic_replan_keeps_a_route_about_as_cheap_and_takes_a_much_cheaper_one(gain):
+    nav, occ = _two_door_nav(NavigatorConfig(switch_gain=gain))
+    nav.decide(0.0, np.array([12.0, 15.0]))
+    first = _door_east_m(nav)
+    # the vehicle drifts 0.8 m towards the other door: that route is now a little cheaper
+    # (about 10 %: A*'s moves cost the same straight and diagonal, so lateral offsets count
+    # only where they exceed the distance to the wall, 3 m here)
+    other = 1.0 if first > 15.0 else -1.0
+    pos = np.array([12.0, 15.0 - 0.8 * other])
+    d = nav.decide(1.0, pos)
+    assert d.replanned
+    if gain == 0.0:  # no hysteresis: the routes take turns with every drift
+        assert (_door_east_m(nav) > 15.0) != (first > 15.0) and nav.kept == 0
+    else:
+        assert (_door_east_m(nav) > 15.0) == (first > 15.0) and nav.kept == 1
+    # a door opens on the straight line: much cheaper, taken at the next periodic replan
+    occ[75, 72:78] = False
+    nav.grid.log_odds = np.where(occ, 1.5, -1.0).astype(np.float32)
+    nav.costs.rebuild()
+    nav.decide(2.0, pos)
+    assert 14.4 <= _door_east_m(nav) <= 15.6
+
+
+def test_a_stall_block_is_released_after_its_lifetime():
+    nav = Navigator(NavigatorConfig(stall_window_s=2.0, stall_progress_m=0.5, block_ttl_s=1.0))
+    nav.set_goal([8.0, 0.0])
+    pos = np.array([0.0, 0.0])
+    free = np.full(36, 1001, np.uint16)
+    t = 0.0
+    while not nav.update(t, pos, 0.0, free, 10.0, 0.0, MAX_CM).stalled:
+        t += 0.5
+        assert t < 10.0, "never stalled"
+    assert nav.costs.blocked.any()
+    nav.update(t + 0.5, pos, 0.0, free, 10.0, 0.0, MAX_CM)
+    assert nav.costs.blocked.any()  # younger than its lifetime
+    nav.update(t + 1.0, pos, 0.0, free, 10.0, 0.0, MAX_CM)
+    assert not nav.costs.blocked.any()
+    fresh = CostGrid(nav.grid, nav.config.planner)
+    assert np.array_equal(nav.costs.weights, fresh.weights)  # as if never blocked
+
+
 def test_snapshot_round_trips_the_map():
     nav = Navigator()
     nav.set_goal([1.0, 0.5])  # inside the ring of surfaces
