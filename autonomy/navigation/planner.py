@@ -141,7 +141,9 @@ class CostGrid:
             self.blocked = np.zeros(g.shape, dtype=bool)
             self.rebuild()
             return
-        if self.weights.shape != g.shape or not np.allclose(self._origin, g.origin_ne_m):
+        # origins are whole cells apart: any difference is a growth
+        if self.weights.shape != g.shape or \
+                float(np.abs(self._origin - g.origin_ne_m).max()) > 1e-6 * g.res:
             self._follow_growth()
         r, kernel = self._kernel
         h, w = g.shape

@@ -371,6 +371,18 @@ def test_a_stall_block_is_released_after_its_lifetime():
     assert np.array_equal(nav.costs.weights, fresh.weights)  # as if never blocked
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 6), st.sampled_from([2, 3, 4]), st.integers(0, 2**31))
+def test_block_minimum_equals_the_reshaped_minimum(bh, bw, f, seed):
+    from autonomy.navigation.navigator import _block_min
+
+    rng = np.random.default_rng(seed)
+    w = (1.0 + rng.random((bh * f, bw * f)) * 6.0).astype(np.float32)
+    w[rng.random(w.shape) < 0.3] = np.inf
+    want = w.reshape(bh, f, bw, f).min(axis=(1, 3))
+    assert np.array_equal(_block_min(w, f), want)
+
+
 def test_snapshot_round_trips_the_map():
     nav = Navigator()
     nav.set_goal([1.0, 0.5])  # inside the ring of surfaces
