@@ -11,7 +11,9 @@ Per decision (``Navigator.update``, vehicle time ``t_s``, estimate pose in local
 1. the scan goes into the occupancy map (:mod:`autonomy.navigation.grid`) and the cost grid
    follows (:mod:`autonomy.navigation.planner`);
 2. A* replans when there is no plan, the goal changed, ``replan_period_s`` passed, a cell of
-   the remaining path became lethal, or the vehicle is ``off_path_m`` from the path;
+   the remaining path became lethal, or the vehicle is ``off_path_m`` from the path; a
+   replan due only to the period keeps the current route unless the new one is cheaper by
+   ``switch_gain`` (hysteresis) and while the current one is still planned in cells ahead;
 3. the subgoal is the farthest path point within ``lookahead_m`` (along the path) that is in
    line of sight; the goal itself once it is in sight within the lookahead.
 
@@ -21,7 +23,8 @@ again; still none: status ``"unreachable"``, no subgoal; the caller holds the ve
 keeps updating the map. Stall:
 when the remaining route has not shrunk by ``stall_progress_m`` in ``stall_window_s``, the
 cells just ahead of the vehicle towards the subgoal are marked blocked and the route is
-replanned around them (``stalls`` counts it) before any other recovery.
+replanned around them (``stalls`` counts it) before any other recovery; a block is released
+after ``block_ttl_s``.
 
 ``BatchedNavigator`` holds one ``Navigator`` per vehicle slot for the batched evaluation.
 """
@@ -145,6 +148,8 @@ class Navigator:
         self.clears = 0
         self.fallbacks = 0  # coarse-to-fine plans whose window had no route
         self.kept = 0  # periodic replans that kept the old route (``switch_gain``)
+        self._route_fine_n: int | None = None  # set by _route
+        self._path_fine_n: int | None = None  # of path_ne_m: points planned in cells
         # stall blocks: (vehicle time, centre [north, east] m); metres, not cells, since
         # the map's origin moves when it grows
         self._blocks: list[tuple[float, np.ndarray]] = []
@@ -308,7 +313,8 @@ class Navigator:
         pts[0] = pos
         if np.array_equal(g.cell_of(pts[-1]), g.cell_of(self.goal_ne_m)):
             pts[-1] = self.goal_ne_m
-        if periodic and old is not None and self.config.switch_gain > 0:
+        if periodic and old is not None and self.config.switch_gain > 0 \
+                and self._fine_ahead_m(old, old_idx) >= self.config.local_m / 2:
             rest = np.vstack([pos, old[old_idx + 1:]])
             if self.route_cost(pts, w) > (1.0 - self.config.switch_gain) * \
                     self.route_cost(rest, w):
@@ -317,7 +323,19 @@ class Navigator:
                 self._why = ""
                 return
         self.path_ne_m = pts
+        self._path_fine_n = self._route_fine_n
         self._why = ""
+
+    def _fine_ahead_m(self, path: np.ndarray, idx: int) -> float:
+        """Length of ``path`` from point ``idx`` to the end of its cell part (inf when the
+        whole route is cells): a kept route must still be planned in cells ahead, not only
+        in the coarse blocks that may cut corners."""
+        n = self._path_fine_n
+        if n is None:
+            return math.inf
+        if idx >= n - 1:
+            return 0.0
+        return float(np.hypot(*np.diff(path[idx:n], axis=0).T).sum())
 
     def _route(self, w: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """Path points (K, 2) m from the start cell to the goal cell, or None.
@@ -331,6 +349,7 @@ class Navigator:
         If the window has no route the whole map is searched."""
         g = self.grid
         cfg = self.config
+        self._route_fine_n = None  # a route of cells only; else how many points are cells
         s, e = (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1]))
         if max(w.shape) <= cfg.coarse_above_cells:
             cells = astar(w, s, e)
@@ -368,7 +387,10 @@ class Navigator:
             cells = astar(w, s, e)
             return None if cells is None else g.center_of(cells)
         fine = g.center_of(local + lo)
-        return np.vstack([fine, bpts[k + 1:]]) if k < len(bpts) - 1 else fine
+        if k < len(bpts) - 1:
+            self._route_fine_n = len(fine)
+            return np.vstack([fine, bpts[k + 1:]])
+        return fine
 
     def _free_near(self, w: np.ndarray, cell: np.ndarray,
                    radius_m: float | None = None) -> np.ndarray | None:
@@ -416,8 +438,8 @@ class Navigator:
         cells = np.concatenate([self._disc(c) for c in old])
         if self._blocks:  # a cell of a younger block stays blocked
             live = np.concatenate([self._disc(c) for _, c in self._blocks])
-            h, w = self.grid.shape
-            keep = np.isin(cells[:, 0] * (w + 1) + cells[:, 1], live[:, 0] * (w + 1) + live[:, 1])
+            keep = np.isin(cells[:, 0] * 1_000_003 + cells[:, 1],
+                           live[:, 0] * 1_000_003 + live[:, 1])
             cells = cells[~keep]
         self.costs.release(cells)
 

@@ -353,6 +353,27 @@ def test_a_periodic_replan_keeps_a_route_about_as_cheap_and_takes_a_much_cheaper
     assert 14.4 <= _door_east_m(nav) <= 15.6
 
 
+def test_a_kept_route_must_still_be_planned_in_cells_ahead():
+    # 60 x 60 m of free space: planned coarse to fine (cells for 10 m, then 4 x 4 blocks)
+    nav = Navigator(NavigatorConfig())
+    nav.grid.log_odds = np.full((300, 300), -1.0, dtype=np.float32)
+    nav.costs.rebuild()
+    nav.set_goal([55.0, 55.0])
+    start = np.array([5.0, 5.0])
+    nav.decide(0.0, start)
+    fine_n = nav._path_fine_n
+    assert fine_n is not None and fine_n < len(nav.path_ne_m)
+    assert 8.0 <= nav._fine_ahead_m(nav.path_ne_m, 0) <= 12.0
+    nav.decide(1.0, start)  # the same route again: kept
+    assert nav.kept == 1
+    path = nav.path_ne_m
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    ahead = path[int(np.searchsorted(arc, 7.0))]  # 7 m along: under 5 m of cells left
+    nav.decide(2.0, ahead)
+    assert nav.kept == 1  # replaced by a route planned in cells from here
+    assert nav._fine_ahead_m(nav.path_ne_m, nav._idx) >= 8.0
+
+
 def test_a_stall_block_is_released_after_its_lifetime():
     nav = Navigator(NavigatorConfig(stall_window_s=2.0, stall_progress_m=0.5, block_ttl_s=1.0))
     nav.set_goal([8.0, 0.0])
