@@ -13,7 +13,10 @@ estimated horizontal distance falls below ``RuntimeConfig.goal_radius_m``.
 Safety (``autonomy.safety``). Obstacle shield and geofence only slow the setpoint; an
 unhealthy estimator zeroes it (the vehicle hovers in offboard, which is a hold); link loss
 (no telemetry for ``SafetyConfig.link_loss_timeout_s`` wall seconds) zeroes it, commands
-Hold (or Land) and ends the flight with status "link_lost".
+Hold (or Land) and ends the flight with status "link_lost". The vehicle leaving offboard
+(an RC or GCS mode switch, ``RuntimeConfig.offboard_lost_s``; not PX4's offboard-loss
+failsafe, which PX4 undoes when setpoints flow again) ends it with status "offboard_lost"
+and no further command.
 
 Navigation (``autonomy.navigation``, optional ``navigator``): each decision the newest scan
 goes into the online map from the estimate's pose, the planner routes to the current goal and
@@ -44,13 +47,28 @@ import numpy as np
 
 from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
-from autonomy.link.base import CommandError, LinkError, VehicleLink
+from autonomy.link.base import (
+    PX4_MODE_HOLD,
+    PX4_MODE_LAND,
+    PX4_MODE_OFFBOARD,
+    PX4_MODE_POSCTL,
+    CommandError,
+    LinkError,
+    VehicleLink,
+)
 from autonomy.navigation import Navigator
 from autonomy.observation import build_observation, distance_to_goal_m
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyInput, SafetyShield
 
 log = logging.getLogger("uavnav.runtime")
+
+_MODE_NAMES = {PX4_MODE_POSCTL: "Position", PX4_MODE_HOLD: "Hold", PX4_MODE_LAND: "Land"}
+MAV_STATE_CRITICAL = 5  # HEARTBEAT.system_status while a failsafe is active
+
+
+def _mode_name(mode: tuple[int, int]) -> str:
+    return _MODE_NAMES.get(mode, f"main {mode[0]} sub {mode[1]}")
 
 FLIGHT_LOG = "flight.jsonl"
 TLOG = "telemetry.tlog"
@@ -75,6 +93,11 @@ class RuntimeConfig:
     map_log_period_s: vehicle seconds between two map snapshots in the flight log (planner).
     unreachable_timeout_s: with a planner, a goal without a route for this long ends the
     flight (status "unreachable"); the vehicle holds meanwhile.
+    offboard_lost_s: the vehicle's heartbeats showing another mode than offboard, outside a
+    failsafe, for this long (vehicle time) end the flight (status "offboard_lost"): an RC
+    or GCS mode switch; the pilot has the vehicle and the runtime sends no end-of-flight
+    command, as a companion must not fight it. PX4's offboard-loss failsafe (heartbeat
+    CRITICAL) does not end it: PX4 resumes offboard once setpoints flow again.
 
     altitude_hold: the down velocity streamed with every decision holds the altitude the
     vehicle had when offboard started (:mod:`autonomy.altitude`: PX4's velocity control
@@ -93,6 +116,7 @@ class RuntimeConfig:
     altitude_hold: AltitudeHoldConfig = AltitudeHoldConfig()
     map_log_period_s: float = 10.0
     unreachable_timeout_s: float = 30.0
+    offboard_lost_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.altitude_hold, AltitudeHoldConfig):
@@ -104,7 +128,7 @@ class RuntimeConfig:
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"RuntimeConfig.{name} must be a number >= 0, got {v!r}")
         for name in ("goal_radius_m", "max_flight_s", "ready_timeout_s", "takeoff_timeout_s",
-                     "loop_poll_s"):
+                     "loop_poll_s", "offboard_lost_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"RuntimeConfig.{name} must be a positive number, got {v!r}")
@@ -171,6 +195,10 @@ class PolicyRuntime:
         self._map_logged_s = -math.inf
         self.trajectory: list[tuple[float, float]] = []  # estimated [north, east] per decision
         self._unreachable_logged = False
+        self._off_since_s: float | None = None
+        self._offboard_seen = False
+        self._in_failsafe = False
+        self._hb_at_offboard: Any = None
         self.policy = policy
         self.goals = _parse_goals(goals)
         self.shield = shield if shield is not None else SafetyShield()
@@ -303,6 +331,7 @@ class PolicyRuntime:
             self._check_goals()
             self.link.set_velocity_body(0.0, 0.0, 0.0, 0.0)
             await self.link.start_offboard()
+            self._hb_at_offboard = self.link.latest("HEARTBEAT")  # older than the mode change
             z, _ = reported_z(self.link.latest("LOCAL_POSITION_NED"), None)
             self.altitude.set_reference(z)
             self.event("offboard started", goals_ne_m=[list(g) for g in self.goals],
@@ -313,7 +342,7 @@ class PolicyRuntime:
             status = await self.fly()
             if status == "link_lost":
                 await self._failsafe()
-            else:
+            elif status != "offboard_lost":  # else the autopilot or the pilot has it
                 await self._finish(land_at_end)
             return self._result(status)
         except asyncio.CancelledError:
@@ -390,12 +419,47 @@ class PolicyRuntime:
                     else next_t + self.period_s
                 if self.decide(t):
                     return "goals_reached"
+                if self._left_offboard(t):
+                    return "offboard_lost"
                 nav = self.navigator
                 if nav is not None and nav.unreachable_since_s is not None and \
                         t - nav.unreachable_since_s >= self.config.unreachable_timeout_s:
                     self.event(f"goal {self._goal_index} unreachable for "
                                f"{self.config.unreachable_timeout_s:g} s: giving up")
                     return "unreachable"
+
+    def _left_offboard(self, t: float) -> bool:
+        """True once the heartbeats since offboard started (the first one newer than the
+        mode change's acknowledgement, or one showing offboard) have shown another mode
+        outside a failsafe (system_status not CRITICAL, PX4-COMPAT: CRITICAL in failsafe)
+        for ``offboard_lost_s`` of vehicle time (then logged as an event)."""
+        mode = self.link.flight_mode
+        if mode[0] == PX4_MODE_OFFBOARD[0]:
+            self._off_since_s = None
+            self._offboard_seen = True
+            self._in_failsafe = False
+            return False
+        hb = self.link.latest("HEARTBEAT")
+        if not self._offboard_seen and hb is self._hb_at_offboard:
+            return False  # the heartbeat after the mode change is yet to come
+        if hb is not None and hb.system_status == MAV_STATE_CRITICAL:
+            # PX4's offboard-loss failsafe (the setpoints lapsed): the user's intention is
+            # still Offboard and PX4 resumes it when setpoints flow again; keep them flowing
+            self._off_since_s = None
+            if not self._in_failsafe:
+                self._in_failsafe = True
+                self.event(f"offboard-loss failsafe: PX4 mode {_mode_name(mode)}; the "
+                           "vehicle resumes offboard when the setpoints flow again",
+                           mode=list(mode))
+            return False
+        if self._off_since_s is None:
+            self._off_since_s = t
+        if t - self._off_since_s < self.config.offboard_lost_s:
+            return False
+        self.event(f"vehicle left offboard: PX4 mode {_mode_name(mode)} (an RC or GCS mode "
+                   "switch: the pilot has the vehicle); the runtime stops sending commands",
+                   mode=list(mode))
+        return True
 
     def decide(self, t: float) -> bool:
         """One decision at vehicle time ``t``; True when the last goal has been reached."""

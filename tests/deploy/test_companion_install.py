@@ -3,7 +3,9 @@
 deploy/install.sh builds it (``python3 -m venv`` + ``pip install SOURCE[companion]``) under a
 scratch root from a copy of this source tree, with the exported default bundle; torch,
 gymnasium and Stable-Baselines3 must not be importable there. The simulated vehicle runs
-from the main environment (``python -m simvehicle.sim_cli``, paper-room, speed factor 5),
+from the main environment (``python -m simvehicle.sim_cli``, paper-room, speed factor 3:
+PX4's 1 s offboard-loss timeout is a third of a wall second there, which a loaded
+machine can still keep),
 and the companion's ``uavnav fly --config`` (the example config, with the bundle, the UDP
 port and the log directory given as flags) flies the example mission to its goals.
 
@@ -102,7 +104,7 @@ def test_companion_flies_the_simulated_vehicle_over_udp(companion, tmp_path):
     api, local = _free_port(), _free_port()
     sim = subprocess.Popen(
         [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", "paper-room",
-         "--speed-factor", "5", "--seed", "0", "--no-gcs", "--port-api-remote", str(api),
+         "--speed-factor", "3", "--seed", "0", "--no-gcs", "--port-api-remote", str(api),
          "--port-api-local", str(local)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     log = tmp_path / "log"

@@ -104,6 +104,81 @@ def test_telemetry_cut_triggers_hold(sim_vehicle, steer_bundle, tmp_path):
     assert any("hold accepted" in r.get("event", "") for r in records)
 
 
+def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
+        sim_vehicle, steer_bundle, tmp_path):
+    """A GCS (or PX4's offboard-loss failsafe) puts the vehicle in Hold mid-flight: the
+    runtime stops within offboard_lost_s of vehicle time, with status offboard_lost, and
+    sends no end-of-flight command (no Land, no second mode change)."""
+    log_dir = tmp_path / "log"
+
+    async def main():
+        link = PymavlinkLink(sim_vehicle.url, tlog_path=log_dir / TLOG)
+        await link.connect(15.0)
+        try:
+            runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
+                                    log_dir=log_dir, config=RuntimeConfig(max_flight_s=120.0))
+            task = asyncio.create_task(runtime.run(takeoff=True, land_at_end=True))
+            while runtime.decisions < 6:
+                assert not task.done(), task
+                await asyncio.sleep(0.02)
+            switched_t = link.vehicle_time_s
+            await link.hold()  # the "pilot": Hold from another client's point of view
+            result = await asyncio.wait_for(task, 30.0)
+            return result, switched_t, link.flight_mode
+        finally:
+            await link.close()
+
+    result, switched_t, mode = asyncio.run(main())
+    assert result.status == "offboard_lost", result
+    assert mode == PX4_MODE_HOLD
+    records = _records(log_dir)
+    ends = [r for r in records if "left offboard" in r.get("event", "")]
+    assert len(ends) == 1 and "Hold" in ends[0]["event"]
+    events = [r["event"] for r in records if "event" in r]
+    assert "land" not in events and "hold" not in events  # no end-of-flight commands
+    # seen within a heartbeat or two plus offboard_lost_s of vehicle time
+    assert ends[0]["t_s"] - switched_t < 8.0
+
+
+def test_the_offboard_loss_failsafe_is_ridden_out_and_the_goal_reached(
+        sim_vehicle, steer_bundle, tmp_path):
+    """The setpoint stream lapses (a starved process): PX4's offboard-loss failsafe holds
+    the vehicle (heartbeat CRITICAL, Position) and gives Offboard back when setpoints flow
+    again; the runtime logs it, does not end the flight, and reaches its goal."""
+    log_dir = tmp_path / "log"
+
+    async def main():
+        link = PymavlinkLink(sim_vehicle.url, tlog_path=log_dir / TLOG)
+        await link.connect(15.0)
+        try:
+            runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(10.0, 5.0)],
+                                    log_dir=log_dir,
+                                    shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
+                                    config=RuntimeConfig(goal_radius_m=0.5, max_flight_s=90.0))
+            task = asyncio.create_task(runtime.run(takeoff=True))
+            while runtime.decisions < 4:
+                assert not task.done(), task
+                await asyncio.sleep(0.02)
+            await link.stop_setpoint_stream()
+            for _ in range(200):  # until a heartbeat shows the failsafe
+                hb = link.latest("HEARTBEAT")
+                if hb is not None and hb.system_status == 5:
+                    break
+                await asyncio.sleep(0.02)
+            else:
+                raise AssertionError("no failsafe after the setpoints stopped")
+            link.start_setpoint_stream()
+            return await asyncio.wait_for(task, 45.0)
+        finally:
+            await link.close()
+
+    result = asyncio.run(main())
+    assert result.status == "goals_reached", result
+    events = [r["event"] for r in _records(log_dir) if "event" in r]
+    assert any(e.startswith("offboard-loss failsafe") for e in events), events
+    assert not any("left offboard" in e for e in events)
+
+
 def test_bundle_mismatch_is_refused(tmp_path, capsys):
     bundle = write_steer_bundle(tmp_path / "b18", observation=ObservationSpec(num_beams=18))
     parser = fly_cli.argparse.ArgumentParser()
