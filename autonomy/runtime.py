@@ -400,8 +400,13 @@ class PolicyRuntime:
         """Decision loop on the vehicle clock until goals done, link lost or timeout."""
         start_t = self.link.vehicle_time_s
         next_t: float | None = None
+        me = asyncio.current_task()
         while True:
             await self._drain(self.config.loop_poll_s)
+            if me is not None and me.cancelling():
+                # a cancellation (Ctrl-C) that Python 3.11's wait_for swallowed when its
+                # inner wait finished at the same moment: honour it here
+                raise asyncio.CancelledError
             t = self.link.vehicle_time_s
             age = self.link.telemetry_age_s
             if age > self.shield.config.link_loss_timeout_s:
