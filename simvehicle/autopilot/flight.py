@@ -15,7 +15,8 @@ detected:
   commanded to climb.
 * A collision (physics ``collided``) is a crash when SIM_COLLIDE = 1: the vehicle is put on
   the floor at the contact point (moved CRASH_REST_GAP_M clear of the surface, so it can
-  be armed again and fly on), disarmed, and the crash counted.
+  be armed again and fly on), disarmed, and the crash counted. With SIM_COLLIDE = 0 it is
+  stopped there, moved CONTACT_REST_GAP_M clear of the surface, and flies on.
 * A disarmed vehicle in the air (forced disarm, Disarm/Terminate failsafe) falls freely;
   hitting the floor faster than 1 m/s counts as a crash.
 
@@ -55,6 +56,10 @@ BRAKE_FRACTION = 0.5
 GRAVITY_M_S2 = 9.80665
 CRASH_REST_GAP_M = 0.05
 """A crashed vehicle lies this far clear of the surface it hit (m)."""
+CONTACT_REST_GAP_M = 0.01
+"""With SIM_COLLIDE = 0 a vehicle that touches a surface is stopped this far clear of it (m),
+so that a command away from the surface moves it again (the physics counts a vehicle that
+starts a step inside the radius band as colliding at once, which would pin it)."""
 
 
 @dataclass
@@ -166,12 +171,14 @@ class Flight:
                     f"closer than the vehicle radius {s.vehicle_radius_m:g} m")
         return ""
 
-    def _clear_of_contact(self, n: float, e: float) -> tuple[float, float]:
-        """Where a crashed vehicle comes to rest: the contact point moved straight away from
-        the surface it hit until CRASH_REST_GAP_M is left (so it can be armed and fly on,
-        as after a crash in PX4 SITL), or the contact point if no such spot is near."""
+    def _clear_of_contact(self, n: float, e: float, gap_m: float) -> tuple[float, float]:
+        """Where a vehicle that touched a surface comes to rest: the contact point (n, e)
+        (m, NED) moved straight away from the surface until ``gap_m`` is left beyond the
+        vehicle radius (CRASH_REST_GAP_M after a crash, so it can be armed and fly on as
+        after a crash in PX4 SITL; CONTACT_REST_GAP_M when it only stopped), or the contact
+        point if no such spot is within 1 m."""
         geo = self.scenario.geometry
-        need = self.scenario.vehicle_radius_m + CRASH_REST_GAP_M
+        need = self.scenario.vehicle_radius_m + gap_m
         h = 0.01
         grad = np.array([
             geo.clearance([[n + h, e]])[0] - geo.clearance([[n - h, e]])[0],
@@ -179,9 +186,10 @@ class Flight:
         norm = float(np.hypot(*grad))
         if norm < 1e-9:
             return n, e
-        step = grad / norm * 0.01
+        step_m = min(0.01, 0.5 * gap_m)
+        step = grad / norm * step_m
         pn, pe = n, e
-        for _ in range(100):  # up to 1 m
+        for _ in range(int(math.ceil(1.0 / step_m))):  # up to 1 m
             if geo.clearance([[pn, pe]])[0] >= need:
                 return float(pn), float(pe)
             pn, pe = pn + step[0], pe + step[1]
@@ -330,11 +338,15 @@ class Flight:
         if bool(result.collided[0]):
             self.counters.collisions += 1
             if int(p("SIM_COLLIDE")) == 1:
-                rn, re_ = self._clear_of_contact(n, e)
+                rn, re_ = self._clear_of_contact(n, e, CRASH_REST_GAP_M)
                 self.physics.reset(0, np.array([rn, re_, 0.0]), self.yaw)
                 self.bias.reset()
                 c.on_crash(t_s, (n, e))
                 return
+            # Stopped at the contact point (velocity already zero): a step clear of it.
+            rn, re_ = self._clear_of_contact(n, e, CONTACT_REST_GAP_M)
+            self.physics.state.pos_ned_m[0, :2] = (rn, re_)
+            n, e = rn, re_
         if c.landed:
             if d < -LIFTOFF_M:
                 c.on_takeoff(t_s)

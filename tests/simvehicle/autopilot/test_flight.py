@@ -155,7 +155,16 @@ def test_sim_collide_zero_only_stops_the_vehicle():
     pair.stream_body(1.0, 0, 0, 0, until_s=16.0)
     assert pair.ap.crash_count == 0 and pair.ap.armed
     assert pair.ap.flight.counters.collisions >= 1
-    assert pair.ap.position[0] < 29.71
+    # stopped just clear of the wall (contact at 29.7 m, radius 0.3 m), still in the air
+    assert 29.67 < pair.ap.position[0] < 29.7
+    assert pair.ap.position[2] == pytest.approx(-2.5, abs=0.1)
+    # a command away from the wall moves it again (it was pinned once: a step that starts
+    # inside the radius band collides at once)
+    hits = pair.ap.flight.counters.collisions
+    pair.stream_body(-1.0, 0, 0, 0, until_s=20.0)
+    assert pair.ap.position[0] < 27.5
+    # (at most one more touch while the last forward setpoint is still in effect)
+    assert pair.ap.flight.counters.collisions <= hits + 1
 
 
 def test_mpc_xy_vel_max_limits_offboard_speed():
