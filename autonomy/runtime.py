@@ -48,13 +48,12 @@ import numpy as np
 from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
 from autonomy.link.base import (
-    PX4_MODE_HOLD,
-    PX4_MODE_LAND,
+    MAV_STATE_CRITICAL,
     PX4_MODE_OFFBOARD,
-    PX4_MODE_POSCTL,
     CommandError,
     LinkError,
     VehicleLink,
+    px4_mode_name,
 )
 from autonomy.navigation import Navigator
 from autonomy.observation import build_observation, distance_to_goal_m
@@ -62,13 +61,6 @@ from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyInput, SafetyShield
 
 log = logging.getLogger("uavnav.runtime")
-
-_MODE_NAMES = {PX4_MODE_POSCTL: "Position", PX4_MODE_HOLD: "Hold", PX4_MODE_LAND: "Land"}
-MAV_STATE_CRITICAL = 5  # HEARTBEAT.system_status while a failsafe is active
-
-
-def _mode_name(mode: tuple[int, int]) -> str:
-    return _MODE_NAMES.get(mode, f"main {mode[0]} sub {mode[1]}")
 
 FLIGHT_LOG = "flight.jsonl"
 TLOG = "telemetry.tlog"
@@ -453,7 +445,7 @@ class PolicyRuntime:
             self._off_since_s = None
             if not self._in_failsafe:
                 self._in_failsafe = True
-                self.event(f"offboard-loss failsafe: PX4 mode {_mode_name(mode)}; the "
+                self.event(f"offboard-loss failsafe: PX4 mode {px4_mode_name(mode)}; the "
                            "vehicle resumes offboard when the setpoints flow again",
                            mode=list(mode))
             return False
@@ -461,7 +453,7 @@ class PolicyRuntime:
             self._off_since_s = t
         if t - self._off_since_s < self.config.offboard_lost_s:
             return False
-        self.event(f"vehicle left offboard: PX4 mode {_mode_name(mode)} (an RC or GCS mode "
+        self.event(f"vehicle left offboard: PX4 mode {px4_mode_name(mode)} (an RC or GCS mode "
                    "switch: the pilot has the vehicle); the runtime stops sending commands",
                    mode=list(mode))
         return True

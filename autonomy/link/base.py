@@ -39,11 +39,20 @@ PX4_MODE_OFFBOARD = (6, 0)
 PX4_MODE_TAKEOFF = (4, 2)
 PX4_MODE_HOLD = (4, 3)
 PX4_MODE_LAND = (4, 6)
+_PX4_MODE_NAMES = {PX4_MODE_POSCTL: "Position", PX4_MODE_OFFBOARD: "Offboard",
+                   PX4_MODE_TAKEOFF: "Takeoff", PX4_MODE_HOLD: "Hold", PX4_MODE_LAND: "Land"}
+MAV_STATE_CRITICAL = 5
+"""HEARTBEAT.system_status while a PX4 failsafe is active (PX4-COMPAT)."""
 
 
 def px4_mode(custom_mode: int) -> tuple[int, int]:
     """(main, sub) of a PX4 HEARTBEAT ``custom_mode``."""
     return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+
+
+def px4_mode_name(mode: tuple[int, int]) -> str:
+    """A PX4 (main, sub) mode as QGC names it, or "main M sub S" for the others."""
+    return _PX4_MODE_NAMES.get(mode, f"main {mode[0]} sub {mode[1]}")
 
 
 class LinkError(RuntimeError):

@@ -13,7 +13,7 @@ import pytest
 from pymavlink import mavutil
 
 from autonomy import fly_cli
-from autonomy.link.base import PX4_MODE_HOLD
+from autonomy.link.base import MAV_STATE_CRITICAL, PX4_MODE_HOLD
 from autonomy.link.pymavlink_link import PymavlinkLink
 from autonomy.observation import ObservationSpec
 from autonomy.policy import Policy
@@ -26,6 +26,15 @@ pytestmark = pytest.mark.timeout(60)
 
 def _records(log_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (log_dir / FLIGHT_LOG).read_text().splitlines()]
+
+
+async def _flight_under_way(runtime: PolicyRuntime, decisions: int, **run_kwargs) -> asyncio.Task:
+    """``runtime.run(**run_kwargs)`` as a task, once it has made ``decisions`` decisions."""
+    task = asyncio.create_task(runtime.run(**run_kwargs))
+    while runtime.decisions < decisions:
+        assert not task.done(), task
+        await asyncio.sleep(0.02)
+    return task
 
 
 def test_flies_to_goal_over_udp(sim_vehicle, steer_bundle, tmp_path):
@@ -117,10 +126,7 @@ def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
         try:
             runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
                                     log_dir=log_dir, config=RuntimeConfig(max_flight_s=120.0))
-            task = asyncio.create_task(runtime.run(takeoff=True, land_at_end=True))
-            while runtime.decisions < 6:
-                assert not task.done(), task
-                await asyncio.sleep(0.02)
+            task = await _flight_under_way(runtime, 6, takeoff=True, land_at_end=True)
             switched_t = link.vehicle_time_s
             await link.hold()  # the "pilot": Hold from another client's point of view
             result = await asyncio.wait_for(task, 30.0)
@@ -155,14 +161,11 @@ def test_the_offboard_loss_failsafe_is_ridden_out_and_the_goal_reached(
                                     log_dir=log_dir,
                                     shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
                                     config=RuntimeConfig(goal_radius_m=0.5, max_flight_s=90.0))
-            task = asyncio.create_task(runtime.run(takeoff=True))
-            while runtime.decisions < 4:
-                assert not task.done(), task
-                await asyncio.sleep(0.02)
+            task = await _flight_under_way(runtime, 4, takeoff=True)
             await link.stop_setpoint_stream()
             for _ in range(200):  # until a heartbeat shows the failsafe
                 hb = link.latest("HEARTBEAT")
-                if hb is not None and hb.system_status == 5:
+                if hb is not None and hb.system_status == MAV_STATE_CRITICAL:
                     break
                 await asyncio.sleep(0.02)
             else:
