@@ -24,7 +24,8 @@ keeps updating the map. Stall:
 when the remaining route has not shrunk by ``stall_progress_m`` in ``stall_window_s``, the
 cells just ahead of the vehicle towards the subgoal are marked blocked and the route is
 replanned around them (``stalls`` counts it) before any other recovery; a block is released
-after ``block_ttl_s``.
+after ``block_ttl_s``. A replan that makes the route longer by more than ``stall_restart_m``
+(new walls) restarts that clock.
 
 ``BatchedNavigator`` holds one ``Navigator`` per vehicle slot for the batched evaluation.
 """
@@ -66,7 +67,14 @@ class NavigatorConfig:
     optimistic unknown wall, do not take turns and swing the vehicle back and forth;
     0 = always take the newest route). block_ttl_s: a stall's block is released after
     this long (vehicle time), so that blocks do not pile up around a vehicle that stalls
-    again and again in one place (a door it reaches later from a better side)."""
+    again and again in one place (a door it reaches later from a better side).
+    stall_restart_m: a replan whose route is longer than the last decision's by more than
+    this restarts the stall clock (the map changed, e.g. a wall was seen across the old
+    route: the vehicle did not stall, its way got longer; 0: off).
+
+    The stall window is longer than a turn about (pi / 0.167 rad/s = 18.8 s at the action
+    table's highest yaw rate): a vehicle that must turn around at a dead end or into a door
+    makes no route progress while it turns."""
 
     grid: OccupancyGridConfig = field(default_factory=OccupancyGridConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -75,7 +83,7 @@ class NavigatorConfig:
     replan_period_s: float = 1.0
     off_path_m: float = 1.5
     goal_margin_m: float = 3.0
-    stall_window_s: float = 12.0
+    stall_window_s: float = 20.0
     stall_progress_m: float = 0.5
     block_radius_m: float = 0.5
     block_ahead_m: float = 1.0
@@ -88,6 +96,7 @@ class NavigatorConfig:
     local_margin_m: float = 3.0
     switch_gain: float = 0.15
     block_ttl_s: float = 60.0
+    stall_restart_m: float = 1.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, OccupancyGridConfig):
@@ -108,9 +117,10 @@ class NavigatorConfig:
         if not (isinstance(self.switch_gain, int | float) and 0 <= self.switch_gain < 1):
             raise ValueError(f"NavigatorConfig.switch_gain must be in [0, 1), got "
                              f"{self.switch_gain!r}")
-        if not (math.isfinite(self.stall_window_s) and self.stall_window_s >= 0):
-            raise ValueError(f"NavigatorConfig.stall_window_s must be >= 0, got "
-                             f"{self.stall_window_s!r}")
+        for name in ("stall_window_s", "stall_restart_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"NavigatorConfig.{name} must be a number >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -166,6 +176,7 @@ class Navigator:
         self.goal_ne_m = g
         self.path_ne_m = None
         self._best = None
+        self._last_route_m = math.inf
         self.unreachable_since_s = None
         self.costs.unblock()
         self._blocks = []
@@ -224,6 +235,10 @@ class Navigator:
         sub, route, direct = self._subgoal(pos)
         stalled = False
         if cfg.stall_window_s > 0:
+            if cfg.stall_restart_m > 0 and replanned and self._best is not None \
+                    and route > self._last_route_m + cfg.stall_restart_m:
+                self._best = (t_s, route)  # the way got longer: not a stall
+            self._last_route_m = route
             if self._best is None or route <= self._best[1] - cfg.stall_progress_m:
                 self._best = (t_s, route)
             elif t_s - self._best[0] >= cfg.stall_window_s:

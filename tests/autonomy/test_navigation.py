@@ -311,6 +311,37 @@ def test_a_stall_blocks_the_cells_ahead_and_replans():
     assert nav.costs.blocked.any()
 
 
+@pytest.mark.parametrize("restart_m", [0.0, 1.0])
+def test_a_route_made_longer_by_a_new_wall_restarts_the_stall_clock(restart_m):
+    """The vehicle waits (0.5 s decisions, 2 s stall window); 1 s in, a wall is seen across
+    its route and the way round is 6 m longer: that is the map changing, not a stall."""
+    nav = Navigator(NavigatorConfig(stall_window_s=2.0, stall_progress_m=0.5,
+                                    stall_restart_m=restart_m))
+    free = np.full((150, 150), -1.0, dtype=np.float32)  # 30 x 30 m mapped free
+    nav.grid.log_odds = free.copy()
+    nav.costs.blocked = np.zeros(free.shape, dtype=bool)
+    nav.costs.rebuild()
+    nav.set_goal([20.0, 15.0])
+    pos = np.array([10.0, 15.0])
+    stalled_at = []
+    for k in range(8):
+        t = 0.5 * k
+        if k == 2:  # a wall across the route, 6 m each side of it
+            wall = free.copy()
+            wall[75, 45:106] = 1.5
+            nav.grid.log_odds = wall
+            nav.costs.rebuild()
+        d = nav.decide(t, pos)
+        if k == 2:
+            assert d.replanned and d.route_m > 15.0
+        if d.stalled:
+            stalled_at.append(t)
+    if restart_m:
+        assert stalled_at == [3.0]  # 2 s after the new route was planned
+    else:
+        assert stalled_at == [2.0]  # 2 s after the start: the wall counted as a stall
+
+
 def _two_door_nav(config: NavigatorConfig) -> tuple[Navigator, np.ndarray]:
     """A wall across north 15 m of a 30 x 30 m map with doors at east 8-9.6 m and
     20.4-22 m, symmetric about east 15 m; the goal at (25, 15)."""
