@@ -346,6 +346,11 @@ def _eval(args: argparse.Namespace) -> int:
               f"timeout {res.timeout_rate:.1%}  "
               f"time to goal {t if t is None else f'{t:.1f} s'}  "
               f"path/straight line {e if e is None else f'{e:.3f}'}{extra}")
+        for kind, row in res.by_layout.items():
+            spl = "" if row["spl"] is None else f"  SPL {row['spl']:.3f}"
+            print(f"  {kind}: {row['episodes']} episodes  goal {row['goal_rate']:.1%}  "
+                  f"collision {row['collision_rate']:.1%}  timeout {row['timeout_rate']:.1%}"
+                  f"{spl}")
     if set(results) == {"shield_off", "shield_on"}:
         print(f"goal rate without shield {results['shield_off'].goal_rate:.1%}, "
               f"with shield {results['shield_on'].goal_rate:.1%}")

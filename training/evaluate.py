@@ -35,6 +35,7 @@ from autonomy.navigation import BatchedNavigator, NavigatorConfig
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.lidar import cast, to_obstacle_distance
+from simvehicle.world.building import layout_kind
 from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
 from training.envs.scenarios import parse_spec
@@ -63,6 +64,7 @@ class EvalResult:
     planner: bool = False
     spl: float | None = None  # success weighted by path length, in [0, 1]
     unreachable_rate: float = 0.0
+    by_layout: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         """The metrics; ``details`` holds mode-specific extras (late steps, lost vehicles)."""
@@ -76,6 +78,7 @@ class EvalResult:
             "planner": self.planner,
             "interventions": dict(sorted(self.interventions.items())),
             "episodes_with_intervention": self.episodes_with_intervention,
+            "by_layout": self.by_layout,
             "details": self.details,
         }
 
@@ -278,6 +281,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         plan.reset(np.arange(n))
         obs = plan.observe(active)
     outcomes: list[str] = []
+    kinds: list[str] = []
     times, effs = [], []
     trajs: list[list[np.ndarray]] = [[sim.true_pose()[0][i].copy()] for i in range(n)]
     kept: list[np.ndarray] = []
@@ -306,6 +310,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             reason = "goal" if out.goal[i] else "collision" if out.collision[i] else \
                 "unreachable" if gave_up[i] else "timeout"
             outcomes.append(reason)
+            kinds.append(layout_kind(sim.scenarios[int(sim.slot_room[i])]))
             if reason == "goal":
                 times.append(out.episode_length[i] * config.decision_period_s)
                 straight = float(np.hypot(*(sim.start_ne_m[i] - sim.goal_ne_m[i])))
@@ -338,8 +343,12 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         obs = out.obs if plan is None else plan.observe(active)
     if bar is not None:
         bar.close()
-    spl_terms = [_spl_term(sim.scenarios[room], a, b, flown, ok)
-                 for room, a, b, flown, ok in sorted(spl_episodes, key=lambda e: e[0])]
+    # the shortest paths room by room (each room's free grid is built once), kept in
+    # episode order
+    spl_terms = [0.0] * len(spl_episodes)
+    for k in sorted(range(len(spl_episodes)), key=lambda k: spl_episodes[k][0]):
+        room, a, b, flown, ok = spl_episodes[k]
+        spl_terms[k] = _spl_term(sim.scenarios[room], a, b, flown, ok)
     details: dict[str, Any] = {}
     if plan is not None:
         details["planner"] = plan.stats()
@@ -348,7 +357,26 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                       interventions=guard.counts if guard is not None else {},
                       episodes_with_intervention=with_intervention, details=details,
                       planner=plan is not None,
-                      spl=float(np.mean(spl_terms)) if spl_terms else None)
+                      spl=float(np.mean(spl_terms)) if spl_terms else None,
+                      by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None))
+
+
+def _by_layout(kinds: list[str], outcomes: list[str],
+               spl_terms: list[float] | None) -> dict[str, dict[str, Any]]:
+    """Per layout kind (``simvehicle.world.building.layout_kind``) of a pool with more than
+    one kind: episodes, goal / collision / timeout / unreachable rates and SPL."""
+    if len(set(kinds)) < 2:
+        return {}
+    out: dict[str, dict[str, Any]] = {}
+    for kind in sorted(set(kinds)):
+        idx = [k for k, x in enumerate(kinds) if x == kind]
+        got = [outcomes[k] for k in idx]
+        row: dict[str, Any] = {"episodes": len(idx)}
+        for name in ("goal", "collision", "timeout", "unreachable"):
+            row[f"{name}_rate"] = got.count(name) / len(idx)
+        row["spl"] = float(np.mean([spl_terms[k] for k in idx])) if spl_terms else None
+        out[kind] = row
+    return out
 
 
 def _spl_term(scenario, start_ne_m, goal_ne_m, flown_m: float, success: bool) -> float:
@@ -398,6 +426,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     lost_texts: list[list[str]] = []
     collisions: list[dict] = []
     spl_terms: list[float] = []
+    kinds: list[str] = []
     bar = None
     if progress:
         from tqdm import tqdm
@@ -446,6 +475,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
             ep = info["episode"]
             steps += int(ep["l"])
             outcomes.append(info["reason"])
+            kinds.append(layout_kind(room))
             if info["reason"] == "goal":
                 times.append(ep["l"] * config.decision_period_s)
                 effs.append(ep["path_length_m"] / max(ep["straight_line_m"], 1e-9))
@@ -486,4 +516,5 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                       goals_ne_m=goals, mode="mavlink", shield=link.shield is not None,
                       interventions=counts, episodes_with_intervention=with_intervention,
                       details=details, planner=link.planner is not None,
-                      spl=float(np.mean(spl_terms)) if spl_terms else None)
+                      spl=float(np.mean(spl_terms)) if spl_terms else None,
+                      by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None))

@@ -118,6 +118,23 @@ def family_of(seed: int, config: BuildingConfig = BuildingConfig()) -> str:
     return config.family or FAMILIES[seed % len(FAMILIES)]
 
 
+_DESCRIPTION_PREFIX = "procedural building ("
+
+
+def layout_kind(scenario: Scenario) -> str:
+    """What kind of layout a scenario is, for per-kind figures: ``building/<family>`` for a
+    generated building (its family), ``procedural`` for a generated room, else the
+    scenario's name."""
+    d = scenario.description
+    if d.startswith(_DESCRIPTION_PREFIX):
+        family = d[len(_DESCRIPTION_PREFIX):].split(")", 1)[0]
+        if family in FAMILIES:
+            return f"building/{family}"
+    if d.startswith("procedural room"):
+        return "procedural"
+    return scenario.name
+
+
 @dataclass
 class _Layout:
     size_n_m: float
@@ -151,7 +168,7 @@ def generate_building(seed: int, config: BuildingConfig = BuildingConfig(),
             continue
         return Scenario(
             name=name or f"building-{seed}",
-            description=f"procedural building ({family}), seed {seed}",
+            description=f"{_DESCRIPTION_PREFIX}{family}), seed {seed}",
             size_n_m=lay.size_n_m, size_e_m=lay.size_e_m,
             boxes=tuple(lay.boxes), cylinders=tuple(lay.cylinders),
             points_ne=tuple((float(n), float(e)) for n, e in points),

@@ -41,3 +41,30 @@ def test_fast_evaluation_reports_spl_below_the_goal_rate():
     assert 0.8 * res.goal_rate < res.spl <= res.goal_rate
     assert res.to_json()["spl"] == res.spl
     assert evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=4, seed=0).spl is None
+
+
+def test_layout_kinds_name_building_families_rooms_and_built_ins():
+    from simvehicle.world.building import family_of, generate_building, layout_kind
+    from simvehicle.world.procedural import generate_room
+
+    assert layout_kind(generate_building(5011)) == f"building/{family_of(5011)}"
+    assert layout_kind(generate_room(seed=7)) == "procedural"
+    assert layout_kind(scenario_of("paper-room")) == "paper-room"
+
+
+def test_a_pool_of_several_layout_kinds_is_reported_per_kind():
+    from simvehicle.world.building import family_of
+
+    policy = Policy.load(default_bundle_path())
+    # two buildings of two families, flown round-robin: 4 episodes each
+    config = NavEnvConfig(scenario="procedural-building:5002-5003", max_episode_steps=60)
+    res = evaluate(policy, config, episodes=8, seed=0, num_envs=8, spl=True)
+    rows = res.to_json()["by_layout"]
+    assert sorted(rows) == sorted(f"building/{family_of(s)}" for s in (5002, 5003))
+    assert [r["episodes"] for r in rows.values()] == [4, 4]
+    for name in ("goal", "collision", "timeout"):
+        mean = sum(r[f"{name}_rate"] for r in rows.values()) / 2
+        assert mean == pytest.approx(getattr(res, f"{name}_rate"))
+    assert sum(r["spl"] for r in rows.values()) / 2 == pytest.approx(res.spl)
+    # one kind only: no breakdown
+    assert evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=2, seed=0).by_layout == {}
