@@ -57,7 +57,7 @@ def run(resolution_m: float, episodes: int, seed: int) -> dict:
             sim = BatchedNavSim(NavEnvConfig(scenario=str(path), max_episode_steps=800), 1)
             sim.seed(seed)
             plan = _FastPlanner(nav_cfg, sim)
-            goals = plans = fallbacks = kept = 0
+            goals = plans = fallbacks = kept = widened = 0
             for _ in range(episodes):
                 sim.reset_slots(np.arange(1))
                 sim.observe()
@@ -75,6 +75,7 @@ def run(resolution_m: float, episodes: int, seed: int) -> dict:
                 nav = plan.nav.navs[0]  # its counters start again at the next reset
                 plans, fallbacks = plans + nav.plans, fallbacks + nav.fallbacks
                 kept += nav.kept
+                widened += nav.widened
                 g = nav.grid
                 if g.nbytes > peak_bytes:
                     peak_bytes, peak_shape = g.nbytes, g.shape
@@ -85,6 +86,8 @@ def run(resolution_m: float, episodes: int, seed: int) -> dict:
                 "episodes": episodes, "goals": goals, "decisions": int(c.size),
                 # replans, and those whose fine window had no route (A* on the whole map)
                 "plans": plans, "full_map_fallbacks": fallbacks,
+                # fine windows that held no route, searched again with a wider one
+                "windows_widened": widened,
                 # periodic replans whose route was not enough cheaper (switch_gain)
                 "routes_kept": kept,
                 "decision_ms_median": round(float(np.median(c)), 3),

@@ -156,7 +156,8 @@ class Navigator:
         self.plans = 0
         self.stalls = 0
         self.clears = 0
-        self.fallbacks = 0  # coarse-to-fine plans whose window had no route
+        self.fallbacks = 0  # coarse-to-fine plans that searched the whole map
+        self.widened = 0  # windows that held no route (then a wider one was searched)
         self.kept = 0  # periodic replans that kept the old route (``switch_gain``)
         self._route_fine_n: int | None = None  # set by _route
         self._path_fine_n: int | None = None  # of path_ne_m: points planned in cells
@@ -391,12 +392,19 @@ class Navigator:
             if exit_cell is None:
                 cells = astar(w, s, e)
                 return None if cells is None else g.center_of(cells)
-        m = int(math.ceil(cfg.local_margin_m / g.res))
-        lo = np.maximum(np.minimum(start, exit_cell) - m, 0)
-        hi = np.minimum(np.maximum(start, exit_cell) + m + 1, (h, wd))
-        local = astar(np.ascontiguousarray(w[lo[0]:hi[0], lo[1]:hi[1]]),
-                      (s[0] - int(lo[0]), s[1] - int(lo[1])),
-                      (int(exit_cell[0] - lo[0]), int(exit_cell[1] - lo[1])))
+        # the window round the vehicle and the exit point; if it holds no route (the
+        # block route cut a corner the cells cannot), once more with a margin of local_m
+        # before the whole map is searched
+        for margin_m in (cfg.local_margin_m, cfg.local_m):
+            m = int(math.ceil(margin_m / g.res))
+            lo = np.maximum(np.minimum(start, exit_cell) - m, 0)
+            hi = np.minimum(np.maximum(start, exit_cell) + m + 1, (h, wd))
+            local = astar(np.ascontiguousarray(w[lo[0]:hi[0], lo[1]:hi[1]]),
+                          (s[0] - int(lo[0]), s[1] - int(lo[1])),
+                          (int(exit_cell[0] - lo[0]), int(exit_cell[1] - lo[1])))
+            if local is not None:
+                break
+            self.widened += 1
         if local is None:
             self.fallbacks += 1
             cells = astar(w, s, e)

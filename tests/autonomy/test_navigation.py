@@ -405,6 +405,25 @@ def test_a_kept_route_must_still_be_planned_in_cells_ahead():
     assert nav._fine_ahead_m(nav.path_ne_m, nav._idx) >= 8.0
 
 
+def test_a_window_without_a_route_is_widened_before_the_whole_map_is_searched():
+    # 60 x 60 m mapped free but for a thin wall across north 10 m, east 24-36 m, 2 m ahead
+    # of the vehicle: thinner than a 4 x 4 block, so the block route goes straight through
+    # it and the 3 m window round it holds no way round; a 10 m margin does
+    nav = Navigator(NavigatorConfig())
+    lo = np.full((300, 300), -1.0, dtype=np.float32)
+    lo[50, 120:181] = 1.5
+    nav.grid.log_odds = lo
+    nav.costs.blocked = np.zeros(lo.shape, dtype=bool)
+    nav.costs.rebuild()
+    nav.set_goal([55.0, 30.0])
+    nav.decide(0.0, np.array([8.0, 30.0]))
+    assert nav.widened == 1 and nav.fallbacks == 0
+    path = nav.path_ne_m
+    assert path is not None
+    crossing = np.flatnonzero(np.diff(np.sign(path[:, 0] - 10.1)) != 0)
+    assert crossing.size and all(not 23.5 < path[k, 1] < 36.5 for k in crossing)
+
+
 def test_a_stall_block_is_released_after_its_lifetime():
     nav = Navigator(NavigatorConfig(stall_window_s=2.0, stall_progress_m=0.5, block_ttl_s=1.0))
     nav.set_goal([8.0, 0.0])
