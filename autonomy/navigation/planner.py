@@ -12,9 +12,10 @@ Costs (``CostGrid``, one float32 weight per map cell, what the A* pays to enter 
 
 The weights are kept up to date incrementally from the map's ``became_occupied`` /
 ``became_free`` cells (a stamp of the inflation kernel per new occupied cell, a local
-re-computation around a few freed ones), so an update costs what changed, not the map's
-size. When many cells are freed at once their old costs stay (higher: safe, never
-optimistic) and ``stale`` is set until the next :meth:`rebuild`.
+re-computation around a few freed ones, or over the bounding box of many freed at once
+when it covers at most a quarter of the map), so an update costs what changed, not the
+map's size. When many cells are freed at once all over the map their old costs stay
+(higher: safe, never optimistic) and ``stale`` is set until the next :meth:`rebuild`.
 
 A* is ``pyastar2d`` (a C++ grid A*, 8-connected, a move pays the weight of the cell it
 enters; chosen over scikit-image's MCP and scipy's csgraph because it searches from start to
@@ -152,14 +153,21 @@ class CostGrid:
             k = kernel[i0 - i + r:i1 - i + r, j0 - j + r:j1 - j + r]
             np.maximum(self.weights[i0:i1, j0:j1], k, out=self.weights[i0:i1, j0:j1])
         if g.became_free.size:
-            if len(g.became_free) > self.max_local_frees:
-                # many cells freed at once: keep their (higher, safe) costs until the next
+            freed = g.became_free
+            if len(freed) > self.max_local_frees:
+                lo, hi = freed.min(axis=0) - r, freed.max(axis=0) + r + 1
+                if np.prod(np.minimum(hi, (h, w)) - np.maximum(lo, 0)) * 4 <= h * w:
+                    # many cells freed at once, within one scan's reach: re-compute their
+                    # bounding box (plus the kernel radius) in one go
+                    self._recompute(g.occupied(), lo, hi)
+                    return
+                # spread over the map: keep their (higher, safe) costs until the next
                 # rebuild, which the navigator asks for before it gives a goal up
                 self.stale = True
                 return
             # re-compute around the freed cells, tile by tile
             tile = 4 * r + 1
-            keys = np.unique(g.became_free // tile, axis=0)
+            keys = np.unique(freed // tile, axis=0)
             occ_all = g.occupied()
             for key in keys:
                 lo = key * tile - r

@@ -183,6 +183,30 @@ def test_astar_finds_the_cheapest_path_or_none(seed, density):
     assert cost == pytest.approx(best)
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_many_frees_within_one_region_are_recomputed_exactly(seed):
+    """More freed cells than max_local_frees, all in one 12 x 12-cell region of an 80 x 80
+    map: recomputed over their bounding box at once, equal to a rebuild, not stale."""
+    rng = np.random.default_rng(seed)
+    occ = np.zeros((80, 80), bool)
+    occ[20:32, 30:42] = rng.random((12, 12)) < 0.5
+    g = _grid_with(occ)
+    costs = CostGrid(g, PlannerConfig(vehicle_radius_m=0.3, inflation_m=0.8))
+    before = g.occupied()
+    region = np.zeros(g.shape, bool)
+    region[20:32, 30:42] = True
+    freed = before & region & (rng.random(g.shape) < 0.7)
+    g.log_odds[freed] = -1.0
+    g.became_occupied, g.became_free = np.zeros((0, 2), int), np.argwhere(freed)
+    assert len(g.became_free) > costs.max_local_frees
+    costs.sync()
+    assert not costs.stale
+    inc = costs.weights.copy()
+    costs.rebuild()
+    np.testing.assert_allclose(inc, costs.weights)
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**31 - 1))
 def test_inflation_is_respected_and_incremental_updates_equal_a_rebuild(seed):
