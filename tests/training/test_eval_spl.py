@@ -68,3 +68,32 @@ def test_a_pool_of_several_layout_kinds_is_reported_per_kind():
     assert sum(r["spl"] for r in rows.values()) / 2 == pytest.approx(res.spl)
     # one kind only: no breakdown
     assert evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=2, seed=0).by_layout == {}
+
+
+def test_the_per_kind_plot_pools_files_by_their_episodes(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "bench" / "plot_eval_by_layout.py"
+    spec = importlib.util.spec_from_file_location("uavnav_bench_plot_eval_by_layout", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    row = {"collision_rate": 0.0, "timeout_rate": 0.0, "unreachable_rate": 0.0}
+    a.write_text(json.dumps({"by_layout": {
+        "building/rooms": {**row, "episodes": 30, "goal_rate": 1.0, "spl": 0.9},
+        "building/hall": {**row, "episodes": 10, "goal_rate": 0.5, "spl": 0.4}}}))
+    b.write_text(json.dumps({"by_layout": {
+        "building/rooms": {**row, "episodes": 10, "goal_rate": 0.6, "spl": 0.5}}}))
+    rows = mod.pooled([a, b])
+    assert rows["building/rooms"]["episodes"] == 40
+    assert rows["building/rooms"]["goal"] == pytest.approx((30 * 1.0 + 10 * 0.6) / 40)
+    assert rows["building/rooms"]["spl"] == pytest.approx((30 * 0.9 + 10 * 0.5) / 40)
+    png = tmp_path / "f.png"
+    assert mod.main(["--out", str(png), f"alone={b}", f"planner={a},{b}"]) == 0
+    assert png.stat().st_size > 1000
+    one_kind = tmp_path / "c.json"
+    one_kind.write_text("{}")
+    with pytest.raises(SystemExit, match="no by_layout"):
+        mod.pooled([one_kind])
