@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -28,6 +29,17 @@ def _records(log_dir: Path) -> list[dict]:
     return [json.loads(line) for line in (log_dir / FLIGHT_LOG).read_text().splitlines()]
 
 
+@contextlib.asynccontextmanager
+async def _connected(url: str, tlog_path: Path | None = None):
+    """A pymavlink link to the simulated vehicle (15 s to connect), closed afterwards."""
+    link = PymavlinkLink(url, tlog_path=tlog_path)
+    await link.connect(15.0)
+    try:
+        yield link
+    finally:
+        await link.close()
+
+
 async def _flight_under_way(runtime: PolicyRuntime, decisions: int, **run_kwargs) -> asyncio.Task:
     """``runtime.run(**run_kwargs)`` as a task, once it has made ``decisions`` decisions."""
     task = asyncio.create_task(runtime.run(**run_kwargs))
@@ -42,9 +54,7 @@ def test_flies_to_goal_over_udp(sim_vehicle, steer_bundle, tmp_path):
     log_dir = tmp_path / "log"
 
     async def main():
-        link = PymavlinkLink(sim_vehicle.url, tlog_path=log_dir / TLOG)
-        await link.connect(15.0)
-        try:
+        async with _connected(sim_vehicle.url, log_dir / TLOG) as link:
             runtime = PolicyRuntime(
                 link, Policy.load(steer_bundle), [goal], log_dir=log_dir,
                 shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
@@ -52,8 +62,6 @@ def test_flies_to_goal_over_udp(sim_vehicle, steer_bundle, tmp_path):
             result = await runtime.run(takeoff=True)
             await asyncio.sleep(0.5)  # let a heartbeat show the final mode
             return result, link.flight_mode
-        finally:
-            await link.close()
 
     result, mode = asyncio.run(main())
     assert result.status == "goals_reached", result
@@ -82,15 +90,10 @@ def test_telemetry_cut_triggers_hold(sim_vehicle, steer_bundle, tmp_path):
     log_dir = tmp_path / "log"
 
     async def main():
-        link = PymavlinkLink(sim_vehicle.url)
-        await link.connect(15.0)
-        try:
+        async with _connected(sim_vehicle.url) as link:
             runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
                                     log_dir=log_dir, config=RuntimeConfig(max_flight_s=60.0))
-            task = asyncio.create_task(runtime.run(takeoff=True))
-            while runtime.decisions < 4:
-                assert not task.done(), task
-                await asyncio.sleep(0.02)
+            task = await _flight_under_way(runtime, 4, takeoff=True)
             os.kill(sim_vehicle.proc.pid, signal.SIGSTOP)  # telemetry stops
             await asyncio.sleep(1.5)
             os.kill(sim_vehicle.proc.pid, signal.SIGCONT)
@@ -100,8 +103,6 @@ def test_telemetry_cut_triggers_hold(sim_vehicle, steer_bundle, tmp_path):
                     break
                 await asyncio.sleep(0.05)
             return result, link.flight_mode
-        finally:
-            await link.close()
 
     result, mode = asyncio.run(main())
     assert result.status == "link_lost"
@@ -121,9 +122,7 @@ def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
     log_dir = tmp_path / "log"
 
     async def main():
-        link = PymavlinkLink(sim_vehicle.url, tlog_path=log_dir / TLOG)
-        await link.connect(15.0)
-        try:
+        async with _connected(sim_vehicle.url, log_dir / TLOG) as link:
             runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
                                     log_dir=log_dir, config=RuntimeConfig(max_flight_s=120.0))
             task = await _flight_under_way(runtime, 6, takeoff=True, land_at_end=True)
@@ -131,8 +130,6 @@ def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
             await link.hold()  # the "pilot": Hold from another client's point of view
             result = await asyncio.wait_for(task, 30.0)
             return result, switched_t, link.flight_mode
-        finally:
-            await link.close()
 
     result, switched_t, mode = asyncio.run(main())
     assert result.status == "offboard_lost", result
@@ -154,9 +151,7 @@ def test_the_offboard_loss_failsafe_is_ridden_out_and_the_goal_reached(
     log_dir = tmp_path / "log"
 
     async def main():
-        link = PymavlinkLink(sim_vehicle.url, tlog_path=log_dir / TLOG)
-        await link.connect(15.0)
-        try:
+        async with _connected(sim_vehicle.url, log_dir / TLOG) as link:
             runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(10.0, 5.0)],
                                     log_dir=log_dir,
                                     shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
@@ -172,8 +167,6 @@ def test_the_offboard_loss_failsafe_is_ridden_out_and_the_goal_reached(
                 raise AssertionError("no failsafe after the setpoints stopped")
             link.start_setpoint_stream()
             return await asyncio.wait_for(task, 45.0)
-        finally:
-            await link.close()
 
     result = asyncio.run(main())
     assert result.status == "goals_reached", result
@@ -224,17 +217,13 @@ def test_stall_recovery_breaks_a_hover_deadlock(sim_vehicle, tmp_path):
     log_dir = tmp_path / "log"
 
     async def main(window_s):
-        link = PymavlinkLink(sim_vehicle.url)
-        await link.connect(15.0)
-        try:
+        async with _connected(sim_vehicle.url) as link:
             runtime = PolicyRuntime(
                 link, Policy.load(bundle), [(25.0, 25.0)], log_dir=log_dir,
                 shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
                 config=RuntimeConfig(max_flight_s=12.0, stall_window_s=window_s,
                                      recovery_s=5.0))
             return await runtime.run(takeoff=True)
-        finally:
-            await link.close()
 
     result = asyncio.run(main(3.0))
     assert result.status == "timeout"
