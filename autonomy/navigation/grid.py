@@ -37,7 +37,13 @@ class OccupancyGridConfig:
     side) at the start, growth step, upper bound (bounded memory). log_odds_hit /
     log_odds_free: added per scan to a hit / crossed cell; log_odds_min / log_odds_max:
     clamp (how fast a cell can change its mind). occupied_above: a cell is occupied when its
-    log-odds exceeds this; free_below: free when below (between: unknown)."""
+    log-odds exceeds this; free_below: free when below (between: unknown).
+    join_gap_m / join_range_ratio: hits of adjacent sectors nearer than this to each other,
+    with ranges within this fraction, are joined by a segment of hit cells (see ``_joins``;
+    0 gap: off). join_log_odds_max: a joined cell is raised to at most this (above
+    ``occupied_above``): a guess between two beams, which a narrow door seen from afar
+    also fits, stays weak evidence that a beam through the door undoes in two scans and
+    that the navigator's recovery may forget; direct hits go up to ``log_odds_max``."""
 
     resolution_m: float = 0.2
     initial_size_m: float = 30.0
@@ -51,6 +57,7 @@ class OccupancyGridConfig:
     free_below: float = -0.2
     join_gap_m: float = 1.5
     join_range_ratio: float = 0.15
+    join_log_odds_max: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("resolution_m", "initial_size_m", "grow_step_m", "max_size_m",
@@ -74,6 +81,11 @@ class OccupancyGridConfig:
         if not self.log_odds_min < self.free_below < 0 < self.occupied_above < self.log_odds_max:
             raise ValueError("OccupancyGridConfig: need log_odds_min < free_below < 0 < "
                              "occupied_above < log_odds_max")
+        if not self.occupied_above < self.join_log_odds_max <= self.log_odds_max:
+            raise ValueError(f"OccupancyGridConfig.join_log_odds_max "
+                             f"({self.join_log_odds_max!r}) must be above occupied_above "
+                             f"({self.occupied_above}) and at most log_odds_max "
+                             f"({self.log_odds_max})")
         if self.resolution_m > 1.0:
             raise ValueError(f"OccupancyGridConfig.resolution_m {self.resolution_m} m is too "
                              "coarse for indoor doors (use <= 1 m, 0.1-0.2 m typical)")
@@ -201,6 +213,20 @@ class OccupancyGrid:
         self.became_occupied = np.zeros((0, 2), dtype=np.int64)
         self.became_free = np.zeros((0, 2), dtype=np.int64)
 
+    def forget_weak(self, below_log_odds: float) -> int:
+        """Forget (back to unknown) the occupied cells whose log-odds is below
+        ``below_log_odds``: evidence of about one hit, such as a join across a door seen
+        once at a shallow angle, or a narrow door's jambs smeared into it. Walls seen again
+        and again (log-odds at the clamp) stay, and so does the free space. Returns the
+        number of cells forgotten."""
+        if self.empty:
+            return 0
+        weak = (self.log_odds > self.config.occupied_above) & (self.log_odds < below_log_odds)
+        self.log_odds[weak] = 0.0
+        self.became_occupied = np.zeros((0, 2), dtype=np.int64)
+        self.became_free = np.argwhere(weak)  # for CostGrid.sync
+        return len(self.became_free)
+
     # ------------------------------------------------------------------ update
     def _joins(self, sector: np.ndarray, rng_m: np.ndarray, dirs: np.ndarray, rel: np.ndarray,
                count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -274,18 +300,25 @@ class OccupancyGrid:
         hk = hit[k]
         hi_ = np.floor(rel[0] + rng_m[hk] / self.res * dirs[hk, 0]).astype(np.int64)
         hj_ = np.floor(rel[1] + rng_m[hk] / self.res * dirs[hk, 1]).astype(np.int64)
-        if cfg.join_gap_m > 0 and hk.sum() > 1:
-            ji, jj = self._joins(k[hk], rng_m[hk], dirs[hk], rel, d.size)
-            hi_, hj_ = np.concatenate([hi_, ji]), np.concatenate([hj_, jj])
         ok = (hi_ >= 0) & (hi_ < h) & (hj_ >= 0) & (hj_ < w)
         flat_hit = hi_[ok] * w + hj_[ok]
+        flat_join = np.zeros(0, dtype=np.int64)
+        if cfg.join_gap_m > 0 and hk.sum() > 1:
+            ji, jj = self._joins(k[hk], rng_m[hk], dirs[hk], rel, d.size)
+            okj = (ji >= 0) & (ji < h) & (jj >= 0) & (jj < w)
+            flat_join = ji[okj] * w + jj[okj]
         lo = self.log_odds.reshape(-1)
         # repeated indices write the same value (one update per cell and scan); a cell that
         # is both crossed and hit takes the hit, from its value before this scan
         old_hit = lo[flat_hit]
-        touched = np.concatenate([flat_free, flat_hit])
+        old_join = lo[flat_join]
+        touched = np.concatenate([flat_free, flat_hit, flat_join])
         before_occ = lo[touched] > cfg.occupied_above
         lo[flat_free] = np.maximum(lo[flat_free] + cfg.log_odds_free, cfg.log_odds_min)
+        # a joined cell (a guess between two beams) rises to at most join_log_odds_max,
+        # and never lowers what direct hits built
+        lo[flat_join] = np.maximum(old_join, np.minimum(old_join + cfg.log_odds_hit,
+                                                        cfg.join_log_odds_max))
         lo[flat_hit] = np.minimum(old_hit + cfg.log_odds_hit, cfg.log_odds_max)
         after_occ = lo[touched] > cfg.occupied_above
         up = np.unique(touched[after_occ & ~before_occ])

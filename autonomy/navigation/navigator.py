@@ -17,9 +17,10 @@ Per decision (``Navigator.update``, vehicle time ``t_s``, estimate pose in local
 3. the subgoal is the farthest path point within ``lookahead_m`` (along the path) that is in
    line of sight; the goal itself once it is in sight within the lookahead.
 
-No path: first a region a stall blocked is released, then the map beyond
-``clear_radius_m`` is forgotten (at most every ``clear_period_s``) and the route planned
-again; still none: status ``"unreachable"``, no subgoal; the caller holds the vehicle and
+No path: first a region a stall blocked is released, then the occupied cells of weak
+evidence (log-odds below ``forget_weak_below``: about one hit, e.g. a narrow door seen
+shut once) are forgotten, then the map beyond ``clear_radius_m``; each at most every
+``clear_period_s``, each followed by a new plan; still none: status ``"unreachable"``, no subgoal; the caller holds the vehicle and
 keeps updating the map. Stall:
 when the remaining route has not shrunk by ``stall_progress_m`` in ``stall_window_s``, the
 cells just ahead of the vehicle towards the subgoal are marked blocked and the route is
@@ -57,6 +58,12 @@ class NavigatorConfig:
     a stall blocks, centred ``block_ahead_m`` ahead of the vehicle. clear_radius_m /
     clear_period_s: without a route, the map beyond this radius is forgotten and the route
     planned again, at most once per period (Nav2's "clear costmap" recovery).
+    forget_weak_below: before that, without a route, occupied cells with log-odds below
+    this are forgotten (at most once per ``clear_period_s``; 0: off). The default is
+    ``occupied_above + log_odds_hit`` of the default map (0.5 + 0.85): a cell that one hit
+    made occupied, not a wall seen scan after scan (those sit at ``log_odds_max``). The
+    staged order keeps the walls and free space a clear would lose: forgetting the far map
+    sends the vehicle back to explore rooms it has seen.
     rebuild_period_s: at most this often the cost grid is recomputed in full when it holds
     stale (higher than needed) costs of freed cells.
     coarse_above_cells / coarse_factor / local_m / local_margin_m: maps larger than this
@@ -89,6 +96,7 @@ class NavigatorConfig:
     block_ahead_m: float = 1.0
     clear_radius_m: float = 3.0
     clear_period_s: float = 10.0
+    forget_weak_below: float = 1.35
     rebuild_period_s: float = 30.0
     coarse_above_cells: int = 160
     coarse_factor: int = 4
@@ -117,7 +125,7 @@ class NavigatorConfig:
         if not (isinstance(self.switch_gain, int | float) and 0 <= self.switch_gain < 1):
             raise ValueError(f"NavigatorConfig.switch_gain must be in [0, 1), got "
                              f"{self.switch_gain!r}")
-        for name in ("stall_window_s", "stall_restart_m"):
+        for name in ("stall_window_s", "stall_restart_m", "forget_weak_below"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"NavigatorConfig.{name} must be a number >= 0, got {v!r}")
@@ -156,6 +164,7 @@ class Navigator:
         self.plans = 0
         self.stalls = 0
         self.clears = 0
+        self.forgets = 0  # weak-evidence forgets (``forget_weak_below``)
         self.fallbacks = 0  # coarse-to-fine plans that searched the whole map
         self.widened = 0  # windows that held no route (then a wider one was searched)
         self.kept = 0  # periodic replans that kept the old route (``switch_gain``)
@@ -166,6 +175,7 @@ class Navigator:
         self._blocks: list[tuple[float, np.ndarray]] = []
         self._rebuilt_t = -math.inf
         self._cleared_t = -math.inf
+        self._forgot_t = -math.inf
         self.unreachable_since_s: float | None = None
         self.last: NavDecision | None = None
         self._why = ""
@@ -217,8 +227,19 @@ class Navigator:
             self.costs.rebuild()
             self._plan(t_s, pos)
             replanned = True
+        if self.path_ne_m is None and cfg.forget_weak_below > 0 \
+                and t_s - self._forgot_t >= cfg.clear_period_s:
+            # recovery 1: forget one-hit evidence (a narrow door seen shut); keep the rest
+            self._forgot_t = t_s
+            if self.grid.forget_weak(cfg.forget_weak_below):
+                self.forgets += 1
+                self.costs.sync()
+                if self.costs.stale:
+                    self.costs.rebuild()
+                self._plan(t_s, pos)
+                replanned = True
         if self.path_ne_m is None and t_s - self._cleared_t >= cfg.clear_period_s:
-            # recovery: forget the far map (gaps the scan joined, a door seen shut from
+            # recovery 2: forget the far map (gaps the scan joined, a door seen shut from
             # afar) and plan again optimistically; near obstacles stay
             self._cleared_t = t_s
             self.clears += 1

@@ -117,6 +117,36 @@ def test_adjacent_hits_on_one_wall_are_joined_but_not_across_a_door():
     assert value_at(g2, 5.1, 0.0) <= 0.0 and value_at(g2, 5.1, 0.5) <= 0.0
 
 
+def test_joined_cells_stay_weak_evidence_and_direct_hits_grow_strong():
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=1.5, join_log_odds_max=1.0))
+    r = [int(510 / math.cos(math.radians(a))) for a in (-10, 0, 10)]
+    for _ in range(6):  # the same wall, scan after scan
+        g.update([0.0, 0.0], 0.0, scan(s35=r[0], s0=r[1], s1=r[2]), 10.0, 0.0, MAX_CM)
+    assert value_at(g, 5.1, 0.0) == pytest.approx(g.config.log_odds_max)  # sector 0's hit
+    between = value_at(g, 5.1, 0.45)  # between sectors 0 and 1: only joined
+    assert g.config.occupied_above < between <= 1.0 + 1e-6
+    # two beams through that gap (a door after all) make it not occupied again
+    d = int(r[1] / math.cos(math.radians(5))) + 100
+    for _ in range(2):
+        g.update([0.0, 0.0], math.radians(5), scan(s0=d), 10.0, 0.0, MAX_CM)
+    assert value_at(g, 5.1, 0.45) <= g.config.occupied_above
+
+
+def test_forget_weak_keeps_walls_and_free_space():
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=0.0))
+    g.update([0.0, 0.0], 0.0, scan(s0=300, s18=500), 10.0, 0.0, MAX_CM)  # two hits, once
+    for _ in range(2):
+        g.update([0.0, 0.0], 0.0, scan(s18=500), 10.0, 0.0, MAX_CM)  # south: seen again
+    weak, strong = value_at(g, 3.1, 0.0), value_at(g, -4.9, 0.0)
+    free = value_at(g, 1.5, 0.0)
+    assert weak == pytest.approx(0.85) and strong == pytest.approx(2.0) and free < 0
+    assert g.forget_weak(1.35) == 1
+    assert value_at(g, 3.1, 0.0) == 0.0  # unknown again
+    assert value_at(g, -4.9, 0.0) == strong and value_at(g, 1.5, 0.0) == free
+    assert g.became_free.tolist() == [g.cell_of([3.1, 0.0]).tolist()]
+    assert g.forget_weak(1.35) == 0
+
+
 def test_clear_beyond_forgets_the_far_map_only():
     g = OccupancyGrid(OccupancyGridConfig(join_gap_m=0.0))
     g.update([0.0, 0.0], 0.0, scan(s0=150, s18=800), 10.0, 0.0, MAX_CM)
@@ -309,6 +339,30 @@ def test_an_enclosed_goal_is_unreachable_with_the_reason():
     assert d.status == STATUS_UNREACHABLE and d.subgoal_ne_m is None
     assert "no route" in d.reason
     assert nav.unreachable_since_s == 1.0 and nav.clears == 1
+
+
+def test_a_door_seen_shut_once_is_forgotten_before_the_far_map():
+    """A room whose only door holds one-hit cells (a narrow door joined shut from afar):
+    the route goes through the door again and the rest of the map stays, walls included."""
+    nav = Navigator(NavigatorConfig(clear_period_s=10.0))
+    occ = np.zeros((150, 150), bool)
+    occ[50, 40:111] = occ[100, 40:111] = occ[50:101, 40] = occ[50:101, 110] = True
+    door = np.zeros_like(occ)
+    door[100, 70:76] = True  # 1.2 m door in the north wall at east 14-15.2 m
+    occ &= ~door
+    far = np.zeros_like(occ)
+    far[140, 0:150] = True  # a wall far north (28 m), seen often
+    lo = np.where(occ | far, 2.0, -1.0).astype(np.float32)
+    lo[door] = 0.85
+    nav.grid.log_odds = lo
+    nav.costs.rebuild()
+    nav.set_goal([25.0, 15.0])  # north of the room, south of the far wall
+    d = nav.decide(0.0, np.array([15.0, 15.0]))
+    assert d.status == "path" and nav.forgets == 1 and nav.clears == 0
+    crossing = nav.path_ne_m[np.argmin(np.abs(nav.path_ne_m[:, 0] - 20.1))]
+    assert 14.0 <= crossing[1] <= 15.2  # through the door
+    assert (nav.grid.log_odds[far] == 2.0).all() and (nav.grid.log_odds[occ] == 2.0).all()
+    assert (nav.grid.log_odds[door] == 0.0).all()
 
 
 def test_a_goal_inside_a_mapped_obstacle_is_named():
