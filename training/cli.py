@@ -346,11 +346,17 @@ def _eval(args: argparse.Namespace) -> int:
               f"timeout {res.timeout_rate:.1%}  "
               f"time to goal {t if t is None else f'{t:.1f} s'}  "
               f"path/straight line {e if e is None else f'{e:.3f}'}{extra}")
+        motion = res.details.get("motion")
+        if motion:
+            print(f"  decisions: moving {motion['moving']:.0%}, turning in place "
+                  f"{motion['turning_in_place']:.0%}, standing {motion['standing']:.0%}")
         for kind, row in res.by_layout.items():
             spl = "" if row["spl"] is None else f"  SPL {row['spl']:.3f}"
+            turn = (motion or {}).get("by_layout", {}).get(kind)
+            turning = "" if turn is None else f"  turning in place {turn['turning_in_place']:.0%}"
             print(f"  {kind}: {row['episodes']} episodes  goal {row['goal_rate']:.1%}  "
                   f"collision {row['collision_rate']:.1%}  timeout {row['timeout_rate']:.1%}"
-                  f"{spl}")
+                  f"{spl}{turning}")
     if set(results) == {"shield_off", "shield_on"}:
         print(f"goal rate without shield {results['shield_off'].goal_rate:.1%}, "
               f"with shield {results['shield_on'].goal_rate:.1%}")

@@ -286,6 +286,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     trajs: list[list[np.ndarray]] = [[sim.true_pose()[0][i].copy()] for i in range(n)]
     kept: list[np.ndarray] = []
     goals: list[np.ndarray] = []
+    motion = _MotionShares(n)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -300,6 +301,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         if plan is not None and plan.hold.any():
             setpoints = np.full((n, 3), np.nan) if setpoints is None else setpoints
             setpoints[plan.hold] = 0.0  # no route: hold where it is
+        motion.count(sim.actions.table[np.asarray(actions).reshape(-1)], setpoints, active)
         out = sim.step(actions, setpoints)
         pos, _ = sim.true_pose()
         gave_up = plan.given_up() & ~out.terminated if plan is not None else np.zeros(n, bool)
@@ -311,6 +313,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                 "unreachable" if gave_up[i] else "timeout"
             outcomes.append(reason)
             kinds.append(layout_kind(sim.scenarios[int(sim.slot_room[i])]))
+            motion.end(i, kinds[-1])
             if reason == "goal":
                 times.append(out.episode_length[i] * config.decision_period_s)
                 straight = float(np.hypot(*(sim.start_ne_m[i] - sim.goal_ne_m[i])))
@@ -349,7 +352,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     for k in sorted(range(len(spl_episodes)), key=lambda k: spl_episodes[k][0]):
         room, a, b, flown, ok = spl_episodes[k]
         spl_terms[k] = _spl_term(sim.scenarios[room], a, b, flown, ok)
-    details: dict[str, Any] = {}
+    details: dict[str, Any] = {"motion": motion.summary()}
     if plan is not None:
         details["planner"] = plan.stats()
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
@@ -359,6 +362,52 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                       planner=plan is not None,
                       spl=float(np.mean(spl_terms)) if spl_terms else None,
                       by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None))
+
+
+class _MotionShares:
+    """What the vehicles did with their decisions, from the setpoints flown (after the
+    shield): ``moving`` (forward or sideways speed >= 0.05 m/s), ``turning_in_place``
+    (slower, yaw rate non-zero) or ``standing`` (neither: a hold, a stop, the policy's
+    zero action). Shares of all decisions of the finished episodes, in total and per
+    layout kind. A forward-only vehicle whose fastest turn is 2/12 rad/s needs 9.4 s for
+    90 degrees: where the shares go says where the time of an episode went."""
+
+    KINDS = ("moving", "turning_in_place", "standing")
+
+    def __init__(self, n: int) -> None:
+        self.now = np.zeros((n, 3), dtype=np.int64)
+        self.total: dict[str, np.ndarray] = {}
+
+    def count(self, asked: np.ndarray, setpoints: np.ndarray | None,
+              active: np.ndarray) -> None:
+        """asked (N, 2) [forward m/s, yaw rate rad/s] of the actions; setpoints (N, 3)
+        [forward, right, yaw rate] with NaN rows where the action is flown as it is."""
+        speed = np.abs(asked[:, 0]).astype(np.float64)
+        rate = np.abs(asked[:, 1]).astype(np.float64)
+        if setpoints is not None:
+            rows = ~np.isnan(setpoints).any(axis=1)
+            speed[rows] = np.hypot(setpoints[rows, 0], setpoints[rows, 1])
+            rate[rows] = np.abs(setpoints[rows, 2])
+        moving = speed >= 0.05
+        turning = ~moving & (rate > 1e-6)
+        kind = np.where(moving, 0, np.where(turning, 1, 2))
+        idx = np.flatnonzero(active)
+        np.add.at(self.now, (idx, kind[idx]), 1)
+
+    def end(self, slot: int, layout: str) -> None:
+        self.total[layout] = self.total.get(layout, np.zeros(3, np.int64)) + self.now[slot]
+        self.now[slot] = 0
+
+    def summary(self) -> dict[str, Any]:
+        def shares(c: np.ndarray) -> dict[str, float]:
+            t = max(int(c.sum()), 1)
+            return {k: float(v) / t for k, v in zip(self.KINDS, c, strict=True)}
+
+        all_ = sum(self.total.values(), np.zeros(3, np.int64))
+        out: dict[str, Any] = shares(all_)
+        if len(self.total) > 1:
+            out["by_layout"] = {k: shares(v) for k, v in sorted(self.total.items())}
+        return out
 
 
 def _by_layout(kinds: list[str], outcomes: list[str],

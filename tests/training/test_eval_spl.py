@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from autonomy.policy import Policy
@@ -66,8 +67,35 @@ def test_a_pool_of_several_layout_kinds_is_reported_per_kind():
         mean = sum(r[f"{name}_rate"] for r in rows.values()) / 2
         assert mean == pytest.approx(getattr(res, f"{name}_rate"))
     assert sum(r["spl"] for r in rows.values()) / 2 == pytest.approx(res.spl)
+    motion = res.details["motion"]
+    assert sorted(motion["by_layout"]) == sorted(rows)
+    for shares in [motion, *motion["by_layout"].values()]:
+        assert sum(shares[k] for k in ("moving", "turning_in_place", "standing")) == \
+            pytest.approx(1.0)
     # one kind only: no breakdown
     assert evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=2, seed=0).by_layout == {}
+
+
+def test_motion_shares_count_what_was_flown_after_the_shield():
+    from training.evaluate import _MotionShares
+
+    m = _MotionShares(3)
+    asked = np.array([[1.0, 0.0], [0.0, 1 / 6], [0.0, 0.0]])
+    m.count(asked, None, np.array([True, True, True]))  # move, turn, stand
+    # the shield stops slot 0 (it turns in place), slot 1 is flown as asked, slot 2 backs
+    # away sideways; slot 1 already ended is not counted
+    over = np.array([[0.0, 0.0, 1 / 6], [np.nan] * 3, [0.0, -0.3, 0.0]])
+    m.count(asked, over, np.array([True, False, True]))
+    m.end(0, "a")
+    m.end(1, "a")
+    m.end(2, "b")
+    out = m.summary()
+    assert out["moving"] == pytest.approx(2 / 5) and out["turning_in_place"] == pytest.approx(2 / 5)
+    assert out["standing"] == pytest.approx(1 / 5)
+    assert out["by_layout"]["a"] == pytest.approx(
+        {"moving": 1 / 3, "turning_in_place": 2 / 3, "standing": 0.0})
+    assert out["by_layout"]["b"] == pytest.approx(
+        {"moving": 0.5, "turning_in_place": 0.0, "standing": 0.5})
 
 
 def test_the_per_kind_plot_pools_files_by_their_episodes(tmp_path):
