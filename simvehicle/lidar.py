@@ -284,6 +284,61 @@ def _box_ranges(geometry: Geometry, pn, pe, dn, de, ws: _Workspace, out: np.ndar
         np.fmin(out, t_enter, out=out)
 
 
+# Below this many (obstacle, beam, vehicle) elements the boxes (and the cylinders) are cast
+# all at once: a few vectorised operations on (K, B, N) arrays instead of ~20 small ones
+# per obstacle, which for a building of tens of obstacles seen by one or a few vehicles
+# (the evaluation flies one vehicle per building) is the whole cost: 2.5 -> 0.5 ms a scan.
+# Above it, obstacle by obstacle in cache-sized (B, N) arrays (faster for large batches).
+_STACK_MAX_ELEMENTS = 65_536
+
+
+def _box_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray) -> None:
+    """``_box_ranges`` for every box at once (the same operations element by element, so
+    the same ranges bit for bit)."""
+    bc = geometry.box_cos[:, None, None]
+    bs = geometry.box_sin[:, None, None]
+    inv_a = 1.0 / (dn[None] * bc + de[None] * bs)  # (K, B, N)
+    inv_c = 1.0 / (de[None] * bc - dn[None] * bs)
+    rn = pn[None] - geometry.box_center[:, 0, None, None]  # (K, 1, N)
+    re = pe[None] - geometry.box_center[:, 1, None, None]
+    o_a = rn * bc + re * bs
+    o_c = re * bc - rn * bs
+    h_a = geometry.box_half[:, 0, None, None]
+    h_c = geometry.box_half[:, 1, None, None]
+    t1 = (-h_a - o_a) * inv_a
+    t2 = (h_a - o_a) * inv_a
+    t_enter = np.minimum(t1, t2)
+    t_exit = np.maximum(t1, t2)
+    t1 = (-h_c - o_c) * inv_c
+    t2 = (h_c - o_c) * inv_c
+    np.maximum(t_enter, np.minimum(t1, t2), out=t_enter)
+    np.minimum(t_exit, np.maximum(t1, t2), out=t_exit)
+    np.maximum(t_enter, 0.0, out=t_enter)
+    np.maximum(t_enter, (t_exit < t_enter) * _MISS, out=t_enter)
+    np.fmin(out, np.fmin.reduce(t_enter, axis=0), out=out)
+
+
+def _cylinder_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray) -> None:
+    """``_cylinder_ranges`` for every cylinder at once (the same operations element by
+    element, so the same ranges bit for bit)."""
+    rn = pn[None] - geometry.cyl_center[:, 0, None, None]  # (K, 1, N)
+    re = pe[None] - geometry.cyl_center[:, 1, None, None]
+    c = rn * rn + re * re - (geometry.cyl_radius ** 2)[:, None, None]
+    b = dn[None] * rn + de[None] * re  # (K, B, N)
+    q = b * b
+    np.subtract(q, c, out=q)
+    np.sqrt(q, out=q)
+    np.subtract(q, b, out=q)
+    np.multiply(q, 1.0 / c, out=q)
+    np.fmax(q, 1.0 / _MISS, out=q)
+    np.divide(1.0, q, out=q)
+    inside = c[:, 0, :] < 0.0  # (K, N)
+    if inside.any():  # the lidar is inside a cylinder: every beam reads 0
+        k, i = np.nonzero(inside)
+        q[k, :, i] = 0.0
+    np.fmin(out, np.fmin.reduce(q, axis=0), out=out)
+
+
 def _cylinder_ranges(
     geometry: Geometry, pn, pe, dn, de, ws: _Workspace, out: np.ndarray
 ) -> None:
@@ -359,9 +414,15 @@ def cast(
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ranges_bn = _wall_ranges(geometry, pn, pe, dn, de, ws)
         if geometry.num_boxes:
-            _box_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
+            if geometry.num_boxes * dn.size <= _STACK_MAX_ELEMENTS:
+                _box_ranges_stacked(geometry, pn, pe, dn, de, ranges_bn)
+            else:
+                _box_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
         if geometry.num_cylinders:
-            _cylinder_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
+            if geometry.num_cylinders * dn.size <= _STACK_MAX_ELEMENTS:
+                _cylinder_ranges_stacked(geometry, pn, pe, dn, de, ranges_bn)
+            else:
+                _cylinder_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
         ranges = ranges_bn.T.copy()  # (N, B), never a view of the scratch arrays
         # Beyond max range -> inf: r / 1 = r, r / 0 = inf (r > max > 0).
         np.divide(ranges, ranges <= config.max_range_m, out=ranges)

@@ -152,15 +152,28 @@ class _FastShield:
         acts = np.asarray(actions).reshape(-1)
         n = sim.num_envs
         t = sim.steps.astype(np.float64) * sim.config.decision_period_s
-        inc, max_cm = 360.0, float(sim.lidar.max_distance_cm)
+        max_cm = float(sim.lidar.max_distance_cm)
+        inc = to_obstacle_distance(np.full((1, sim.lidar.num_beams), np.inf),
+                                   sim.lidar).increment_deg
+        # a noise-free lidar at the pose of the simulator's last scan reads that scan: it is
+        # reused instead of cast again (rooms without an active slot are not cast at all)
+        last = getattr(sim, "last_scan", None)
+        same = np.zeros(n, dtype=bool)
+        if self.rng is None and last is not None:
+            sp, sy = sim.last_scan_true_pose
+            same = (sp == pos).all(axis=1) & (sy == yaw)
         for sc, idx, _ in sim.groups:
-            view = to_obstacle_distance(cast(sc.geometry, pos[idx], yaw[idx], sim.lidar,
-                                             self.rng), sim.lidar)
-            inc = view.increment_deg
             fresh = self.drop_rng.random(idx.size) >= self.scan_drop_pct / 100.0
             fresh |= ~np.isfinite(self._scan_t[idx])  # an episode starts with a scan
+            if same[idx].all():
+                cm = last[0][idx]
+            elif self.rng is None and not active[idx].any():
+                continue  # nothing flies here; its kept scan is not used
+            else:
+                cm = to_obstacle_distance(cast(sc.geometry, pos[idx], yaw[idx], sim.lidar,
+                                               self.rng), sim.lidar).distances_cm
             rows = idx[fresh]
-            self._scan_cm[rows] = view.distances_cm[fresh]
+            self._scan_cm[rows] = cm[fresh]
             self._scan_pose[rows] = np.column_stack([pos[rows], yaw[rows]])
             self._scan_t[rows] = t[rows]
         age = t - self._scan_t
@@ -338,6 +351,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             if plan is not None:
                 plan.reset(ended)
             active = quota > 0
+            sim.live_slots = active  # rooms whose episodes are all done stand still
             new = sim.observe()
             out.obs[ended] = new[ended]
             p0, _ = sim.true_pose()

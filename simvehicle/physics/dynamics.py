@@ -256,6 +256,9 @@ def _float_gains(p: DynamicsParams, h_s: float, lag_gain: np.ndarray,
 
 
 _GAINS_CACHE: dict[tuple[int, float, int], tuple[DynamicsParams, _Gains]] = {}
+# one entry per vehicle batch: an evaluation over a pool of 100 buildings steps 100 batches
+# (a smaller cache was cleared every few batches and rebuilt the constants each step)
+_GAINS_CACHE_SIZE = 512
 
 
 def _gains(p: DynamicsParams, h_s: float, n: int) -> _Gains:
@@ -292,8 +295,8 @@ def _gains(p: DynamicsParams, h_s: float, n: int) -> _Gains:
         lag_lo=-lag_hi,
         floats=_float_gains(p, h_s, lag_gain, lag_hi, **shared) if n == 1 else None,
     )
-    if len(_GAINS_CACHE) >= 16:
-        _GAINS_CACHE.clear()
+    if len(_GAINS_CACHE) >= _GAINS_CACHE_SIZE:  # drop the oldest entry
+        del _GAINS_CACHE[next(iter(_GAINS_CACHE))]
     _GAINS_CACHE[key] = (p, gains)
     return gains
 

@@ -181,6 +181,35 @@ def test_batch_equals_one_by_one_and_returns_fresh_arrays():
     np.testing.assert_array_equal(one, first)
 
 
+@pytest.mark.parametrize("seed", [5000, 5003, 5004])  # rooms, pillars (cylinders), hall
+def test_obstacles_cast_all_at_once_read_what_one_by_one_reads(seed, monkeypatch):
+    """Small batches cast every box / cylinder in one stacked operation, large ones one
+    obstacle at a time: the ranges agree bit for bit, inside an obstacle too."""
+    import simvehicle.lidar as lidar
+    from simvehicle.world.building import generate_building
+
+    sc = generate_building(seed)
+    g = sc.geometry
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform([0.0, 0.0], [sc.size_n_m, sc.size_e_m], size=(6, 2))
+    if g.num_cylinders:
+        pos[0] = g.cyl_center[0]  # inside a pillar
+    if g.num_boxes:
+        pos[1] = g.box_center[0]  # inside a wall
+    yaw = rng.uniform(-math.pi, math.pi, size=6)
+    cfg = LidarConfig(num_beams=72, max_range_m=10.0)
+    monkeypatch.setattr(lidar, "_STACK_MAX_ELEMENTS", 0)
+    loop = cast(g, pos, yaw, cfg)
+    monkeypatch.setattr(lidar, "_STACK_MAX_ELEMENTS", 10**9)
+    stacked = cast(g, pos, yaw, cfg)
+    np.testing.assert_array_equal(loop, stacked)
+    if g.num_cylinders:
+        assert (stacked[0] == 0.0).all()
+    if g.num_boxes:
+        assert (stacked[1] == 0.0).all()
+    assert np.isfinite(stacked[2:]).any()
+
+
 # ---------------------------------------------------------------------------------------
 # Properties
 # ---------------------------------------------------------------------------------------

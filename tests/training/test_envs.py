@@ -205,3 +205,31 @@ def test_building_pool_runs_in_the_fast_env_and_selects_over_sim_control():
     obs, _, _, _ = venv.step(np.zeros(2, dtype=np.int64))
     assert np.isfinite(obs).all()
     venv.close()
+
+
+def test_rooms_without_a_live_slot_stand_still_and_the_others_fly_as_before():
+    from training.envs.core import BatchedNavSim
+
+    def run(live):
+        cfg = NavEnvConfig(scenario="procedural-building:5000-5001", max_rooms=2)
+        sim = BatchedNavSim(cfg, 4)
+        sim.seed(1)
+        sim.reset_slots(np.arange(4))
+        sim.observe()
+        sim.live_slots = live
+        rng = np.random.default_rng(0)
+        trail, scans = [], []
+        for _ in range(6):
+            sim.step(rng.integers(0, 15, size=4))
+            trail.append(sim.true_pose()[0].copy())
+            scans.append(sim.last_scan[0].copy())
+        return sim, np.array(trail), np.array(scans)
+
+    sim, trail, scans = run(None)
+    live = sim.slot_room == 0
+    _, trail2, scans2 = run(live)
+    np.testing.assert_array_equal(trail2[:, live], trail[:, live])  # flown as before
+    np.testing.assert_array_equal(scans2[:, live], scans[:, live])
+    assert (trail2[:, ~live] == trail2[0, ~live]).all()  # the other room stands still...
+    assert (scans2[:, ~live] == scans2[0, ~live]).all()  # ...and is not scanned again
+    assert not (trail[:, ~live] == trail[0, ~live]).all()  # (without: it flies)

@@ -71,6 +71,7 @@ class BatchedNavSim:
         self.returns = np.zeros(n)
         self.path_length_m = np.zeros(n)
         self._setpoints = np.zeros((n, 4))
+        self.live_slots: np.ndarray | None = None  # see observe and step
 
     # ------------------------------------------------------------------ rooms
     def _build_groups(self, pool: tuple) -> None:
@@ -146,17 +147,31 @@ class BatchedNavSim:
         return pos, yaw
 
     def observe(self) -> np.ndarray:
-        """Observation of every slot, (N, obs_size) float32."""
+        """Observation of every slot, (N, obs_size) float32.
+
+        ``live_slots`` (bool (N,) or None = all): with a noise-free lidar, only rooms with
+        at least one of these slots are scanned again; the others keep their last scan
+        (an evaluation's slots whose episodes are all done). ``last_scan_true_pose`` is the
+        true pose each slot's scan was cast from."""
         true_pos, true_yaw = self.true_pose()
-        distances = np.empty((self.num_envs, 72), dtype=np.uint16)
-        od = None
+        prev = getattr(self, "last_scan", None)
+        distances = np.empty((self.num_envs, 72), dtype=np.uint16) if prev is None \
+            else prev[0].copy()
+        scan_pos = np.array(true_pos) if prev is None else self.last_scan_true_pose[0].copy()
+        scan_yaw = np.array(true_yaw) if prev is None else self.last_scan_true_pose[1].copy()
+        only = self.live_slots if not self.lidar.is_random and prev is not None else None
+        od = None if prev is None else prev[1]
         for sc, idx, _ in self.groups:
+            if only is not None and not only[idx].any():
+                continue
             ranges = cast(sc.geometry, true_pos[idx], true_yaw[idx], self.lidar,
                           self.rng if self.lidar.is_random else None)
             od = to_obstacle_distance(ranges, self.lidar)
             distances[idx] = od.distances_cm
+            scan_pos[idx], scan_yaw[idx] = true_pos[idx], true_yaw[idx]
         pos, yaw = self._measured_pose()
         self.last_scan = (distances, od)
+        self.last_scan_true_pose = (scan_pos, scan_yaw)
         self.last_pose = (pos, yaw)
         return self.observe_toward(self.goal_ne_m)
 
@@ -216,7 +231,8 @@ class BatchedNavSim:
         self.path_length_m[slot] = 0.0
 
     def step(self, actions: np.ndarray, setpoints: np.ndarray | None = None) -> StepOutput:
-        """Apply one action per slot for one decision period.
+        """Apply one action per slot for one decision period (rooms without a ``live_slots``
+        slot are not stepped, see ``observe``).
 
         ``setpoints`` (N, 3) [forward m/s, right m/s, yaw rate rad/s], NaN rows = the action's,
         overrides what is flown (a safety shield that slows a vehicle between the table's
@@ -240,7 +256,13 @@ class BatchedNavSim:
             sp = np.stack([self._setpoints[:, 0], self._setpoints[:, 3]], axis=1)
         collided = np.zeros(self.num_envs, dtype=bool)
         before, _ = self.true_pose()
+        d = self.config.disturbance
+        # rooms without a live slot stand still (only without gusts and sensor noise, whose
+        # draws would shift the other rooms' random numbers)
+        only = self.live_slots if not (d.has_gusts or d.has_sensor_noise) else None
         for _, idx, phys in self.groups:
+            if only is not None and not only[idx].any():
+                continue
             res = phys.step(self._setpoints[idx], self.config.decision_period_s)
             collided[idx] = res.collided
         pos, yaw = self.true_pose()
