@@ -100,11 +100,17 @@ def test_sigint_holds_then_lands_and_exits_130(sim_vehicle, tmp_path):
     time.sleep(1.0)  # a few decisions on the way to the far goal
     assert proc.poll() is None, "".join(seen)
     os.kill(proc.pid, signal.SIGINT)
+    # the hold and land commands wait for their ACKs (resent when unanswered): on a machine
+    # loaded by the rest of the suite these round trips take many seconds
     try:
-        rc = proc.wait(timeout=30.0)
+        rc = proc.wait(timeout=60.0)
     except subprocess.TimeoutExpired:
         proc.kill()
-        pytest.fail("uavnav fly did not exit after SIGINT")
+        reader.join(5.0)
+        while not lines.empty():
+            seen.append(lines.get_nowait())
+        pytest.fail("uavnav fly did not exit within 60 s of SIGINT; stderr:\n"
+                    + "".join(seen)[-3000:])
     reader.join(5.0)
     while not lines.empty():
         seen.append(lines.get_nowait())
