@@ -121,6 +121,8 @@ class _FastShield:
         self._scan_cm = np.full((n, 72), UINT16_UNKNOWN, dtype=np.uint16)
         self._scan_pose = np.zeros((n, 3))  # north, east, yaw where the kept scan was taken
         self._scan_t = np.full(n, -np.inf)
+        self._increment_deg = to_obstacle_distance(np.full((1, sim.lidar.num_beams), np.inf),
+                                                   sim.lidar).increment_deg
 
     def forget(self, slots: np.ndarray) -> None:
         """New episodes in ``slots``: no scan kept from the last one."""
@@ -152,12 +154,10 @@ class _FastShield:
         acts = np.asarray(actions).reshape(-1)
         n = sim.num_envs
         t = sim.steps.astype(np.float64) * sim.config.decision_period_s
-        max_cm = float(sim.lidar.max_distance_cm)
-        inc = to_obstacle_distance(np.full((1, sim.lidar.num_beams), np.inf),
-                                   sim.lidar).increment_deg
+        max_cm, inc = float(sim.lidar.max_distance_cm), self._increment_deg
         # a noise-free lidar at the pose of the simulator's last scan reads that scan: it is
         # reused instead of cast again (rooms without an active slot are not cast at all)
-        last = getattr(sim, "last_scan", None)
+        last = sim.last_scan
         same = np.zeros(n, dtype=bool)
         if self.rng is None and last is not None:
             sp, sy = sim.last_scan_true_pose

@@ -20,8 +20,8 @@ Per decision (``Navigator.update``, vehicle time ``t_s``, estimate pose in local
 No path: first a region a stall blocked is released, then the occupied cells of weak
 evidence (log-odds below ``forget_weak_below``: about one hit, e.g. a narrow door seen
 shut once) are forgotten, then the map beyond ``clear_radius_m``; each at most every
-``clear_period_s``, each followed by a new plan; still none: status ``"unreachable"``, no subgoal; the caller holds the vehicle and
-keeps updating the map. Stall:
+``clear_period_s``, each followed by a new plan; still none: status ``"unreachable"``, no
+subgoal; the caller holds the vehicle and keeps updating the map. Stall:
 when the remaining route has not shrunk by ``stall_progress_m`` in ``stall_window_s``, the
 cells just ahead of the vehicle towards the subgoal are marked blocked and the route is
 replanned around them (``stalls`` counts it) before any other recovery; a block is released

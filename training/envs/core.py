@@ -20,7 +20,7 @@ import numpy as np
 
 from autonomy.actions import PAPER_ACTIONS, ActionTable
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
-from simvehicle.lidar import LidarConfig, cast, to_obstacle_distance
+from simvehicle.lidar import LidarConfig, ObstacleDistance, cast, to_obstacle_distance
 from simvehicle.physics import BatchedMulticopter
 from training.envs.config import NavEnvConfig
 from training.envs.scenarios import resolve_scenarios
@@ -72,6 +72,8 @@ class BatchedNavSim:
         self.path_length_m = np.zeros(n)
         self._setpoints = np.zeros((n, 4))
         self.live_slots: np.ndarray | None = None  # see observe and step
+        self.last_scan: tuple[np.ndarray, ObstacleDistance] | None = None  # set by observe
+        self.last_scan_true_pose: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ rooms
     def _build_groups(self, pool: tuple) -> None:
@@ -154,11 +156,13 @@ class BatchedNavSim:
         (an evaluation's slots whose episodes are all done). ``last_scan_true_pose`` is the
         true pose each slot's scan was cast from."""
         true_pos, true_yaw = self.true_pose()
-        prev = getattr(self, "last_scan", None)
-        distances = np.empty((self.num_envs, 72), dtype=np.uint16) if prev is None \
-            else prev[0].copy()
-        scan_pos = np.array(true_pos) if prev is None else self.last_scan_true_pose[0].copy()
-        scan_yaw = np.array(true_yaw) if prev is None else self.last_scan_true_pose[1].copy()
+        prev = self.last_scan
+        if prev is None:
+            distances = np.empty((self.num_envs, 72), dtype=np.uint16)
+            scan_pos, scan_yaw = np.array(true_pos), np.array(true_yaw)
+        else:
+            distances = prev[0].copy()
+            scan_pos, scan_yaw = (a.copy() for a in self.last_scan_true_pose)
         only = self.live_slots if not self.lidar.is_random and prev is not None else None
         od = None if prev is None else prev[1]
         for sc, idx, _ in self.groups:
