@@ -9,8 +9,10 @@ repository's ``training/bundled/default``.
 the command line override it. Options left unset are None here and take their value from
 the file, else from :class:`autonomy.config_file.FlyConfig`'s defaults.
 
-Ctrl-C: the setpoint goes to zero, the vehicle is switched to Hold, then commanded to land,
-then the program exits.
+Ctrl-C (SIGINT) or SIGTERM: the setpoint goes to zero, the vehicle is switched to Hold, then
+commanded to land, then the program exits (130). The handlers are installed explicitly, so
+this holds also where the process was started with SIGINT ignored (a background job of a
+non-interactive shell). A second signal while hold and land are under way only reports that.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import asyncio
 import json
 import logging
 import math
+import signal
 import sys
 import tomllib
 from dataclasses import replace
@@ -156,13 +159,47 @@ def resolve_bundle(name: str) -> Path:
     return Path(name)
 
 
+def _cancel_on_signals(task: asyncio.Task) -> None:
+    """SIGINT and SIGTERM cancel the flight task once (it then sends hold, then land).
+
+    asyncio's own Ctrl-C handling is not relied on: it is installed only when SIGINT still
+    has Python's default handler, which a process started in the background by a
+    non-interactive shell does not have (SIGINT is inherited as ignored there).
+    """
+    loop = asyncio.get_running_loop()
+    fired: list[int] = []
+
+    def on_signal(signum: int) -> None:
+        if fired:
+            print(f"uavnav fly: {signal.Signals(signum).name} again: hold and land are under "
+                  "way", file=sys.stderr, flush=True)
+            return
+        fired.append(signum)
+        task.cancel()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(signum, on_signal, signum)
+        except (NotImplementedError, RuntimeError, ValueError):  # no POSIX signals here
+            pass
+
+
 async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float, float]]) -> int:
+    task = asyncio.current_task()
+    if task is not None:
+        _cancel_on_signals(task)
     key = bytes.fromhex(args.signing_key) if args.signing_key else None
     tlog = args.log / TLOG if args.log is not None else None
     link = open_link(args.connect, args.backend, signing_key=key, tlog_path=tlog)
     shield = SafetyShield(args.safety)
     config = RuntimeConfig(goal_radius_m=args.goal_radius, max_flight_s=args.max_flight)
-    await link.connect(args.connect_timeout)
+    try:
+        await link.connect(args.connect_timeout)
+    except asyncio.CancelledError:
+        await link.close()
+        print("uavnav fly: interrupted before the link was up; nothing was sent",
+              file=sys.stderr)
+        return 130
     navigator = None
     if args.planner == "on":
         nav_cfg = args.config.navigation
@@ -218,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         return asyncio.run(fly(args, policy, goals))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, asyncio.CancelledError):
         return 130
     except (LinkError, ValueError) as exc:
         print(f"uavnav fly: {exc}", file=sys.stderr)

@@ -25,10 +25,13 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_DO_SET_MODE = 176
 
 
-def _fly(*args: str) -> subprocess.Popen:
+def _fly(*args: str, sigint_ignored: bool = False) -> subprocess.Popen:
+    """``uavnav fly`` as a subprocess; ``sigint_ignored`` starts it the way a background job
+    of a non-interactive shell starts (SIGINT inherited as ignored)."""
     cmd = [sys.executable, "-m", "training.cli", "fly", *args]
+    pre = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
     return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=pre)
 
 
 def _finish(proc: subprocess.Popen, timeout_s: float = 45.0) -> tuple[int, str, str]:
@@ -79,13 +82,22 @@ def test_bad_bundle_path_exits_2_with_a_message(tmp_path):
     assert str(missing) in err and "uavnav fly:" in err
 
 
-def test_sigint_holds_then_lands_and_exits_130(sim_vehicle, tmp_path):
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize(("signum", "sigint_ignored"), [
+    (signal.SIGINT, False),
+    # a background job of a non-interactive shell (how the full suite once ran it): asyncio's
+    # own Ctrl-C handling is not installed there, the flight ignored the signal and flew on
+    (signal.SIGINT, True),
+    (signal.SIGTERM, False),  # systemctl stop, kill
+], ids=["sigint", "sigint-inherited-ignored", "sigterm"])
+def test_interrupt_holds_then_lands_and_exits_130(sim_vehicle, tmp_path, signum,
+                                                  sigint_ignored):
     log_dir = tmp_path / "flight"
     # four far legs (about 110 m): on a loaded machine the wall second below can be many
     # simulated ones, and a mission that ends before the interrupt exits 0, not 130
     proc = _fly("default", "--connect", sim_vehicle.url, "--takeoff", "--goal", "25,25",
                 "--goal", "5,5", "--goal", "25,25", "--goal", "5,5",
-                "--max-flight", "300", "--log", str(log_dir))
+                "--max-flight", "300", "--log", str(log_dir), sigint_ignored=sigint_ignored)
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr], daemon=True)
     reader.start()
@@ -99,7 +111,7 @@ def test_sigint_holds_then_lands_and_exits_130(sim_vehicle, tmp_path):
             pytest.fail("offboard never started; stderr:\n" + "".join(seen)[-3000:])
     time.sleep(1.0)  # a few decisions on the way to the far goal
     assert proc.poll() is None, "".join(seen)
-    os.kill(proc.pid, signal.SIGINT)
+    os.kill(proc.pid, signum)
     # the hold and land commands wait for their ACKs (resent when unanswered): on a machine
     # loaded by the rest of the suite these round trips take many seconds
     try:
@@ -109,7 +121,7 @@ def test_sigint_holds_then_lands_and_exits_130(sim_vehicle, tmp_path):
         reader.join(5.0)
         while not lines.empty():
             seen.append(lines.get_nowait())
-        pytest.fail("uavnav fly did not exit within 60 s of SIGINT; stderr:\n"
+        pytest.fail(f"uavnav fly did not exit within 60 s of {signum.name}; stderr:\n"
                     + "".join(seen)[-3000:])
     reader.join(5.0)
     while not lines.empty():
