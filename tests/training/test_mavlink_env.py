@@ -170,8 +170,11 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
             # the observation's scan is the one the run ended with, stamped at its end
             assert env._scan.t_s == pytest.approx(env._link.vehicle_time_s, abs=1e-3)
         # from rest the vehicle accelerates towards 1 m/s; a step covers at most 0.5 m
-        # however long the agent took, where a free-running vehicle would fly 3 m
-        assert max(moved) < 0.6 and moved[-1] > 0.25, moved
+        # however long the agent took, where a free-running vehicle would fly 3 m. The
+        # position report read after a step can be one report old, which moves a part of
+        # one step into the next: bound single steps loosely and sums tightly
+        assert max(moved) < 0.8 and sum(moved) < 6 * 0.5 + 0.1, moved
+        assert sum(moved[-3:]) > 0.75, moved  # and it did fly
         # scans trimmed to lockstep_scan_rate_hz (2 Hz: one per 0.5 s step), not 10 Hz
         assert 6 <= len(scan_stamps) <= 2 * 6 + 1, scan_stamps
     finally:
