@@ -205,7 +205,10 @@ def _train_mavlink(args: argparse.Namespace) -> int:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train a policy with PPO and the curriculum")
-    t.add_argument("--preset", choices=["paper", "fast"], default="fast")
+    t.add_argument("--preset", choices=["paper", "fast", "building"], default="fast",
+                   help="paper: the study's setup; fast: our wall-clock settings (the bundled "
+                   "policy); building: fast, then a local controller for the navigation layer "
+                   "trained on route subgoals in buildings (docs/training.md)")
     t.add_argument("--reward-model", type=int, choices=[1, 2], default=2)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", help="run directory (default runs/PRESET-mMODEL-sSEED); an "

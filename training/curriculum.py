@@ -4,7 +4,9 @@ A stage lasts a fixed number of PPO iterations (the study: 200 in ``empty-room``
 ``paper-room``, continuing from the same weights) or until the moving average of the goal
 rate over the last ``window`` iterations reaches ``promote_goal_rate`` (bounded by
 ``max_iterations``). A stage's ``scenario`` is a built-in name, a TOML path, or
-``procedural:A-B`` — a pool of generated rooms with seeds A..B.
+``procedural:A-B`` — a pool of generated rooms with seeds A..B. ``subgoals = "route"``
+makes the policy fly to the true map's route subgoals there (a local controller for the
+navigation layer, see :mod:`training.envs.routes`); ``"goal"`` is the study's task.
 """
 
 from __future__ import annotations
@@ -21,8 +23,12 @@ class Stage:
     promote_goal_rate: float | None = None
     min_iterations: int = 0
     max_iterations: int | None = None
+    subgoals: str = "goal"  # what the policy flies to: NavEnvConfig.subgoals
 
     def __post_init__(self) -> None:
+        if self.subgoals not in ("goal", "route"):
+            raise ValueError(f"stage {self.name!r}: subgoals must be 'goal' or 'route', got "
+                             f"{self.subgoals!r}")
         if self.iterations is None and self.promote_goal_rate is None:
             raise ValueError(
                 f"stage {self.name!r}: give a fixed `iterations` or a `promote_goal_rate`"
@@ -35,7 +41,7 @@ class Stage:
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in (
             "name", "scenario", "iterations", "promote_goal_rate", "min_iterations",
-            "max_iterations")}
+            "max_iterations", "subgoals")}
 
     @classmethod
     def from_json(cls, d: dict) -> Stage:
@@ -50,6 +56,15 @@ class Curriculum:
     def __post_init__(self) -> None:
         if not self.stages:
             raise ValueError("a curriculum needs at least one stage")
+
+    def require_goal_subgoals(self, where: str) -> None:
+        """Refuse route-subgoal stages where they are not simulated (``where``: which
+        trainer), naming what does train them."""
+        routed = [s.name for s in self.stages if s.subgoals != "goal"]
+        if routed:
+            raise ValueError(f"stages {routed} fly route subgoals, which only the fast "
+                             f"Stable-Baselines3 trainer simulates ({where} does not): train "
+                             "them with --mode fast --backend sb3")
 
     @property
     def fixed_iterations(self) -> int | None:

@@ -50,6 +50,8 @@ class Preset:
     description: str = ""
     eval_episodes: int = 200
     extra: dict = field(default_factory=dict)
+    # route-subgoal stages: each episode's lookahead is drawn from [min, max] m
+    subgoal_lookahead_m: tuple[float, float] = (4.0, 4.0)
 
 
 PAPER_PRESET = Preset(
@@ -83,7 +85,23 @@ FAST_PRESET = Preset(
     "generated rooms",
 )
 
-PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET)}
+# Training seeds of the building family: 0-191 (uavnav eval's buildings, 5000-5099, are never
+# drawn in training)
+BUILDING_POOL = "procedural:0-63,procedural-building:0-191"
+
+BUILDING_PRESET = replace(
+    FAST_PRESET,
+    name="building",
+    curriculum=Curriculum((
+        *FAST_PRESET.curriculum.stages,
+        Stage("buildings", BUILDING_POOL, iterations=250, subgoals="route"),
+    )),
+    description="the fast preset's three stages, then a local controller for the navigation "
+    "layer: 250 iterations in generated rooms and buildings flying to the true map's route "
+    "subgoals (4 m lookahead), progress measured along the route",
+)
+
+PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET)}
 
 
 def get_preset(name: str, **overrides) -> Preset:

@@ -330,6 +330,7 @@ class RLlibTrainer:
             preset = replace(preset, curriculum=config.curriculum)
         if ray_config.ppo is not None:
             preset = replace(preset, ppo=ray_config.ppo)
+        preset.curriculum.require_goal_subgoals("the RLlib backend")
         self.preset: Preset = preset
         self.out = Path(config.out_dir)
         self.ckpt = self.out / "checkpoint"

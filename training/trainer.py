@@ -140,9 +140,12 @@ class Trainer:
 
     # ------------------------------------------------------------------ setup
     def _env_config(self, scenario: str) -> NavEnvConfig:
+        lo, hi = self.preset.subgoal_lookahead_m
         return NavEnvConfig(scenario=scenario, reward_model=self.config.reward_model,
                             decision_period_s=self.preset.decision_period_s,
-                            max_episode_steps=self.preset.max_episode_steps)
+                            max_episode_steps=self.preset.max_episode_steps,
+                            subgoal_lookahead_m=hi,
+                            subgoal_lookahead_min_m=None if lo == hi else lo)
 
     def _make_model(self, env) -> PPO:
         p = self.preset.ppo
@@ -161,10 +164,11 @@ class Trainer:
                                 kl_target=p.kl_target, vf_clip=p.vf_clip, **kwargs)
         return KLPenaltyPPO("MlpPolicy", env, kl_coeff=0.0, vf_clip=None, **kwargs)
 
-    def _make_env(self, scenario: str, seed: int):
+    def _make_env(self, scenario: str, seed: int, subgoals: str = "goal"):
         """(the env PPO's env wraps, the env PPO learns on) for a stage's rooms."""
         p = self.preset.ppo
-        base = IndoorNavVecEnv(self._env_config(scenario), p.num_envs, seed=seed)
+        base = IndoorNavVecEnv(replace(self._env_config(scenario), subgoals=subgoals),
+                               p.num_envs, seed=seed)
         return base, (_ScaleReward(base, p.reward_scale) if p.reward_scale != 1.0 else base)
 
     def _before_iteration(self, base_env, env, model, iteration: int) -> None:
@@ -211,7 +215,10 @@ class Trainer:
             cur_state = CurriculumState.from_json(self.preset.curriculum, state["curriculum"])
             iteration, wall_before = state["iteration"], state["wall_s"]
             rows = [r for r in _read_rows(self.metrics_csv) if int(r["iteration"]) <= iteration]
-        base_env, env = self._make_env(cur_state.stage.scenario, cfg.seed + iteration)
+        stage = cur_state.stage
+        base_env, env = self._make_env(stage.scenario, cfg.seed + iteration,
+                                       **({"subgoals": stage.subgoals}
+                                          if stage.subgoals != "goal" else {}))
         try:
             return self._run(base_env, env, cur_state, iteration, wall_before, rows, resumed,
                              state if resumed else {})
@@ -284,7 +291,10 @@ class Trainer:
                 bar.set_postfix_str(self._progress_text(row))
                 bar.update(1)
             if switched and not cur_state.finished:
-                base_env.set_scenario(cur_state.stage.scenario)
+                stage = cur_state.stage
+                base_env.set_scenario(stage.scenario,
+                                      **({"subgoals": stage.subgoals}
+                                         if stage.subgoals != "goal" else {}))
                 model._last_obs = env.reset()
                 model._last_episode_starts = np.ones(p.num_envs, dtype=bool)
             if iteration % cfg.checkpoint_every == 0 or cur_state.finished:

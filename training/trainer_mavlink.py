@@ -80,6 +80,7 @@ class MavlinkTrainer(Trainer):
 
     def __init__(self, config: TrainConfig, settings: MavlinkTrainSettings) -> None:
         super().__init__(replace(config, checkpoint_every=1))
+        self.preset.curriculum.require_goal_subgoals("--mode mavlink")
         self.settings = settings
         p = self.preset.ppo
         k = settings.instances

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 from simvehicle.disturbance import DisturbanceConfig
 
+SUBGOAL_MODES = ("goal", "route")
+
 
 @dataclass(frozen=True)
 class NavEnvConfig:
@@ -20,6 +22,15 @@ class NavEnvConfig:
     max_rooms: at most this many pool entries are flown at once (one physics batch per
       distinct room); larger pools rotate (see ``BatchedNavSim.rotate_rooms``).
     disturbance: sensor noise / gusts of the simulated vehicle (off by default).
+    subgoals: what the policy flies to. ``"goal"``: the episode's goal (the study's task).
+      ``"route"``: the subgoal a planner would give, from the true map
+      (:mod:`training.envs.routes`: the point of the cheapest route at most
+      ``subgoal_lookahead_m`` ahead and in sight, the goal once in sight within it); the
+      progress reward then measures the route's cost to go, not the straight line, and the
+      heading reward the heading to the subgoal. Episodes still end at the goal.
+      ``subgoal_lookahead_min_m`` (None = the lookahead): each episode draws its lookahead
+      uniformly from [min, subgoal_lookahead_m], so the policy also meets the close
+      subgoals a planner gives in narrow passages.
     """
 
     scenario: str = "empty-room"
@@ -33,6 +44,9 @@ class NavEnvConfig:
     max_episode_steps: int = 300
     max_rooms: int = 8
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    subgoals: str = "goal"
+    subgoal_lookahead_m: float = 4.0
+    subgoal_lookahead_min_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.reward_model not in (1, 2):
@@ -41,6 +55,14 @@ class NavEnvConfig:
             raise ValueError(f"decision_period_s must be > 0, got {self.decision_period_s!r}")
         if self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps!r}")
+        if self.subgoals not in SUBGOAL_MODES:
+            raise ValueError(f"subgoals must be one of {SUBGOAL_MODES}, got {self.subgoals!r}")
+        if not self.subgoal_lookahead_m > 0:
+            raise ValueError(f"subgoal_lookahead_m must be > 0, got {self.subgoal_lookahead_m!r}")
+        lo = self.subgoal_lookahead_min_m
+        if lo is not None and not 0 < lo <= self.subgoal_lookahead_m:
+            raise ValueError(f"subgoal_lookahead_min_m must be in (0, subgoal_lookahead_m], "
+                             f"got {lo!r}")
         if self.goal_radius_m is not None and not self.goal_radius_m > 0:
             raise ValueError(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
 

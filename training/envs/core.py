@@ -9,6 +9,10 @@ scan -> OBSTACLE_DISTANCE view -> the runtime's own observation function
 Episodes: start and goal are two distinct candidate points of the slot's room, the initial
 yaw is uniform in [-pi, pi); goal (within the goal radius) and collision terminate, the
 step limit truncates. Randomness only from the generator given to :meth:`reset_slots`.
+
+``config.subgoals == "route"``: the observation points at the true map's route subgoal
+(:mod:`training.envs.routes`) instead of the goal, the progress reward measures the
+route's cost to go and the heading reward the heading to the subgoal flown to.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from autonomy.observation import ObservationSpec, build_observation, heading_to_
 from simvehicle.lidar import LidarConfig, ObstacleDistance, cast, to_obstacle_distance
 from simvehicle.physics import BatchedMulticopter
 from training.envs.config import NavEnvConfig
+from training.envs.routes import RouteConfig, RouteMaps
 from training.envs.scenarios import resolve_scenarios
 from training.rewards import TERMS, RewardConfig, compute_rewards
 
@@ -74,6 +79,19 @@ class BatchedNavSim:
         self.live_slots: np.ndarray | None = None  # see observe and step
         self.last_scan: tuple[np.ndarray, ObstacleDistance] | None = None  # set by observe
         self.last_scan_true_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self.subgoal_ne_m = np.zeros((n, 2))  # what the observation points at
+        self._route_idx = np.zeros(n, dtype=np.int64)  # each slot's field in its RouteMap
+        self.lookahead_m = np.full(n, config.subgoal_lookahead_m)  # each slot's, this episode
+        self.routes: RouteMaps | None = None
+        self._set_routes()
+
+    def _set_routes(self) -> None:
+        if self.config.subgoals == "route":
+            if self.routes is None or \
+                    self.routes.config.lookahead_m != self.config.subgoal_lookahead_m:
+                self.routes = RouteMaps(RouteConfig(lookahead_m=self.config.subgoal_lookahead_m))
+        else:
+            self.routes = None
 
     # ------------------------------------------------------------------ rooms
     def _build_groups(self, pool: tuple) -> None:
@@ -114,11 +132,14 @@ class BatchedNavSim:
         self._window += 1
         self._build_groups(self.pool)
 
-    def set_scenario(self, spec: str) -> None:
-        """Switch every slot to another room (a curriculum stage change); call reset after."""
+    def set_scenario(self, spec: str, subgoals: str | None = None) -> None:
+        """Switch every slot to another room (a curriculum stage change) and, when given,
+        to another subgoal mode (``NavEnvConfig.subgoals``); call reset after."""
         from dataclasses import replace
 
-        self.config = replace(self.config, scenario=spec)
+        self.config = replace(self.config, scenario=spec,
+                              subgoals=self.config.subgoals if subgoals is None else subgoals)
+        self._set_routes()
         self._window = 0
         self._build_groups(resolve_scenarios(spec))
 
@@ -177,7 +198,22 @@ class BatchedNavSim:
         self.last_scan = (distances, od)
         self.last_scan_true_pose = (scan_pos, scan_yaw)
         self.last_pose = (pos, yaw)
-        return self.observe_toward(self.goal_ne_m)
+        if self.routes is None:
+            return self.observe_toward(self.goal_ne_m)
+        for sc, idx, _ in self.groups:
+            self.subgoal_ne_m[idx] = self.routes.get(sc).subgoals(
+                self._route_idx[idx], true_pos[idx], self.goal_ne_m[idx], self.lookahead_m[idx])
+        return self.observe_toward(self.subgoal_ne_m)
+
+    def progress_distance_m(self, pos_ne_m: np.ndarray) -> np.ndarray:
+        """What the progress reward measures from positions (N, 2): the straight-line
+        distance to the goal, or (route subgoals) the route's cost to go (m-equivalent)."""
+        if self.routes is None:
+            return np.hypot(*(pos_ne_m - self.goal_ne_m).T)
+        out = np.empty(self.num_envs)
+        for sc, idx, _ in self.groups:
+            out[idx] = self.routes.get(sc).cost_to_go(self._route_idx[idx], pos_ne_m[idx])
+        return out
 
     def observe_toward(self, goals_ne_m: np.ndarray) -> np.ndarray:
         """The observation of the last :meth:`observe` (same scan, same measured pose) with
@@ -209,7 +245,12 @@ class BatchedNavSim:
             phys.reset(local, pos, yaw)
             self.start_ne_m[mine] = pts[a]
             self.goal_ne_m[mine] = pts[b]
-        self.prev_distance_m[slots] = np.hypot(*(self.start_ne_m[slots] - self.goal_ne_m[slots]).T)
+            if self.routes is not None:
+                self._route_idx[mine] = self.routes.get(sc).prepare(pts[b])
+                lo = self.config.subgoal_lookahead_min_m
+                hi = self.config.subgoal_lookahead_m
+                self.lookahead_m[mine] = hi if lo is None else self.rng.uniform(lo, hi, mine.size)
+        self.prev_distance_m[slots] = self.progress_distance_m(self.start_ne_m)[slots]
         self.steps[slots] = 0
         self.returns[slots] = 0.0
         self.path_length_m[slots] = 0.0
@@ -229,7 +270,10 @@ class BatchedNavSim:
         pos, _ = self.true_pose()
         self.start_ne_m[slot] = pos[slot]
         self.goal_ne_m[slot] = goal_ne_m
-        self.prev_distance_m[slot] = float(np.hypot(*(pos[slot] - np.asarray(goal_ne_m))))
+        if self.routes is not None:
+            sc = self.scenarios[int(self.slot_room[slot])]
+            self._route_idx[slot] = self.routes.get(sc).prepare(np.asarray(goal_ne_m))[0]
+        self.prev_distance_m[slot] = float(self.progress_distance_m(pos)[slot])
         self.steps[slot] = 0
         self.returns[slot] = 0.0
         self.path_length_m[slot] = 0.0
@@ -272,12 +316,21 @@ class BatchedNavSim:
         pos, yaw = self.true_pose()
         self.path_length_m += np.hypot(*(pos - before).T)
         distance = np.hypot(*(pos - self.goal_ne_m).T)
-        heading = heading_to_goal_rad(pos, yaw, self.goal_ne_m)
+        if self.routes is None:
+            progress = distance
+            heading = heading_to_goal_rad(pos, yaw, self.goal_ne_m)
+        else:  # along the route, towards the subgoal this step flew to
+            progress = self.progress_distance_m(pos)
+            heading = heading_to_goal_rad(pos, yaw, self.subgoal_ne_m)
+        # no progress counted from or to a cell off the route map (inf cost to go)
+        known = np.isfinite(progress) & np.isfinite(self.prev_distance_m)
+        now = np.where(np.isfinite(progress), progress, 0.0)
+        before_m = np.where(known, self.prev_distance_m, now)
         goal = (distance <= self.goal_radius_m) & ~collided
         reward, terms = compute_rewards(
-            self.reward_cfg, prev_distance_m=self.prev_distance_m, distance_m=distance,
+            self.reward_cfg, prev_distance_m=before_m, distance_m=now,
             heading_rad=heading, speed_m_s=sp[:, 0], reached_goal=goal, collided=collided)
-        self.prev_distance_m = distance
+        self.prev_distance_m = progress
         self.steps += 1
         self.returns += reward
         terminated = goal | collided

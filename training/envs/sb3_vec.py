@@ -34,9 +34,10 @@ class IndoorNavVecEnv(VecEnv):
     def config(self) -> NavEnvConfig:
         return self.sim.config
 
-    def set_scenario(self, spec: str) -> None:
-        """Switch rooms (curriculum stage); the next ``reset`` starts episodes there."""
-        self.sim.set_scenario(spec)
+    def set_scenario(self, spec: str, subgoals: str | None = None) -> None:
+        """Switch rooms (curriculum stage) and, when given, the subgoal mode; the next
+        ``reset`` starts episodes there."""
+        self.sim.set_scenario(spec, subgoals)
 
     def reset(self) -> np.ndarray:
         if self._seed is not None:
