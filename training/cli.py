@@ -298,7 +298,7 @@ def _eval(args: argparse.Namespace) -> int:
             if args.mode == "fast":
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
                                keep_trajectories=keep, progress=not args.no_progress, shield=shield,
-                               planner=planner, spl=True)
+                               planner=planner, spl=True, fence=args.fence == "room")
             else:
                 from training.envs.mavlink_env import MavlinkEnvConfig
 
@@ -401,6 +401,10 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--planner", choices=["off", "on", "both"], default="on",
                    help="the navigation layer (online map + global planner; the policy flies to "
                         "its subgoals): on (default), off (the policy alone), or both")
+    e.add_argument("--fence", choices=["none", "room"], default="none",
+                   help="fast mode, with the planner: room = the planner knows each room's "
+                        "outer walls as its geofence (as `uavnav fly --geofence` gives it), so "
+                        "it does not route round the outside of a building; none (default)")
     e.add_argument("--max-episode-steps", type=int, metavar="N",
                    help="decisions before an episode times out (default: the bundle's, 300 = "
                         "150 s; large buildings need more)")

@@ -218,8 +218,9 @@ class _FastPlanner:
     ``unreachable`` after ``unreachable_timeout_s`` without one."""
 
     def __init__(self, config: NavigatorConfig, sim: BatchedNavSim,
-                 unreachable_timeout_s: float = 10.0) -> None:
+                 unreachable_timeout_s: float = 10.0, fence: bool = False) -> None:
         self.sim = sim
+        self.fence = fence  # the planner knows each room's outer walls (its geofence)
         self.nav = BatchedNavigator(config, sim.num_envs)
         self.timeout_s = float(unreachable_timeout_s)
         self.hold = np.zeros(sim.num_envs, dtype=bool)
@@ -228,6 +229,10 @@ class _FastPlanner:
     def reset(self, slots: np.ndarray) -> None:
         self.nav.reset(slots, self.sim.goal_ne_m)
         self.hold[slots] = False
+        if self.fence:
+            for i in np.asarray(slots).reshape(-1):
+                g = self.sim.scenarios[int(self.sim.slot_room[i])].geometry
+                self.nav.navs[i].set_fence((0.0, g.size_n_m, 0.0, g.size_e_m))
 
     def observe(self, active: np.ndarray) -> np.ndarray:
         sim = self.sim
@@ -258,6 +263,7 @@ class _FastPlanner:
     def stats(self) -> dict[str, Any]:
         c = np.array(self.cost_s) * 1e3
         return {"plans": self.nav.plans, "stall_blocks": self.nav.stalls,
+                "fence": "room" if self.fence else "none",
                 "decision_ms_median": float(np.median(c)) if c.size else None,
                 "decision_ms_p99": float(np.percentile(c, 99)) if c.size else None}
 
@@ -265,7 +271,8 @@ class _FastPlanner:
 def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: int = 0,
              num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False,
              shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0,
-             planner: NavigatorConfig | None = None, spl: bool = False) -> EvalResult:
+             planner: NavigatorConfig | None = None, spl: bool = False,
+             fence: bool = False) -> EvalResult:
     """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
     with every setpoint filtered by a safety shield of ``shield`` when given, and the
     policy flying to the subgoals of the navigation layer when ``planner`` is given.
@@ -282,7 +289,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
     guard = _FastShield(shield, sim, seed, scan_drop_pct) if shield is not None else None
-    plan = _FastPlanner(planner, sim) if planner is not None else None
+    plan = _FastPlanner(planner, sim, fence=fence) if planner is not None else None
     spl_episodes: list[tuple] = []
     touched = np.zeros(n, dtype=bool)
     with_intervention = 0

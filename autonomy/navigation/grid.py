@@ -58,6 +58,7 @@ class OccupancyGridConfig:
     join_gap_m: float = 1.5
     join_range_ratio: float = 0.15
     join_log_odds_max: float = 1.0
+    keep_strong_above: float = 1.6
 
     def __post_init__(self) -> None:
         for name in ("resolution_m", "initial_size_m", "grow_step_m", "max_size_m",
@@ -314,7 +315,12 @@ class OccupancyGrid:
         old_join = lo[flat_join]
         touched = np.concatenate([flat_free, flat_hit, flat_join])
         before_occ = lo[touched] > cfg.occupied_above
-        lo[flat_free] = np.maximum(lo[flat_free] + cfg.log_odds_free, cfg.log_odds_min)
+        freed = np.maximum(lo[flat_free] + cfg.log_odds_free, cfg.log_odds_min)
+        if cfg.keep_strong_above > 0:
+            # a beam that grazes a wall crosses the wall's face cells short of its own hit:
+            # cells that direct hits made strong keep their value
+            freed = np.where(lo[flat_free] >= cfg.keep_strong_above, lo[flat_free], freed)
+        lo[flat_free] = freed
         # a joined cell (a guess between two beams) rises to at most join_log_odds_max,
         # and never lowers what direct hits built
         lo[flat_join] = np.maximum(old_join, np.minimum(old_join + cfg.log_odds_hit,

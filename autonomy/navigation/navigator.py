@@ -150,12 +150,30 @@ class Navigator:
 
     def __init__(self, config: NavigatorConfig | None = None) -> None:
         self.config = config if config is not None else NavigatorConfig()
+        self.fence_ne_m: tuple[float, float, float, float] | None = None
         self.reset()
+
+    def set_fence(self, fence_ne_m: tuple[float, float, float, float] | None) -> None:
+        """Bound the planner to the flight area (n_min, n_max, e_min, e_max) m, local NED:
+        a geofence or the building's footprint. Unknown space outside it is not assumed
+        free (without it the optimistic planner routes round a building's outer walls).
+        Kept across :meth:`reset`; None removes it."""
+        if fence_ne_m is not None:
+            f = tuple(float(v) for v in fence_ne_m)
+            if len(f) != 4 or not all(math.isfinite(v) for v in f) \
+                    or not (f[0] < f[1] and f[2] < f[3]):
+                raise ValueError(f"fence must be finite (n_min, n_max, e_min, e_max) with "
+                                 f"min < max, got {fence_ne_m!r}")
+            fence_ne_m = f  # type: ignore[assignment]
+        self.fence_ne_m = fence_ne_m
+        self.costs.fence_ne_m = fence_ne_m
+        self.path_ne_m = None  # plan again within the new bounds
 
     def reset(self) -> None:
         """Forget the map (a new flight or episode in another place)."""
         self.grid = OccupancyGrid(self.config.grid)
         self.costs = CostGrid(self.grid, self.config.planner)
+        self.costs.fence_ne_m = self.fence_ne_m
         self.goal_ne_m: np.ndarray | None = None
         self.path_ne_m: np.ndarray | None = None
         self._idx = 0

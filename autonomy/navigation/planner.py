@@ -87,6 +87,9 @@ class CostGrid:
         self._origin = grid.origin_ne_m.copy()
         self.max_local_frees = 8
         self.stale = False  # some freed cells still carry their old costs
+        # (n_min, n_max, e_min, e_max) m: the flight area (a geofence, a building's
+        # footprint); the planner never routes outside it. None: unbounded
+        self.fence_ne_m: tuple[float, float, float, float] | None = None
         self.rebuild()
 
     @cached_property
@@ -214,12 +217,33 @@ class CostGrid:
         """What A* pays per cell: the inflated weights, at least ``unknown_cost`` on cells
         the map does not know."""
         u = self.config.unknown_cost
-        if u <= 1.0:
-            return self.weights
-        lo = self.grid.log_odds
-        cfg = self.grid.config
-        unknown = (lo >= cfg.free_below) & (lo <= cfg.occupied_above)
-        return np.where(unknown, np.maximum(self.weights, np.float32(u)), self.weights)
+        w = self.weights
+        if u > 1.0:
+            lo = self.grid.log_odds
+            cfg = self.grid.config
+            unknown = (lo >= cfg.free_below) & (lo <= cfg.occupied_above)
+            w = np.where(unknown, np.maximum(w, np.float32(u)), w)
+        if self.fence_ne_m is not None:
+            outside = self.outside_fence()
+            if outside.any():
+                w = w.copy() if w is self.weights else w
+                w[outside] = np.inf
+        return w
+
+    def outside_fence(self) -> np.ndarray:
+        """(I, J) bool: cells whose centre lies outside ``fence_ne_m`` shrunk by the vehicle
+        radius (all False without a fence)."""
+        g = self.grid
+        if self.fence_ne_m is None or g.empty:
+            return np.zeros(g.shape, dtype=bool)
+        n_min, n_max, e_min, e_max = self.fence_ne_m
+        r = self.config.vehicle_radius_m
+        h, w = g.shape
+        n = g.origin_ne_m[0] + (np.arange(h) + 0.5) * g.res
+        e = g.origin_ne_m[1] + (np.arange(w) + 0.5) * g.res
+        out_n = (n < n_min + r) | (n > n_max - r)
+        out_e = (e < e_min + r) | (e > e_max - r)
+        return out_n[:, None] | out_e[None, :]
 
     def lethal(self, cells: np.ndarray) -> np.ndarray:
         c = np.asarray(cells)

@@ -550,3 +550,68 @@ def test_navigator_refuses_a_nan_goal_and_update_before_goal():
         nav.set_goal([math.nan, 1.0])
     with pytest.raises(RuntimeError, match="set_goal"):
         nav.update(0.0, [0.0, 0.0], 0.0, scan(), 10.0, 0.0, MAX_CM)
+
+
+# ---------------------------------------------------------------------------- grazing beams
+@pytest.mark.parametrize("keep", [1.6, 0.0])
+def test_cells_direct_hits_made_strong_survive_beams_that_cross_them(keep):
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=0.0, keep_strong_above=keep))
+    for _ in range(3):  # a wall face 3 m ahead, seen scan after scan
+        g.update([0.1, 0.1], 0.0, scan(s0=300), 10.0, 0.0, MAX_CM)
+    assert value_at(g, 3.1, 0.1) == pytest.approx(g.config.log_odds_max)
+    # a beam that grazes the wall crosses its face cell short of its own hit farther on
+    g.update([0.1, 0.1], 0.0, scan(s0=500), 10.0, 0.0, MAX_CM)
+    if keep:
+        assert value_at(g, 3.1, 0.1) == pytest.approx(g.config.log_odds_max)
+    else:  # without the rule each such beam wears the wall down
+        assert value_at(g, 3.1, 0.1) == pytest.approx(g.config.log_odds_max
+                                                      + g.config.log_odds_free)
+
+
+def test_a_cell_hit_once_is_still_cleared_by_a_beam_through_it():
+    g = OccupancyGrid(OccupancyGridConfig(join_gap_m=0.0))
+    g.update([0.1, 0.1], 0.0, scan(s0=300), 10.0, 0.0, MAX_CM)
+    assert value_at(g, 3.1, 0.1) == pytest.approx(g.config.log_odds_hit)
+    for _ in range(2):
+        g.update([0.1, 0.1], 0.0, scan(s0=500), 10.0, 0.0, MAX_CM)
+    assert value_at(g, 3.1, 0.1) <= g.config.occupied_above
+
+
+# ---------------------------------------------------------------------------- fence
+def _walled_nav(fence) -> Navigator:
+    """A 30 x 32 m map (planned in cells, not coarse blocks): a wall across at n = 15 from
+    e = 2 to e = 30; beyond e = 30 unknown (outside the building); the gap at e = 0-2 is the
+    only way inside 0-30 x 0-30."""
+    nav = Navigator()
+    lo = np.full((150, 160), -1.0, dtype=np.float32)
+    lo[:, 150:] = 0.0  # east of 30 m: never seen
+    lo[75, 10:150] = 1.5
+    nav.grid.log_odds = lo
+    nav.costs.rebuild()
+    nav.set_fence(fence)
+    nav.set_goal([25.0, 28.0])
+    return nav
+
+
+def test_without_a_fence_the_optimistic_planner_routes_round_the_outside():
+    nav = _walled_nav(None)
+    d = nav.decide(0.0, np.array([5.0, 28.0]))
+    assert d.status == "path"
+    crossing = nav.path_ne_m[np.argmin(np.abs(nav.path_ne_m[:, 0] - 15.1))]
+    assert crossing[1] > 30.0  # round the wall's east end, outside the building
+
+
+def test_a_fence_keeps_the_route_inside_the_flight_area():
+    nav = _walled_nav((0.0, 30.0, 0.0, 30.0))
+    d = nav.decide(0.0, np.array([5.0, 28.0]))
+    assert d.status == "path"
+    path = nav.path_ne_m
+    crossing = path[np.argmin(np.abs(path[:, 0] - 15.1))]
+    assert crossing[1] < 2.0  # through the gap at the west end
+    assert path[:, 1].max() <= 30.0 - nav.config.planner.vehicle_radius_m + 0.2
+    w = nav.costs.plan_weights()
+    assert np.isinf(w[:, 150:]).all() and np.isfinite(w[10, 10])
+    nav.reset()  # a new episode keeps the fence
+    assert nav.costs.fence_ne_m == (0.0, 30.0, 0.0, 30.0)
+    with pytest.raises(ValueError, match="fence"):
+        nav.set_fence((0.0, -1.0, 0.0, 30.0))
