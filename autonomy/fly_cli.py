@@ -184,6 +184,20 @@ def _cancel_on_signals(task: asyncio.Task) -> None:
             pass
 
 
+def make_navigator(args: argparse.Namespace) -> Navigator | None:
+    """The navigation layer of a merged ``args`` (None with ``--planner off``); the
+    geofence, when given, also bounds the planner (no routes round a building's outside)."""
+    if args.planner != "on":
+        return None
+    nav_cfg = args.config.navigation
+    navigator = Navigator(replace(nav_cfg, goal_radius_m=args.goal_radius,
+                                  planner=replace(nav_cfg.planner)))
+    s = args.safety
+    if s.north_min_m is not None:
+        navigator.set_fence((s.north_min_m, s.north_max_m, s.east_min_m, s.east_max_m))
+    return navigator
+
+
 async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float, float]]) -> int:
     task = asyncio.current_task()
     if task is not None:
@@ -200,11 +214,7 @@ async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float,
         print("uavnav fly: interrupted before the link was up; nothing was sent",
               file=sys.stderr)
         return 130
-    navigator = None
-    if args.planner == "on":
-        nav_cfg = args.config.navigation
-        navigator = Navigator(replace(nav_cfg, goal_radius_m=args.goal_radius,
-                                      planner=replace(nav_cfg.planner)))
+    navigator = make_navigator(args)
     runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log,
                             navigator=navigator)
     try:

@@ -275,6 +275,10 @@ def _eval(args: argparse.Namespace) -> int:
     logging.getLogger("uavnav.safety").setLevel(logging.WARNING if args.verbose else logging.ERROR)
     episodes = args.episodes if args.episodes is not None else (
         1000 if args.mode == "fast" else 50)
+    if args.fence == "room" and args.mode != "fast":
+        print("error: --fence room is a fast-mode option (the in-the-loop evaluation's planner "
+              "runs without a fence); drop it or use --mode fast", file=sys.stderr)
+        return 2
     shields = {"off": [False], "on": [True], "both": [False, True]}[args.shield]
     planners = {"off": [False], "on": [True], "both": [False, True]}[args.planner]
     results = {}

@@ -177,3 +177,12 @@ def test_fly_with_broken_config_exits_2_naming_the_field(tmp_path, capsys):
     assert fly_cli.run(_parse(["--config", str(p), "default", "--goal", "1,1"])) == 2
     err = capsys.readouterr().err
     assert "[safety] geofence_margin_m" in err and ">= 0" in err
+
+
+def test_the_geofence_bounds_the_planner_too():
+    from autonomy.fly_cli import make_navigator
+
+    nav = make_navigator(merge_fly_args(_parse(["default", "--geofence", "0,30,-5,25"])))
+    assert nav is not None and nav.fence_ne_m == (0.0, 30.0, -5.0, 25.0)
+    assert make_navigator(merge_fly_args(_parse(["default"]))).fence_ne_m is None
+    assert make_navigator(merge_fly_args(_parse(["default", "--planner", "off"]))) is None
