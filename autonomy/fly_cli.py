@@ -2,8 +2,8 @@
 
 ``add_arguments(parser)`` fills an argparse parser, ``run(args) -> int`` executes it (exit
 code 0 = all goals reached, 1 = flight ended otherwise, 2 = bad input / refused bundle,
-3 = link problem, 130 = interrupted). ``default`` as BUNDLE means the bundle shipped in the
-repository's ``training/bundled/default``.
+3 = link problem, 130 = interrupted). ``default`` / ``building`` as BUNDLE mean the bundles
+shipped in the repository's ``training/bundled/``.
 
 ``--config FILE`` reads a TOML runtime config (:mod:`autonomy.config_file`); flags given on
 the command line override it. Options left unset are None here and take their value from
@@ -66,8 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags; every default in the help text is read from :class:`FlyConfig`."""
     d = FlyConfig()
     parser.add_argument("bundle", nargs="?",
-                        help="policy bundle directory, or 'default' (else [policy] bundle of "
-                             "--config)")
+                        help="policy bundle directory, 'default' or 'building' (else [policy] "
+                             "bundle of --config)")
     parser.add_argument("--config", type=Path, metavar="FILE",
                         help="TOML runtime config (see deploy/runtime.example.toml); "
                              "command-line flags override it")
@@ -150,12 +150,15 @@ def check_goals_in_fence(goals: list[tuple[float, float]], safety) -> None:
 
 
 def resolve_bundle(name: str) -> Path:
-    if name == "default":
-        if not DEFAULT_BUNDLE.is_dir():
+    """``default`` (the paper-room policy) or ``building`` (the local controller trained
+    for the navigation layer) name the bundles shipped in the repository; else a path."""
+    if name in ("default", "building"):
+        path = DEFAULT_BUNDLE.parent / name
+        if not path.is_dir():
             raise PolicyBundleError(
-                "no default bundle is installed; train one with `uavnav train` and pass its "
+                f"no {name} bundle is installed; train one with `uavnav train` and pass its "
                 "bundle directory")
-        return DEFAULT_BUNDLE
+        return path
     return Path(name)
 
 

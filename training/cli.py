@@ -252,10 +252,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _resolve_bundle(name: str) -> str:
-    if name == "default":
-        from training.bundled import default_bundle_path
+    """``default`` / ``building``: the bundled policies; anything else a bundle path."""
+    from training.bundled import BUNDLED, bundled_path
 
-        return str(default_bundle_path())
+    if name in BUNDLED:
+        return str(bundled_path(name))
     return name
 
 
@@ -372,7 +373,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="evaluate a policy bundle (fast simulation or over MAVLink)")
-    e.add_argument("bundle", help="bundle directory, or `default` for the bundled policy")
+    e.add_argument("bundle", help="bundle directory, or `default` / `building` for a bundled policy")
     e.add_argument("--scenario", default="paper-room",
                    help="built-in name, TOML file, procedural:A-B or procedural-building:A-B")
     e.add_argument("--mode", choices=["fast", "mavlink"], default="fast",
@@ -539,7 +540,7 @@ def _export(args: argparse.Namespace) -> int:
 def _add_export(sub: argparse._SubParsersAction) -> None:
     x = sub.add_parser("export", help="export a policy bundle for a companion computer "
                        "(ONNX model, spec, SHA256SUMS)")
-    x.add_argument("bundle", help="bundle directory, or `default` for the bundled policy")
+    x.add_argument("bundle", help="bundle directory, or `default` / `building` for a bundled policy")
     x.add_argument("--out", required=True, type=Path, metavar="DIR",
                    help="new (or empty) directory for the exported bundle")
     x.add_argument("--force", action="store_true",

@@ -96,9 +96,11 @@ BUILDING_PRESET = replace(
         *FAST_PRESET.curriculum.stages,
         Stage("buildings", BUILDING_POOL, iterations=250, subgoals="route"),
     )),
+    subgoal_lookahead_m=(1.0, 4.0),
     description="the fast preset's three stages, then a local controller for the navigation "
     "layer: 250 iterations in generated rooms and buildings flying to the true map's route "
-    "subgoals (4 m lookahead), progress measured along the route",
+    "subgoals (each episode's lookahead drawn from 1-4 m: the navigator's subgoals come "
+    "closer than its 4 m lookahead in narrow passages), progress measured along the route",
 )
 
 PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET)}

@@ -383,6 +383,7 @@ class Trainer:
                 "command": _command_line(self.config),
                 "iterations": len(rows), "steps": int(rows[-1]["steps"]) if rows else 0,
                 "wall_s": wall, "stages": by_stage, "ppo": _jsonable(asdict(self.preset.ppo)),
+                "subgoal_lookahead_m": list(self.preset.subgoal_lookahead_m),
                 "python": platform.python_version(), "torch": torch.__version__,
                 **self._training_extras(),
             },

@@ -182,3 +182,51 @@ def test_episodes_draw_their_lookahead_from_the_configured_range():
     assert (obs[:, 1] * 30.0 <= look + 1e-6).all()
     with pytest.raises(ValueError, match="subgoal_lookahead_min_m"):
         NavEnvConfig(subgoal_lookahead_min_m=5.0)
+
+
+def test_a_trainer_stage_on_route_subgoals_trains_and_records_it(tmp_path):
+    from dataclasses import replace
+
+    import training.presets as presets
+    from training.trainer import TrainConfig, Trainer
+
+    cur = Curriculum((Stage("r", "cross-wall", iterations=2, subgoals="route"),))
+    trainer = Trainer(TrainConfig(preset="building", seed=0, out_dir=str(tmp_path),
+                                  curriculum=cur, progress=False, tensorboard=False))
+    trainer.preset = replace(trainer.preset, ppo=replace(trainer.preset.ppo, num_envs=8,
+                                                         n_steps=32, minibatch_size=64))
+    seen: list[str] = []
+    make = trainer._make_env
+
+    def spy(scenario, seed, **kw):
+        base, env = make(scenario, seed, **kw)
+        seen.append(base.sim.config.subgoals)
+        return base, env
+
+    trainer._make_env = spy
+    result = trainer.run()
+    assert result["finished"] and seen == ["route"]
+    import json
+
+    spec = json.loads((tmp_path / "bundle" / "spec.json").read_text())
+    assert spec["curriculum"]["stages"][0]["subgoals"] == "route"
+    assert spec["training"]["subgoal_lookahead_m"] == list(presets.BUILDING_PRESET
+                                                           .subgoal_lookahead_m)
+
+
+def test_the_shipped_building_bundle_is_the_building_presets_local_controller():
+    from autonomy.actions import PAPER_ACTIONS
+    from autonomy.fly_cli import resolve_bundle
+    from autonomy.observation import ObservationSpec
+    from autonomy.policy import Policy
+    from training.bundled import bundled_path
+
+    path = bundled_path("building")
+    assert resolve_bundle("building") == path
+    policy = Policy.load(path, expect_observation=ObservationSpec(), expect_actions=PAPER_ACTIONS,
+                         expect_decision_period_s=0.5)
+    spec = policy.spec.raw
+    assert spec["training"]["preset"] == "building"
+    assert spec["curriculum"]["stages"][-1]["subgoals"] == "route"
+    with pytest.raises(ValueError, match="bundled"):
+        bundled_path("nope")

@@ -1,4 +1,6 @@
-"""The bundled default policy (``uavnav eval default``, ``uavnav demo``)."""
+"""The bundled policies: ``default`` (the paper-room reproduction; ``uavnav eval default``,
+``uavnav demo``) and ``building`` (the local controller for the navigation layer, trained by
+the ``building`` preset)."""
 
 from __future__ import annotations
 
@@ -9,3 +11,13 @@ from pathlib import Path
 def default_bundle_path() -> Path:
     """Directory of the bundled default policy bundle."""
     return Path(str(resources.files("training.bundled").joinpath("default")))
+
+
+BUNDLED = ("default", "building")
+
+
+def bundled_path(name: str) -> Path:
+    """Directory of the bundled policy ``name`` (one of :data:`BUNDLED`)."""
+    if name not in BUNDLED:
+        raise ValueError(f"no bundled policy {name!r}; bundled are {BUNDLED}")
+    return Path(str(resources.files("training.bundled").joinpath(name)))
