@@ -46,7 +46,7 @@ def run(resolution_m: float, episodes: int, seed: int) -> dict:
         map_s.append(time.perf_counter() - t0)
 
     grid_mod.OccupancyGrid.update = timed
-    out: dict = {"resolution_m": resolution_m, "buildings": []}
+    out: dict = {"resolution_m": resolution_m, "fence": "room", "buildings": []}
     total: list[float] = []
     peak_bytes, peak_shape = 0, (0, 0)
     try:
@@ -56,7 +56,8 @@ def run(resolution_m: float, episodes: int, seed: int) -> dict:
             path.write_text(bld.to_toml())
             sim = BatchedNavSim(NavEnvConfig(scenario=str(path), max_episode_steps=800), 1)
             sim.seed(seed)
-            plan = _FastPlanner(nav_cfg, sim)
+            # fenced to the building's footprint, as `uavnav eval --fence room` plans
+            plan = _FastPlanner(nav_cfg, sim, fence=True)
             goals = plans = fallbacks = kept = widened = 0
             for _ in range(episodes):
                 sim.reset_slots(np.arange(1))

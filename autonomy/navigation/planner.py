@@ -90,6 +90,7 @@ class CostGrid:
         # (n_min, n_max, e_min, e_max) m: the flight area (a geofence, a building's
         # footprint); the planner never routes outside it. None: unbounded
         self.fence_ne_m: tuple[float, float, float, float] | None = None
+        self._fence_mask: tuple[tuple, np.ndarray] | None = None
         self.rebuild()
 
     @cached_property
@@ -236,6 +237,9 @@ class CostGrid:
         g = self.grid
         if self.fence_ne_m is None or g.empty:
             return np.zeros(g.shape, dtype=bool)
+        key = (self.fence_ne_m, tuple(g.origin_ne_m), g.shape)
+        if self._fence_mask is not None and self._fence_mask[0] == key:
+            return self._fence_mask[1]  # the map has not moved or grown since
         n_min, n_max, e_min, e_max = self.fence_ne_m
         r = self.config.vehicle_radius_m
         h, w = g.shape
@@ -243,7 +247,9 @@ class CostGrid:
         e = g.origin_ne_m[1] + (np.arange(w) + 0.5) * g.res
         out_n = (n < n_min + r) | (n > n_max - r)
         out_e = (e < e_min + r) | (e > e_max - r)
-        return out_n[:, None] | out_e[None, :]
+        mask = out_n[:, None] | out_e[None, :]
+        self._fence_mask = (key, mask)
+        return mask
 
     def lethal(self, cells: np.ndarray) -> np.ndarray:
         c = np.asarray(cells)
