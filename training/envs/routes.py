@@ -21,8 +21,9 @@ along the route instead of the straight line:
 
 Frame and units: room frame, [north, east] m (as :mod:`simvehicle.world`). Free cells are
 those whose centre has clearance >= the vehicle radius (``reachability.free_grid``'s rule)
-on a ``resolution_m`` grid. Memory: one float32 field per goal point (a 45 x 45 m building
-at 0.2 m: 51 k cells, 16 points: 3.2 MB).
+on a ``resolution_m`` grid. Memory: one float32 field per goal point plus the clearance,
+free and cost grids (a 45 x 45 m building at 0.2 m: 51 k cells, 16 points: about 4 MB); the
+search graph is dropped once the fields asked for are computed.
 """
 
 from __future__ import annotations
@@ -147,6 +148,9 @@ class RouteMap:
             self._index.update({k: base + i for i, k in enumerate(todo)})
             new = new.reshape(len(todo), *self.shape)
             self.fields = new if self.fields is None else np.concatenate([self.fields, new])
+            # the search graph (~16 edges a cell, several times the fields' memory) is built
+            # again only if another goal is asked for
+            self.__dict__.pop("_graph", None)
         return np.array([self._index[k] for k in keys], dtype=np.int64)
 
     @staticmethod
