@@ -43,7 +43,10 @@ class OccupancyGridConfig:
     0 gap: off). join_log_odds_max: a joined cell is raised to at most this (above
     ``occupied_above``): a guess between two beams, which a narrow door seen from afar
     also fits, stays weak evidence that a beam through the door undoes in two scans and
-    that the navigator's recovery may forget; direct hits go up to ``log_odds_max``."""
+    that the navigator's recovery may forget; direct hits go up to ``log_odds_max``.
+    keep_strong_above: cells at or above this log-odds (about two direct hits) are not
+    lowered by beams crossing them (a beam grazing a wall crosses its face cells short of
+    its own hit); 0: off."""
 
     resolution_m: float = 0.2
     initial_size_m: float = 30.0
@@ -87,6 +90,12 @@ class OccupancyGridConfig:
                              f"({self.join_log_odds_max!r}) must be above occupied_above "
                              f"({self.occupied_above}) and at most log_odds_max "
                              f"({self.log_odds_max})")
+        k = self.keep_strong_above
+        if not (isinstance(k, int | float) and (k == 0 or self.occupied_above < k
+                                                 <= self.log_odds_max)):
+            raise ValueError(f"OccupancyGridConfig.keep_strong_above ({k!r}) must be 0 (off) or "
+                             f"above occupied_above ({self.occupied_above}) and at most "
+                             f"log_odds_max ({self.log_odds_max})")
         if self.resolution_m > 1.0:
             raise ValueError(f"OccupancyGridConfig.resolution_m {self.resolution_m} m is too "
                              "coarse for indoor doors (use <= 1 m, 0.1-0.2 m typical)")

@@ -157,7 +157,8 @@ def test_clear_beyond_forgets_the_far_map_only():
 
 @pytest.mark.parametrize("bad", [dict(resolution_m=0.0), dict(resolution_m=2.0),
                                  dict(log_odds_free=0.1), dict(initial_size_m=500.0),
-                                 dict(join_gap_m=-1.0)])
+                                 dict(join_gap_m=-1.0), dict(keep_strong_above=0.3),
+                                 dict(keep_strong_above=3.0)])
 def test_bad_map_config_names_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad)).split("_")[0]):
         OccupancyGridConfig(**bad)
