@@ -64,8 +64,10 @@ def main(argv: list[str] | None = None) -> int:
         for b, g, p in zip(bars, goal, spl, strict=True):
             ax.text(b.get_x() + b.get_width() / 2, g + 1, f"{g:.0f}%\nSPL {p:.2f}",
                     ha="center", va="bottom", fontsize=7)
-    n = {k: max(rows[k]["episodes"] for _, rows in series if k in rows) for k in kinds}
-    ax.set_xticks(x, [f"{k.split('/')[-1]}\n({n[k]:.0f} ep)" for k in kinds])
+    # episodes of each series, in legend order (e.g. "100 / 200 ep")
+    n = {k: " / ".join(f"{rows[k]['episodes']:.0f}" for _, rows in series if k in rows)
+         for k in kinds}
+    ax.set_xticks(x, [f"{k.split('/')[-1]}\n({n[k]} ep)" for k in kinds])
     ax.set_ylabel("goal rate (%)")
     ax.set_ylim(0, 118)
     ax.legend(loc="lower right", fontsize=8)
