@@ -217,8 +217,7 @@ class Trainer:
             rows = [r for r in _read_rows(self.metrics_csv) if int(r["iteration"]) <= iteration]
         stage = cur_state.stage
         base_env, env = self._make_env(stage.scenario, cfg.seed + iteration,
-                                       **({"subgoals": stage.subgoals}
-                                          if stage.subgoals != "goal" else {}))
+                                       **_subgoal_kwargs(stage))
         try:
             return self._run(base_env, env, cur_state, iteration, wall_before, rows, resumed,
                              state if resumed else {})
@@ -292,9 +291,7 @@ class Trainer:
                 bar.update(1)
             if switched and not cur_state.finished:
                 stage = cur_state.stage
-                base_env.set_scenario(stage.scenario,
-                                      **({"subgoals": stage.subgoals}
-                                         if stage.subgoals != "goal" else {}))
+                base_env.set_scenario(stage.scenario, **_subgoal_kwargs(stage))
                 model._last_obs = env.reset()
                 model._last_episode_starts = np.ones(p.num_envs, dtype=bool)
             if iteration % cfg.checkpoint_every == 0 or cur_state.finished:
@@ -389,6 +386,12 @@ class Trainer:
             },
         }
         return save_bundle(self.out / "bundle", spec, layers, value_layers)
+
+
+def _subgoal_kwargs(stage) -> dict:
+    """``subgoals=`` for a route stage's env, nothing for the study's task (the in-the-loop
+    envs take no such argument; their trainer refuses route stages)."""
+    return {"subgoals": stage.subgoals} if stage.subgoals != "goal" else {}
 
 
 def _jsonable(d: dict) -> dict:
