@@ -49,11 +49,17 @@ from simvehicle.autopilot.commands import (
 from simvehicle.autopilot.config import LINK_API, LINK_GCS, AutopilotConfig
 from simvehicle.autopilot.estimate import Jitter
 from simvehicle.autopilot.flight import Flight
+from simvehicle.autopilot.ftp import FtpServer, VirtualFiles
 from simvehicle.autopilot.geo import GLOBAL_FRAMES, FlatEarth
 from simvehicle.autopilot.mission import MissionProtocol, MissionReply
 from simvehicle.autopilot.modes import FlightMode, LandedState, mode_from_set_mode
 from simvehicle.autopilot.offboard import decode_setpoint
-from simvehicle.autopilot.params import ParamProtocol, ParamStore, default_specs
+from simvehicle.autopilot.params import (
+    ParamProtocol,
+    ParamStore,
+    default_specs,
+    params_file_text,
+)
 from simvehicle.autopilot.reports import Reporter
 from simvehicle.autopilot.simcontrol import SIM_COMMANDS, handle_sim_command
 from simvehicle.autopilot.streams import (
@@ -179,6 +185,9 @@ class Autopilot:
             else:
                 rates = dict(ONBOARD_RATES_HZ, **dict(config.stream_rates_hz or {}))
             self._streams[link] = StreamScheduler(rates)
+        files = VirtualFiles({"/params.txt": lambda: params_file_text(
+            self.params, config.system_id, config.component_id)})
+        self._ftp = {link: FtpServer(self._codec, files) for link in config.links}
         self.missions = MissionProtocol(self._codec, config.mission_time_scale)
         self._retry = RetryFilter(config.command_retry_window_s)
         self._dt = 1.0 / config.physics_rate_hz
@@ -217,6 +226,9 @@ class Autopilot:
         self._flush_sink()
         out = self._pending
         self._pending = []
+        out.extend(self._param_protocol.poll(self._ext))  # link protocols: transport time
+        for link, ftp in self._ftp.items():
+            out.extend((link, m) for m in ftp.poll(self._ext))
         sample = self._step_index * self._dt
         frame = self._frame_due
         self._frame_due = False
@@ -241,7 +253,9 @@ class Autopilot:
         """Transport time at which poll() next has something to do."""
         if self._pending or self._sink.texts or self._sink.events or self._frame_due:
             return self._ext
-        mission_s = self.missions.next_timer_s()  # transport time (a link protocol)
+        mission_s = min(self.missions.next_timer_s(),  # transport time (link protocols)
+                        self._param_protocol.next_timer_s(),
+                        *(ftp.next_timer_s() for ftp in self._ftp.values()))
         if self.flight.frozen:  # the vehicle's clock stands still: heartbeat, missions
             return max(min(self._frozen_heartbeat_s + FROZEN_HEARTBEAT_PERIOD_S, mission_s),
                        self._ext)
@@ -530,13 +544,17 @@ class Autopilot:
         self.flight.accept_setpoint(decoded, self._now)
 
     def _on_param_request_list(self, msg: Any, link: str) -> None:
-        self._param_reply(self._param_protocol.request_list(), link)
+        self._param_reply(self._param_protocol.request_list(link, self._ext), link)
 
     def _on_param_request_read(self, msg: Any, link: str) -> None:
         self._param_reply(self._param_protocol.request_read(msg), link)
 
     def _on_param_set(self, msg: Any, link: str) -> None:
-        self._param_reply(self._param_protocol.set(msg), link)
+        self._param_reply(self._param_protocol.set(msg, link), link)
+
+    def _on_ftp(self, msg: Any, link: str) -> None:
+        for m in self._ftp[link].handle(msg, self._ext):
+            self._reply(link, m)
 
     def _param_reply(self, reply, link: str) -> None:
         if reply.problem:
@@ -775,6 +793,7 @@ _HANDLERS = {
     "PARAM_REQUEST_LIST": Autopilot._on_param_request_list,
     "PARAM_REQUEST_READ": Autopilot._on_param_request_read,
     "PARAM_SET": Autopilot._on_param_set,
+    "FILE_TRANSFER_PROTOCOL": Autopilot._on_ftp,
     "PING": Autopilot._on_ping,
     "TIMESYNC": Autopilot._on_timesync,
     "SET_POSITION_TARGET_GLOBAL_INT": Autopilot._on_setpoint_global,

@@ -6,28 +6,55 @@ value there *bytewise* (the four bytes of the little-endian int32 reinterpreted 
 not converted: 1 travels as the float 1.4e-45. :func:`encode_param_value` and
 :func:`decode_param_value` do that.
 
-Protocol (as PX4's MavlinkParametersManager): PARAM_REQUEST_LIST -> one PARAM_VALUE per
-parameter, in index order (index = position in the name-sorted table); PARAM_REQUEST_READ
-by name (param_index -1) or by index -> that PARAM_VALUE, nothing for an unknown one;
-PARAM_SET -> the value is stored and PARAM_VALUE with the new value goes to every link. A
-PARAM_SET whose param_type differs from the parameter's type is not applied ("param types
-mismatch param: NAME", as PX4 logs it; here also as a STATUSTEXT) and gets no PARAM_VALUE;
-a value outside the parameter's range or not finite is not applied either, and the current
-value is sent back (PX4's "unsupported param value").
+The table is PX4's whole parameter set as a ground station reads it from PX4 SITL (SIH
+quadrotor, default parameters; ``px4_params.csv`` beside this module says which PX4), plus
+the simulator's own SIM_* parameters. The parameters the simulator honours
+(:data:`PX4_PARAMS`, :data:`SIM_PARAMS`) have a range and a description and can be set; all
+others are served read-only with PX4's name, type and value: a PARAM_SET to one is not
+applied and is answered with the current value (and a STATUSTEXT saying the simulator ignores
+it). An honoured parameter keeps the simulator's default where it differs from PX4's
+(documented in its description); its type is always PX4's.
+
+Protocol (as PX4's MavlinkParametersManager): PARAM_REQUEST_LIST -> a PARAM_VALUE
+``_HASH_CHECK`` (index -1, UINT32: a CRC32 of the names and values, which QGroundControl
+compares with its cache), then one PARAM_VALUE per parameter in index order (index =
+position in the name-sorted table), paced like PX4 over UDP (:data:`LIST_BURST` every
+:data:`LIST_PERIOD_S` of link time) so that a client's UDP receive buffer is not flooded; a
+new request restarts the list (without the hash when one is running), and PARAM_SET of
+``_HASH_CHECK`` (the GCS has the list cached) stops it. PARAM_REQUEST_READ by name
+(param_index -1) or by index -> that PARAM_VALUE, nothing for an unknown one; PARAM_SET ->
+the value is stored and PARAM_VALUE with the new value goes to every link. A PARAM_SET whose
+param_type differs from the parameter's type is not applied ("param types mismatch param:
+NAME", as PX4 logs it; here also as a STATUSTEXT) and gets no PARAM_VALUE; a value outside
+the parameter's range or not finite is not applied either, and the current value is sent
+back (PX4's "unsupported param value").
 """
 
 from __future__ import annotations
 
+import csv
+import functools
 import math
 import struct
+import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 INT32 = mavlink2.MAV_PARAM_TYPE_INT32
 REAL32 = mavlink2.MAV_PARAM_TYPE_REAL32
+UINT32 = mavlink2.MAV_PARAM_TYPE_UINT32
 _TYPE_NAMES = {INT32: "INT32", REAL32: "REAL32"}
+PX4_TABLE = Path(__file__).with_name("px4_params.csv")
+HASH_PARAM = "_HASH_CHECK"
+LIST_BURST = 20
+LIST_PERIOD_S = 0.01
+"""PARAM_REQUEST_LIST pacing: this many PARAM_VALUEs per period (2000/s; PX4 SITL sends its
+904 in about 0.9 s over UDP, at most 20 per MAVLink loop)."""
+READ_ONLY_DOC = "PX4 parameter the simulator does not simulate (read-only, PX4's value)"
 
 
 @dataclass(frozen=True)
@@ -41,6 +68,7 @@ class ParamSpec:
     minimum: float
     maximum: float
     description: str
+    read_only: bool = False
 
     def __post_init__(self) -> None:
         if not 0 < len(self.name) <= 16:
@@ -116,11 +144,33 @@ SIM_PARAMS: tuple[ParamSpec, ...] = (
 )
 
 
+@functools.cache
+def px4_table() -> tuple[ParamSpec, ...]:
+    """PX4's parameters from ``px4_params.csv``, each read-only (see the module doc)."""
+    out = []
+    with PX4_TABLE.open(newline="") as f:
+        rows = csv.DictReader(line for line in f if not line.startswith("#"))
+        for row in rows:
+            ptype = {"INT32": INT32, "REAL32": REAL32}[row["type"]]
+            value = int(row["default"]) if ptype == INT32 else _f32(float(row["default"]))
+            out.append(ParamSpec(row["name"], ptype, value, -math.inf, math.inf,
+                                 READ_ONLY_DOC, read_only=True))
+    return tuple(out)
+
+
 def default_specs(
     lidar_noise_std_m: float = 0.0, lidar_dropout_prob: float = 0.0
 ) -> tuple[ParamSpec, ...]:
-    """The full table sorted by name (PX4 orders its parameter indices by name), with the
-    SIM_LIDAR_* defaults taken from the lidar configuration."""
+    """The full table sorted by name (PX4 orders its parameter indices by name): PX4's
+    parameters, the honoured ones replaced by their :data:`PX4_PARAMS` entry, plus
+    :data:`SIM_PARAMS` with the SIM_LIDAR_* defaults taken from the lidar configuration."""
+    table = {spec.name: spec for spec in px4_table()}
+    for spec in PX4_PARAMS:
+        px4 = table.get(spec.name)
+        if px4 is not None and px4.param_type != spec.param_type:
+            raise ValueError(f"{spec.name}: PX4's type is {_TYPE_NAMES[px4.param_type]}, "
+                             f"the simulator's {_TYPE_NAMES[spec.param_type]}")
+        table[spec.name] = spec
     sim = []
     for spec in SIM_PARAMS:
         if spec.name == "SIM_LIDAR_NOISE":
@@ -130,7 +180,8 @@ def default_specs(
             spec = _f(spec.name, lidar_dropout_prob, spec.minimum, spec.maximum,
                       spec.description)
         sim.append(spec)
-    return tuple(sorted(PX4_PARAMS + tuple(sim), key=lambda s: s.name))
+    table.update((spec.name, spec) for spec in sim)
+    return tuple(sorted(table.values(), key=lambda s: s.name))
 
 
 # ------------------------------------------------------------------------ wire encoding
@@ -209,6 +260,9 @@ class ParamStore:
         if name not in self._index:
             return f"unknown param: {name}"
         spec = self.spec(name)
+        if spec.read_only:
+            return (f"param {name} is not simulated: the simulator ignores it "
+                    f"(stays {self.get(name):g})")
         if not isinstance(value, int | float) or not math.isfinite(value):
             return f"unsupported param value: {name} = {value!r} (must be a finite number)"
         if spec.param_type == INT32 and value != int(value):
@@ -239,15 +293,27 @@ class ParamReply:
     changed: str = ""
 
 
+@dataclass
+class _ListRun:
+    """A PARAM_REQUEST_LIST in progress on one link."""
+
+    next_index: int  # -1: the _HASH_CHECK comes first
+    next_s: float
+
+
 class ParamProtocol:
     """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET over a :class:`ParamStore`.
 
-    ``codec`` is a pymavlink MAVLink instance used only to build messages.
+    ``codec`` is a pymavlink MAVLink instance used only to build messages. A list request
+    starts a paced run on its link: :meth:`poll` returns the PARAM_VALUEs due (link, msg),
+    :meth:`next_timer_s` when the next ones are due (the link's time, as given to
+    :meth:`request_list` and :meth:`poll`).
     """
 
     def __init__(self, store: ParamStore, codec) -> None:
         self.store = store
         self.codec = codec
+        self._runs: dict[str, _ListRun] = {}
 
     def value_message(self, name: str):
         s = self.store
@@ -260,8 +326,51 @@ class ParamProtocol:
             s.index(name),
         )
 
-    def request_list(self) -> ParamReply:
-        return ParamReply([self.value_message(spec.name) for spec in self.store.specs], [])
+    def hash_message(self):
+        """PX4's _HASH_CHECK PARAM_VALUE: CRC32 (PX4's crc32part) over every parameter's
+        name and 4-byte value in index order, the UINT32 carried bytewise, index -1."""
+        s = self.store
+        crc = 0
+        for spec in s.specs:
+            raw = struct.pack("<i" if spec.param_type == INT32 else "<f", s.get(spec.name))
+            crc = _crc32part(spec.name.encode("ascii") + raw, crc)
+        wire = struct.unpack("<f", struct.pack("<I", crc))[0]
+        return self.codec.param_value_encode(HASH_PARAM.encode("ascii"), wire, UINT32,
+                                             len(s), 0xFFFF)  # -1 as the uint16 field
+
+    def request_list(self, link: str = "", now_s: float = 0.0) -> ParamReply:
+        """Start (or restart) the list on ``link``; the messages come from :meth:`poll`."""
+        run = self._runs.get(link)
+        if run is None:
+            self._runs[link] = _ListRun(-1, now_s)
+        else:  # PX4: a restart skips the hash
+            run.next_index, run.next_s = 0, min(run.next_s, now_s)
+        return ParamReply([], [])
+
+    def list_running(self, link: str) -> bool:
+        return link in self._runs
+
+    def poll(self, now_s: float) -> list:
+        """(link, PARAM_VALUE) due by ``now_s``: LIST_BURST per LIST_PERIOD_S and link."""
+        out = []
+        count = len(self.store)
+        for link, run in list(self._runs.items()):
+            while run.next_s <= now_s and link in self._runs:
+                for _ in range(LIST_BURST):
+                    i = run.next_index
+                    run.next_index += 1
+                    if i < 0:
+                        out.append((link, self.hash_message()))
+                    else:
+                        out.append((link, self.value_message(self.store.specs[i].name)))
+                    if run.next_index >= count:
+                        del self._runs[link]
+                        break
+                run.next_s += LIST_PERIOD_S
+        return out
+
+    def next_timer_s(self) -> float:
+        return min((run.next_s for run in self._runs.values()), default=math.inf)
 
     def request_read(self, msg) -> ParamReply:
         s = self.store
@@ -271,13 +380,18 @@ class ParamProtocol:
                 return ParamReply([], [], f"param index {index} out of range 0..{len(s) - 1}")
             return ParamReply([self.value_message(s.specs[index].name)], [])
         name = param_id_str(msg.param_id)
+        if name == HASH_PARAM:
+            return ParamReply([self.hash_message()], [])
         if name not in s:
             return ParamReply([], [], f"unknown param: {name}")
         return ParamReply([self.value_message(name)], [])
 
-    def set(self, msg) -> ParamReply:
+    def set(self, msg, link: str = "") -> ParamReply:
         s = self.store
         name = param_id_str(msg.param_id)
+        if name == HASH_PARAM:  # the GCS has the list cached: stop sending it (PX4)
+            self._runs.pop(link, None)
+            return ParamReply([], [])
         if name not in s:
             return ParamReply([], [], f"unknown param: {name}")
         spec = s.spec(name)
@@ -288,9 +402,28 @@ class ParamProtocol:
                 f"param types mismatch param: {name} is {_TYPE_NAMES[spec.param_type]}, "
                 f"PARAM_SET sent {got}",
             )
+        if spec.read_only:
+            return ParamReply([self.value_message(name)], [], s.check(name, spec.default))
         value = decode_param_value(float(msg.param_value), spec.param_type)
         problem = s.check(name, value)
         if problem:
             return ParamReply([self.value_message(name)], [], problem)
         s.set(name, value)
         return ParamReply([], [self.value_message(name)], changed=name)
+
+
+def _crc32part(data: bytes, crc: int) -> int:
+    """PX4's crc32part (reflected CRC-32, no inversions)."""
+    return zlib.crc32(data, crc ^ 0xFFFFFFFF) ^ 0xFFFFFFFF
+
+
+def params_file_text(store: ParamStore, system_id: int, component_id: int) -> bytes:
+    """The current values in QGroundControl's parameter-file format (tab separated:
+    vehicle id, component id, name, value, MAV_PARAM_TYPE), in index order."""
+    lines = [f"# Onboard parameters for Vehicle {system_id}", "#",
+             "# Vehicle-Id Component-Id Name Value Type"]
+    for spec in store.specs:
+        v = store.get(spec.name)
+        text = str(int(v)) if spec.param_type == INT32 else str(np.float32(v))
+        lines.append(f"{system_id}\t{component_id}\t{spec.name}\t{text}\t{spec.param_type}")
+    return ("\n".join(lines) + "\n").encode("ascii")

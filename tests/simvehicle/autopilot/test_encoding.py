@@ -106,8 +106,9 @@ def test_param_value_golden_bytes_with_bytewise_int32():
     msg = ParamProtocol(store, mavlink2.MAVLink(None, 1, 1)).value_message("COM_OBL_RC_ACT")
     packed = msg.pack(mavlink2.MAVLink(None, 1, 1))
     assert packed.hex() == (
-        # param_count 30 (0x1e): the table with the mission / Return parameters
-        "fd190000000101160000040000001e000500434f4d5f4f424c5f52435f4143540000064325"
+        # param_count 907 (0x038b): PX4 SITL's 904 parameters plus SIM_COLLIDE and
+        # SIM_LIDAR_*; COM_OBL_RC_ACT is index 277 (0x0115) of the name-sorted table
+        "fd190000000101160000040000008b031501434f4d5f4f424c5f52435f414354000006c4b0"
     )
     value_bytes = packed[10:14]
     assert struct.unpack("<i", value_bytes)[0] == 4  # the int's bytes, not 4.0

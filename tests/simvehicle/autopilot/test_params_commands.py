@@ -24,7 +24,11 @@ def _param_values(pair, name=None):
 
 def test_request_list_sends_every_parameter_once_in_index_order(pair):
     pair.send(pair.client.param_request_list_encode(1, 1))
+    pair.advance(pair.t + 1.0)  # paced: LIST_BURST values every LIST_PERIOD_S
     values = _param_values(pair)
+    hash_check = values.pop(0)  # PX4 sends _HASH_CHECK (index -1, UINT32) first
+    assert (hash_check.param_id, hash_check.param_index) == ("_HASH_CHECK", 65535)
+    assert hash_check.param_type == mavlink2.MAV_PARAM_TYPE_UINT32
     count = len(pair.ap.params)
     assert len(values) == count
     assert [m.param_index for m in values] == list(range(count))
