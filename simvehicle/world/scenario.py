@@ -2,7 +2,7 @@
 
 A scenario is plain data (a frozen dataclass). It comes from a TOML file (human-editable,
 validated with errors that name the line and the field), from a built-in name
-(``empty-room``, ``paper-room``: the curriculum's rooms; ``open``: a 200 m x 200 m area
+(``empty-room``, ``paper-room``: the curriculum's rooms; ``open``: a 4 km x 4 km area
 without obstacles for generic PX4 clients), or from the seeded procedural generator
 (:mod:`simvehicle.world.procedural`).
 
@@ -57,6 +57,8 @@ from simvehicle.world.geometry import Box, Cylinder, Geometry
 BUILTIN_NAMES = ("empty-room", "paper-room", "pillar-forest", "cross-wall", "l-walls", "hall",
                  "open")
 LOCAL_ORIGINS = ("corner", "spawn")
+SAFEST_POINT_CELLS = 1000
+"""safest_point's grid has at most about this many points along each axis."""
 
 
 class ScenarioError(ValueError):
@@ -154,8 +156,10 @@ class Scenario:
 
 def safest_point(scenario: Scenario, step_m: float = 0.25) -> tuple[float, float]:
     """The free point with the most clearance from walls and obstacles (room frame m), on
-    a ``step_m`` grid; among equals the one nearest the room centre. A safe default spawn:
-    never a corner."""
+    a ``step_m`` grid (coarser where the room is so large that it would hold more than
+    :data:`SAFEST_POINT_CELLS` points per axis); among equals the one nearest the room
+    centre. A safe default spawn: never a corner."""
+    step_m = max(step_m, max(scenario.size_n_m, scenario.size_e_m) / SAFEST_POINT_CELLS)
     n = np.arange(0.0, scenario.size_n_m + 1e-9, step_m)
     e = np.arange(0.0, scenario.size_e_m + 1e-9, step_m)
     grid = np.stack(np.meshgrid(n, e, indexing="ij"), axis=-1).reshape(-1, 2)

@@ -46,7 +46,7 @@ def test_safe_spawn_is_the_point_with_most_clearance_not_a_corner():
     clearance = float(room.geometry.clearance([[n, e]])[0])
     first = float(room.geometry.clearance(room.points_ne_m[:1])[0])
     assert clearance > 4.0 and clearance > first  # the first candidate point: 3 m
-    assert safest_point(load_scenario("open")) == (100.0, 100.0)
+    assert safest_point(load_scenario("open")) == (2000.0, 2000.0)
 
 
 def test_spawn_settings_per_instance_and_the_default():
@@ -85,7 +85,7 @@ def test_open_scenario_boots_at_its_centre_with_px4s_local_origin(sim_factory, c
     assert (home.x, home.y) == pytest.approx((0.0, 0.0), abs=1e-3)
     g = c.wait("GLOBAL_POSITION_INT")
     assert (g.lat, g.lon) == (round(PX4_SITL_HOME[0] * 1e7), round(PX4_SITL_HOME[1] * 1e7))
-    assert sim.call(lambda: sim.endpoint.core.position) == pytest.approx((100.0, 100.0, 0.0))
+    assert sim.call(lambda: sim.endpoint.core.position) == pytest.approx((2000.0, 2000.0, 0.0))
 
     # offboard_position_ned's flow: from the ground, a position setpoint, Offboard, climb
     assert c.arm().result == M.MAV_RESULT_ACCEPTED
@@ -103,7 +103,7 @@ def test_open_scenario_boots_at_its_centre_with_px4s_local_origin(sim_factory, c
     p = c.local_position()
     assert (p.x, p.y, p.z) == pytest.approx((5.0, 10.0, -5.0), abs=0.15)
     assert sim.call(lambda: sim.endpoint.core.position) == pytest.approx(
-        (105.0, 110.0, -5.0), abs=0.15)
+        (2005.0, 2010.0, -5.0), abs=0.15)
     assert sim.call(lambda: sim.endpoint.core.crash_count) == 0
 
     # goto 30 m north of home (a global point): local (30, 0)

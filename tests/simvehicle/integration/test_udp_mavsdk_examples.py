@@ -148,4 +148,4 @@ def test_mavsdk_offboard_examples_fly_in_the_open_scenario(sim_factory):
     assert log["global"] == pytest.approx((0.0, 20.0, -4.0), abs=0.3)
     assert sim.call(lambda: sim.endpoint.core.crash_count) == 0
     room = sim.call(lambda: sim.endpoint.core.position)
-    assert math.hypot(room[0] - 100.0, room[1] - 120.0) < 0.5  # landed where the global point is
+    assert math.hypot(room[0] - 2000.0, room[1] - 2020.0) < 0.5  # landed where the global point is

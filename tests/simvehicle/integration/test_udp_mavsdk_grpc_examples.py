@@ -8,9 +8,9 @@ the example's order: takeoff_and_land, offboard_velocity_ned, offboard_velocity_
 offboard_position_ned, goto (``Action.goto_location``), mission (three waypoints,
 ``set_return_to_launch_after_mission(True)``) and all_params. What changed from the
 examples: the import, the connection address, the sleeps (the example's seconds are
-simulated seconds here, slept as seconds / speed factor), the goto target (the example's
-is 190 m west of home, outside the open scenario's 200 m x 200 m) and waits with timeouts
-where an example prints or loops forever. The path flown is asserted from the client's own
+simulated seconds here, slept as seconds / speed factor) and waits with timeouts where
+an example prints or loops forever; goto flies to the example's own point (about 190 m
+west of home, well inside the open scenario's 4 km x 4 km). The path flown is asserted from the client's own
 telemetry (``position_velocity_ned`` and ``attitude_euler``, asked for at 20 / 10 Hz
 simulated) and from the simulator's true position; the estimate error is off, so
 telemetry is exact. The bounds follow the vehicle's response (the PX4 SIH fit of
@@ -61,7 +61,7 @@ pytestmark = [
 OFFBOARD_SPEED = 4.0
 AUTO_SPEED = 8.0
 GEO = FlatEarth(*PX4_SITL_HOME)
-SPAWN_ROOM_NE = (100.0, 100.0)  # the open scenario's centre: local (0, 0)
+SPAWN_ROOM_NE = (2000.0, 2000.0)  # the open scenario's centre: local (0, 0)
 NAN = float("nan")
 
 
@@ -491,13 +491,15 @@ def test_offboard_position_ned(flight):
 
 # -------------------------------------------------------------------------------- goto
 
-GOTO_NE_M = (-15.0, -40.0)  # inside the open scenario; the example's point is 190 m west
+GOTO_LAT_LON = (47.397606, 8.543060)  # the example's point: about 190 m west of home
+GOTO_NE_M = GEO.room_to_local(*GEO.to_room_ne(*GOTO_LAT_LON))
 GOTO_UP_M = 20.0  # the example flies 20 m above home
 
 
 def test_goto_location(flight):
     f = flight(AUTO_SPEED)
-    lat, lon, _ = GEO.to_global_deg(*GOTO_NE_M, 0.0)
+    lat, lon = GOTO_LAT_LON
+    assert GOTO_NE_M == pytest.approx((-15.1, -190.8), abs=0.5)
 
     async def script(f: Flight):
         drone = f.drone
@@ -513,7 +515,7 @@ def test_goto_location(flight):
         f.mark("goto")
         await drone.action.goto_location(lat, lon, absolute_altitude + GOTO_UP_M, 0.0)
         # the example stays connected forever; wait until the vehicle holds at the point
-        f.marks["arrived"] = (await _settled(f, (*GOTO_NE_M, -GOTO_UP_M), 0.1, 40.0),)
+        f.marks["arrived"] = (await _settled(f, (*GOTO_NE_M, -GOTO_UP_M), 0.1, 90.0),)
         f.mark("there")
         f.marks["mode"] = (await first_match(drone.telemetry.flight_mode(), lambda x: True, 5.0,
                                          "flight mode"),)
