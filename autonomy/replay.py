@@ -35,11 +35,11 @@ import numpy as np
 from autonomy.estimator import EstimatorConfig, UpdateResult, VehicleEstimator
 from autonomy.link.base import LinkError, TelemetryHub, VehicleLink
 from autonomy.link.tlog import Tlog
+from autonomy.link.topology import ROLE_AUTOPILOT, ROLE_RANGE
 from autonomy.policy import Policy
 from autonomy.runtime import FLIGHT_LOG, PolicyRuntime, RuntimeConfig, feed_pipeline
 from autonomy.safety import SafetyShield
 
-MAV_AUTOPILOT_INVALID = 8
 PX4_OFFBOARD = (6, 0)
 SETTLE_S = 1.0  # errors are scored from this long after the estimator initialises
 
@@ -47,8 +47,9 @@ SETTLE_S = 1.0  # errors are scored from this long after the estimator initialis
 class ReplayLink(TelemetryHub, VehicleLink):
     """A vehicle link fed from a log: telemetry as a live link has it, no transport.
 
-    The autopilot is the first system whose component 1 sends a HEARTBEAT from a real
-    autopilot, as the pymavlink link chooses; messages of other systems are ignored.
+    Messages are routed by the component they came from exactly as a live link routes them
+    (:mod:`autonomy.link.topology`: the autopilot's state from the autopilot alone, range
+    data from every component of its system merged, duplicate frames dropped).
     ``telemetry_age_s`` is measured on the recorded receive clock. Commands raise
     :class:`LinkError`; ``set_velocity_body`` stores the setpoint in ``setpoint``.
     """
@@ -63,16 +64,9 @@ class ReplayLink(TelemetryHub, VehicleLink):
     def receive(self, msg: Any, wall_s: float) -> bool:
         """Take one recorded message; True when it is from the autopilot's system."""
         self.now_wall_s = wall_s
-        name = msg.get_type()
-        if (self.target_system == 0 and name == "HEARTBEAT" and msg.get_srcComponent() == 1
-                and msg.autopilot != MAV_AUTOPILOT_INVALID):
-            self.target_system = msg.get_srcSystem()
-        if self.target_system == 0 or msg.get_srcSystem() != self.target_system:
-            return False
-        self._record(name, msg)
-        self._last_rx_wall = wall_s
-        self._fan_out(msg)
-        return True
+        role = self._ingest(msg, duplicate_key=(msg.get_seq(), msg.get_crc()), now_s=wall_s)
+        self.target_system = self.topology.target_system
+        return role in (ROLE_AUTOPILOT, ROLE_RANGE)
 
     @property
     def telemetry_age_s(self) -> float:

@@ -4,7 +4,8 @@ A :class:`VehicleLink` hides the MAVLink library behind four capabilities, named
 MAVSDK's plugins so a second backend can sit behind the same interface:
 
 * telemetry — the latest decoded LOCAL_POSITION_NED / ATTITUDE / OBSTACLE_DISTANCE /
-  HEARTBEAT / EXTENDED_SYS_STATE (``latest(name)``), the vehicle clock (``vehicle_time_s``,
+  HEARTBEAT / EXTENDED_SYS_STATE (``latest(name)``; vehicle state from the autopilot
+  component alone, range data from every component merged: :mod:`autonomy.link.topology`), the vehicle clock (``vehicle_time_s``,
   from ``time_boot_ms``), the wall age of the newest telemetry (``telemetry_age_s``), and
   every received message as an asyncio queue (``subscribe``) or a callback (``add_listener``);
 * action — ``arm``, ``disarm``, ``takeoff``, ``land``, ``hold``;
@@ -27,6 +28,15 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+from autonomy.link.ranges import RangeMergeConfig, RangeMerger
+from autonomy.link.topology import (
+    RANGE_MESSAGES,
+    ROLE_AUTOPILOT,
+    ROLE_DUPLICATE,
+    ROLE_RANGE,
+    LinkTopology,
+)
 
 MAV_RESULT_NAMES = {
     0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
@@ -108,24 +118,95 @@ Listener = Callable[[Any], None]
 
 
 class TelemetryHub:
-    """The telemetry half of a link, shared by the backends: the newest message of each
-    type, subscriber queues (oldest dropped when full), listeners, the wall time of the
-    last message and the vehicle clock. A backend calls :meth:`_record` then
-    :meth:`_fan_out` for each message from its autopilot."""
+    """The telemetry half of a link, shared by the backends: who sent what
+    (:class:`~autonomy.link.topology.LinkTopology`), the newest autopilot message of each
+    type, the merged range scan (:class:`~autonomy.link.ranges.RangeMerger`), subscriber
+    queues (oldest dropped when full), listeners, the wall time of the autopilot's last
+    message and the vehicle clock. A backend passes every decoded message to
+    :meth:`_ingest`; only the autopilot's messages and the merged OBSTACLE_DISTANCE (plus
+    each DISTANCE_SENSOR, from any component of the vehicle) reach ``latest``, the queues
+    and the listeners."""
 
-    def _init_telemetry(self) -> None:
+    def _init_telemetry(self, target_system: int = 0,
+                        ranges: RangeMergeConfig | None = None) -> None:
         self._latest: dict[str, Any] = {}
         self._queues: list[asyncio.Queue] = []
         self._listeners: list[Listener] = []
         self._last_rx_wall = -math.inf
         self._vehicle_time_s: float | None = None
+        self.link_events: list[str] = []
+        self._event_sinks: list[Callable[[str], None]] = []
+        self.topology = LinkTopology(target_system, on_event=self._link_event)
+        self.ranges = RangeMerger(_obstacle_distance_message, ranges, on_event=self._link_event)
+        self._merged_scan: Any = None
 
-    def _record(self, name: str, msg: Any) -> None:
-        self._last_rx_wall = time.monotonic()
-        t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None:
-            self._vehicle_time_s = t_ms / 1000.0
-        self._latest[name] = msg
+    # ---------------------------------------------------------------- link events
+    def _link_event(self, text: str) -> None:
+        self.link_events.append(text)
+        for sink in self._event_sinks:
+            sink(text)
+
+    def add_event_sink(self, callback: Callable[[str], None]) -> None:
+        """Call ``callback(text)`` for each link event (a GCS, another component or a second
+        route appeared, a second range source ...); the ones so far are replayed first."""
+        for text in self.link_events:
+            callback(text)
+        self._event_sinks.append(callback)
+
+    # ---------------------------------------------------------------- routing
+    def _ingest(self, msg: Any, address: Any = None,
+                duplicate_key: tuple[int, int] | None = None, now_s: float | None = None) -> str:
+        """Route one decoded message by the component it came from (see
+        :mod:`autonomy.link.topology`); returns its role. ``duplicate_key``: (sequence,
+        checksum) of its frame, to drop a second copy (None: not checked here). ``now_s``:
+        the receive time on the wall clock (time.monotonic() when None; a replay passes the
+        recorded one)."""
+        now = time.monotonic() if now_s is None else float(now_s)
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        topo = self.topology
+        if duplicate_key is not None and \
+                topo.is_duplicate(src_sys, src_comp, duplicate_key, now):
+            return ROLE_DUPLICATE
+        name = msg.get_type()
+        if name == "HEARTBEAT":
+            role = topo.classify(name, src_sys, src_comp, mav_type=int(msg.type),
+                                 autopilot=int(msg.autopilot), address=address, now_s=now)
+        else:
+            role = topo.classify(name, src_sys, src_comp, address=address, now_s=now)
+        if role == ROLE_AUTOPILOT:
+            self._last_rx_wall = now
+            t_ms = getattr(msg, "time_boot_ms", None)
+            if t_ms is not None:
+                self._vehicle_time_s = t_ms / 1000.0
+            if name in RANGE_MESSAGES:
+                self._range(msg, src_sys, src_comp)
+                return role
+            self._latest[name] = msg
+            self._on_autopilot_message(msg)
+            self._fan_out(msg)
+        elif role == ROLE_RANGE:
+            self._range(msg, src_sys, src_comp)
+        return role
+
+    def _range(self, msg: Any, src_sys: int, src_comp: int) -> None:
+        """One range message from any component of the vehicle: DISTANCE_SENSOR is kept and
+        delivered as it is; both feed the merger, whose scan is delivered when it changed."""
+        if msg.get_type() == "DISTANCE_SENSOR":
+            self._latest["DISTANCE_SENSOR"] = msg
+            self._fan_out(msg)
+        t = self._vehicle_time_s
+        if t is None:
+            return
+        att = self._latest.get("ATTITUDE")
+        merged = self.ranges.add(msg, src_sys, src_comp, t,
+                                 float(att.yaw) if att is not None else None)
+        if merged is not None and merged is not self._merged_scan:
+            self._merged_scan = merged
+            self._latest["OBSTACLE_DISTANCE"] = merged
+            self._fan_out(merged)
+
+    def _on_autopilot_message(self, msg: Any) -> None:
+        """Backend hook: one message from the autopilot, before it is fanned out."""
 
     def _fan_out(self, msg: Any) -> None:
         for q in self._queues:
@@ -158,6 +239,17 @@ class TelemetryHub:
     @property
     def vehicle_time_s(self) -> float | None:
         return self._vehicle_time_s
+
+
+def _obstacle_distance_message(**fields: Any) -> Any:
+    """A merged OBSTACLE_DISTANCE as a pymavlink message (header: system 0, component 0 =
+    made by the link, not received)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    msg = mavlink2.MAVLink_obstacle_distance_message(**fields)
+    msg._header = mavlink2.MAVLink_header(mavlink2.MAVLINK_MSG_ID_OBSTACLE_DISTANCE,
+                                          srcSystem=0, srcComponent=0)
+    return msg
 
 
 class VehicleLink(ABC):

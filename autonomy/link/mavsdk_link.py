@@ -68,7 +68,9 @@ from autonomy.link.base import (  # noqa: E402
     VehicleLink,
     VelocityBodySetpoint,
 )
+from autonomy.link.frames import split_frames  # noqa: E402
 from autonomy.link.pymavlink_link import parse_url  # noqa: E402
+from autonomy.link.topology import ROLE_AUTOPILOT, ROLE_RANGE, LinkTopology  # noqa: E402
 
 DEFAULT_MESSAGES = ("HEARTBEAT", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED", "ATTITUDE",
                     "OBSTACLE_DISTANCE", "DISTANCE_SENSOR", "STATUSTEXT")
@@ -76,6 +78,7 @@ MAVSDK_SETPOINT_PERIOD_S = 0.05  # MAVSDK's offboard resend interval (SEND_INTER
 SETPOINT_LEAD_S = 0.25  # stream this long before asking for OFFBOARD
 _SCHEMES = ("udpin", "udpout", "serial", "tcpin", "tcpout")
 
+MAV_AUTOPILOT_INVALID = 8
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
@@ -193,16 +196,121 @@ def decode_direct_message(name: str, system_id: int, component_id: int,
     return msg
 
 
+class _RawUdp(asyncio.DatagramProtocol):
+    def __init__(self, owner: RawUdpTransport) -> None:
+        self.owner = owner
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.owner._received(data, addr)
+
+    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
+        pass
+
+
+class RawUdpTransport:
+    """The UDP side of a MAVSDK ``raw://`` connection, so that MAVSDK talks to the autopilot
+    and not to every address its system speaks from.
+
+    MAVSDK's own UDP connection sends each outgoing message to every remote address a
+    message of the target system came from (MAVSDK ``udp_connection.cpp``, "Send the message
+    to all the remotes"): with a bridge, a camera or a relay speaking as system 1 from its
+    own port, commands and setpoints go to them too, and a relaying one delivers them to the
+    autopilot twice. Here the link owns the socket: every received frame's header is read
+    (:mod:`autonomy.link.frames`), second copies of a frame are dropped
+    (:meth:`LinkTopology.is_duplicate`), the rest go to MAVSDK
+    (``pass_received_raw_bytes``), and MAVSDK's outgoing bytes go to the address the
+    autopilot's frames come from (before the first autopilot heartbeat: whoever spoke last;
+    ``udpout``: the fixed address). MAVSDK calls the send callback on its own thread; the
+    datagram is handed to the event loop (``call_soon_threadsafe``)."""
+
+    def __init__(self, url: str, topology: LinkTopology) -> None:
+        self.url = parse_url(url)
+        self.topology = topology
+        self._transport: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._mavsdk: Any = None
+        self._peer: Any = None
+        self._autopilot_peer: Any = None
+        self._autopilot: tuple[int, int] | None = None
+        self._handle: Any = None
+        self.sent = 0
+        self.junk_bytes = 0
+
+    async def open(self, loop: asyncio.AbstractEventLoop, mavsdk: Any) -> None:
+        self._loop = loop
+        self._mavsdk = mavsdk
+        u = self.url
+        if u.scheme == "udpin":
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _RawUdp(self), local_addr=(u.host, u.port))
+        else:
+            self._peer = (u.host, u.port)
+            self._transport, _ = await loop.create_datagram_endpoint(
+                lambda: _RawUdp(self), remote_addr=(u.host, u.port))
+        self._handle = mavsdk.subscribe_raw_bytes_to_be_sent(self._to_send)
+
+    def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    def _to_send(self, data: bytes) -> None:  # MAVSDK's thread
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(self._send, data)
+
+    def _send(self, data: bytes) -> None:
+        if self._transport is None:
+            return
+        if self.url.scheme == "udpout":
+            self._transport.sendto(data)
+        else:
+            peer = self._autopilot_peer or self._peer
+            if peer is None:
+                return
+            self._transport.sendto(data, peer)
+        self.sent += 1
+
+    def _received(self, data: bytes, addr: Any) -> None:
+        if self._mavsdk is None or self._transport is None:
+            return
+        frames, junk = split_frames(data)
+        self.junk_bytes += junk
+        keep: list[bytes] = []
+        topo = self.topology
+        for f in frames:
+            if topo.is_duplicate(f.system_id, f.component_id, (f.seq, f.checksum)):
+                continue
+            keep.append(data[f.start:f.end])
+            src = (f.system_id, f.component_id)
+            hb = f.heartbeat_autopilot()
+            if self._autopilot is None and hb is not None and hb[1] != MAV_AUTOPILOT_INVALID \
+                    and topo.target_system in (0, f.system_id):
+                self._autopilot = src
+            if src == self._autopilot:
+                self._autopilot_peer = addr
+            elif self._autopilot is None:
+                self._peer = addr
+        if keep:
+            self._mavsdk.pass_received_raw_bytes(b"".join(keep))
+
+
 class MavsdkLink(TelemetryHub, VehicleLink):
     """One autopilot through MAVSDK; see the module docstring.
 
     url: MAVSDK connection URL (``udpin://0.0.0.0:14540`` for PX4 SITL / the simulated
     vehicle). messages: MAVLink message names delivered to ``latest``/``subscribe``.
     tlog_path: record the delivered messages there (re-encoded). signing_key must be None.
+    raw_transport: for udpin/udpout URLs, carry MAVSDK's bytes over the link's own socket
+    (:class:`RawUdpTransport`: copies dropped, commands to the autopilot's address only);
+    False = MAVSDK's own UDP connection, which sends to every address system 1 spoke from.
     """
 
     def __init__(self, url: str, *, messages: Sequence[str] = DEFAULT_MESSAGES,
-                 tlog_path: str | Path | None = None, signing_key: bytes | None = None) -> None:
+                 tlog_path: str | Path | None = None, signing_key: bytes | None = None,
+                 raw_transport: bool = True) -> None:
         self.url = check_mavsdk_url(url)
         if signing_key is not None:
             raise ValueError("MAVLink signing is not available with the mavsdk backend; "
@@ -228,6 +336,9 @@ class MavsdkLink(TelemetryHub, VehicleLink):
         self._loop: asyncio.AbstractEventLoop | None = None
         self.target_system = 0
         self._init_telemetry()
+        scheme = self.url.split("://", 1)[0]
+        self._raw = RawUdpTransport(self.url, self.topology) \
+            if scheme in ("udpin", "udpout") and raw_transport else None
         self._setpoint = VelocityBodySetpoint()
         self._streaming = False
         self._sent_before = 0
@@ -253,8 +364,16 @@ class MavsdkLink(TelemetryHub, VehicleLink):
             m["ComponentType"].COMPANION_COMPUTER)
         self._mavsdk = m["Mavsdk"](config)
         try:
-            await self._mavsdk.add_any_connection(self.url)
-        except m["MavsdkConnectionError"] as exc:
+            if self._raw is not None:
+                native = getattr(self._mavsdk, "_mavsdk", None)
+                if native is None or not hasattr(native, "pass_received_raw_bytes"):
+                    raise LinkError("this mavsdk version has no raw connection; the mavsdk "
+                                    "backend needs mavsdk 4.x")
+                await self._mavsdk.add_any_connection("raw://")
+                await self._raw.open(self._loop, native)
+            else:
+                await self._mavsdk.add_any_connection(self.url)
+        except (m["MavsdkConnectionError"], OSError) as exc:
             await self.close()
             raise LinkError(f"MAVSDK cannot open {self.url}: {exc}; is the port free and the "
                             "address right?") from None
@@ -305,6 +424,8 @@ class MavsdkLink(TelemetryHub, VehicleLink):
         if self._mavsdk is not None:
             self._mavsdk.destroy()  # also releases the system and its plugins
             self._mavsdk = None
+        if self._raw is not None:
+            self._raw.close()
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
@@ -320,16 +441,16 @@ class MavsdkLink(TelemetryHub, VehicleLink):
             self.bad_messages += 1
             return
         name = raw.message_name
-        if name == "HEARTBEAT" and raw.component_id != 1:
-            return  # armed state and mode come from the autopilot component only
+        key = None if self._raw is not None else (0, hash((name, raw.fields_json)))
+        role = self._ingest(msg, None, key)
+        if role not in (ROLE_AUTOPILOT, ROLE_RANGE):
+            return  # another component's or system's, or a copy (see autonomy.link.topology)
         self.last_arrival_s = arrival_s
-        self._record(name, msg)
         if self._tlog is not None:
             codec = self._tlog_codec
             codec.srcSystem, codec.srcComponent = raw.system_id, raw.component_id
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(msg.pack(codec)))
             codec.seq = (codec.seq + 1) % 256
-        self._fan_out(msg)
 
     # ---------------------------------------------------------------- action
     def _require_open(self) -> None:

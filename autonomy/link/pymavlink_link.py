@@ -3,7 +3,9 @@
 URLs (see ``parse_url``):
 
 * ``udpin://HOST:PORT`` — bind HOST:PORT (``0.0.0.0:14540`` is PX4 SITL's offboard API
-  port) and reply to whoever spoke last, as PX4's own clients do;
+  port) and reply to the address the autopilot's own frames come from (before its first
+  heartbeat: whoever spoke last), so a bridge, a camera or a relay speaking as the same
+  system from another address never receives the commands in the autopilot's stead;
 * ``udpout://HOST:PORT`` — send to HOST:PORT from an ephemeral port;
 * ``serial://DEVICE:BAUD`` — e.g. ``serial:///dev/ttyACM0:921600``; needs pyserial.
 
@@ -47,6 +49,7 @@ from autonomy.link.base import (  # noqa: E402
     VehicleLink,
     VelocityBodySetpoint,
 )
+from autonomy.link.topology import ROLE_AUTOPILOT  # noqa: E402
 
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_FRAME_BODY_NED = 8
@@ -119,7 +122,9 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
     """MAVLink 2 link to one PX4-like autopilot; see the module docstring.
 
     target_system: the autopilot's system id; 0 = take it from the first autopilot heartbeat
-    (component 1). setpoint_rate_hz: offboard stream rate (>= 20). signing_key: 32 bytes.
+    (the component whose HEARTBEAT has autopilot != INVALID; component 1 on PX4). Commands
+    go to that component, at the address its frames come from; see
+    :mod:`autonomy.link.topology` for what is read from whom. setpoint_rate_hz: offboard stream rate (>= 20). signing_key: 32 bytes.
     tlog_path: record every received frame there.
     """
 
@@ -151,7 +156,7 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
         self._serial_thread: threading.Thread | None = None
         self._peer: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._init_telemetry()
+        self._init_telemetry(target_system)
         self._acks: dict[int, list[asyncio.Future]] = {}
         self._param_waiters: dict[str, list[asyncio.Future]] = {}
         self._tasks: list[asyncio.Task] = []
@@ -256,24 +261,32 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1
                 continue
-            if self.url.scheme == "udpin" and addr is not None:
-                self._peer = addr
-            self._handle(msg)
+            if self.url.scheme == "udpin" and addr is not None and \
+                    not self.topology.autopilot_known:
+                self._peer = addr  # until the autopilot is known: whoever spoke last
+            self._handle(msg, addr)
 
-    def _handle(self, msg: Any) -> None:
+    def _handle(self, msg: Any, addr: Any = None) -> None:
+        """One received message: recorded to the tlog (every frame, as received), then
+        routed by its source (:meth:`TelemetryHub._ingest`). Commands go to the address the
+        autopilot's own frames come from, never to another component's."""
         if self._tlog is not None:
             self._tlog.write(struct.pack(">Q", int(time.time() * 1e6)) + bytes(msg.get_msgbuf()))
-        name = msg.get_type()
-        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
-        if name == "HEARTBEAT" and src_comp == 1 and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID:
-            if self.target_system == 0:
-                self.target_system = src_sys
-            if src_sys == self.target_system:
-                self._connected.set()
-        if self.target_system == 0 or src_sys != self.target_system:
+        role = self._ingest(msg, addr, (msg.get_seq(), msg.get_crc()))
+        if role != ROLE_AUTOPILOT:
             return
-        self._record(name, msg)
+        self.target_system = self.topology.target_system
+        if self.url.scheme == "udpin" and addr is not None:
+            self._peer = addr
+        if not self._connected.is_set():
+            self.target_component = self.topology.autopilot_component or 1
+            self._connected.set()
+
+    def _on_autopilot_message(self, msg: Any) -> None:
+        name = msg.get_type()
         if name == "COMMAND_ACK":
+            if not _addressed_to(msg, self.mav.srcSystem, self.mav.srcComponent):
+                return  # the autopilot answering a GCS or another onboard computer
             for fut in self._acks.get(msg.command, []):
                 if not fut.done():
                     fut.set_result(msg)
@@ -282,7 +295,6 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
             for fut in self._param_waiters.get(pid, []):
                 if not fut.done():
                     fut.set_result(msg)
-        self._fan_out(msg)
 
     async def _heartbeat_loop(self) -> None:
         while True:
@@ -483,6 +495,13 @@ _INT_TYPES = {
     mavlink2.MAV_PARAM_TYPE_UINT16: "<H", mavlink2.MAV_PARAM_TYPE_INT16: "<h",
     mavlink2.MAV_PARAM_TYPE_UINT32: "<I", mavlink2.MAV_PARAM_TYPE_INT32: "<i",
 }
+
+
+def _addressed_to(msg: Any, system_id: int, component_id: int) -> bool:
+    """A COMMAND_ACK's (MAVLink 2 extension) target is us, or unset (0: MAVLink 1 senders)."""
+    ts = int(getattr(msg, "target_system", 0) or 0)
+    tc = int(getattr(msg, "target_component", 0) or 0)
+    return ts in (0, system_id) and tc in (0, component_id)
 
 
 def _param_id(raw: Any) -> str:
