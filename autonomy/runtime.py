@@ -316,6 +316,9 @@ class PolicyRuntime:
         """The whole flight: (arm + takeoff), offboard, goals, then hold (or land)."""
         self._open_log()
         self._ensure_queue()
+        # what the link learns of the MAVLink system (a GCS, other components, a second
+        # route, a second range source) goes into the flight log as it happens
+        self.link.add_event_sink(lambda text: self.event(text, source="link"))
         try:
             if takeoff:
                 await self.takeoff()

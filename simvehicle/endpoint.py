@@ -368,6 +368,7 @@ class UdpLink(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self._sock: socket.socket | None = None
         self._via_transport = False  # the socket was full: queue in asyncio until drained
+        self._mirrors: list[Callable[[bytes], None]] = []
         self._closed = False
 
     async def open(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -426,6 +427,21 @@ class UdpLink(asyncio.DatagramProtocol):
         if msgs:
             self._on_messages(self.name, msgs)
 
+    def inject(self, datagram: bytes) -> None:
+        """Take ``datagram`` as if it had arrived, without moving the peer: what another
+        component on the vehicle's bus or a second route hands the vehicle."""
+        if self._closed:
+            return
+        self.stats.datagrams_in += 1
+        self.stats.bytes_in += len(datagram)
+        msgs = self.codec.parse(datagram)
+        if msgs:
+            self._on_messages(self.name, msgs)
+
+    def add_mirror(self, callback: Callable[[bytes], None]) -> None:
+        """Call ``callback(datagram)`` with every datagram sent to the peer (a second route)."""
+        self._mirrors.append(callback)
+
     def send_one(self, msg: Any) -> None:
         """Pack ``msg`` and send it as one datagram to the current peer."""
         if self._closed or self.transport is None:
@@ -479,6 +495,8 @@ class UdpLink(asyncio.DatagramProtocol):
             return
         self.stats.datagrams_out += 1
         self.stats.bytes_out += len(datagram)
+        for mirror in self._mirrors:
+            mirror(datagram)
 
     def fault_stats(self) -> dict[str, dict[str, int] | None]:
         """Counters of the incoming ("in") and outgoing ("out") fault models (None: off)."""

@@ -79,6 +79,9 @@ class SimSettings:
     spawn: tuple[SpawnSpec, ...] = (SPAWN_SAFE,)
     # API-link stream rates from the first message on: (message name, Hz; 0 = off)
     stream_rates_hz: tuple[tuple[str, float], ...] = ()
+    # other MAVLink components beside each vehicle (simvehicle.components) and a second route
+    components: tuple[str, ...] = ()
+    duplicate_route: bool = False
 
     def spawn_of(self, instance: int) -> SpawnSpec:
         return self.spawn[min(instance, len(self.spawn) - 1)]
@@ -110,6 +113,13 @@ class SimSettings:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s!r}")
         if self.bridge_url is not None and self.instances != 1:
             raise ValueError("bridge mode follows one autopilot: use --instances 1 with --bridge")
+        from simvehicle.components import check_kinds
+
+        check_kinds(tuple(self.components))
+        if self.bridge_url is not None and (self.components or self.duplicate_route):
+            raise ValueError("--component and --duplicate-route go with simulated vehicles, "
+                             "not with --bridge (the bridge is itself a component of the "
+                             "autopilot it follows)")
         self.endpoint.ports.check_instances(self.instances)
         from simvehicle.autopilot.streams import check_rates
 
@@ -260,6 +270,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "SITL)")
     p.add_argument("--duration", type=_positive, default=None, metavar="SECONDS",
                    help="exit after this many wall seconds (default: run until Ctrl-C)")
+    p.add_argument("--component", action="append", default=None, metavar="KIND",
+                   choices=("camera", "gimbal", "companion", "gcs"),
+                   help="add a MAVLink component beside each vehicle, speaking to the "
+                        "runtime's port from its own socket: camera (component 100), gimbal "
+                        "(154), companion (196: an obstacle-avoidance computer with a forward "
+                        "depth camera), gcs (system 255); repeatable")
+    p.add_argument("--duplicate-route", action="store_true",
+                   help="a second route to each vehicle: every API-link datagram reaches the "
+                        "runtime twice, from two addresses")
     est = p.add_argument_group(
         "estimate error (what PX4's EKF2 reports differs from the truth; docs/mavlink.md)")
     est.add_argument("--estimate-error", choices=PRESETS, default="px4",
@@ -381,6 +400,8 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         estimate_error=estimate_error_from_args(args),
         spawn=tuple(args.spawn) if args.spawn else (SPAWN_SAFE,),
         stream_rates_hz=tuple(args.stream_rate or ()),
+        components=tuple(args.component or ()),
+        duplicate_route=args.duplicate_route,
     )
 
 
@@ -521,6 +542,30 @@ async def open_vehicles(settings: SimSettings, on_event: EventSink | None = prin
     return endpoints
 
 
+async def open_components(settings: SimSettings, endpoints: list[VehicleEndpoint]) -> list[Any]:
+    """Start ``settings.components`` and the duplicate route beside every endpoint
+    (:mod:`simvehicle.components`); on failure closes what was opened and re-raises."""
+    from simvehicle.components import DuplicateRoute, SimComponent
+
+    ports = settings.endpoint.ports
+    started: list[Any] = []
+    try:
+        for ep in endpoints:
+            runtime = ports.api_remote(ep.instance)
+            extras: list[Any] = [SimComponent(k, ep, runtime, ports.bind_host)
+                                 for k in settings.components]
+            if settings.duplicate_route:
+                extras.append(DuplicateRoute(ep, runtime, ports.bind_host))
+            for x in extras:
+                await x.start()
+                started.append(x)
+    except BaseException:
+        for x in started:
+            x.close()
+        raise
+    return started
+
+
 def _install_signal_handlers(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> list[int]:
     if threading.current_thread() is not threading.main_thread():
         return []
@@ -552,6 +597,7 @@ async def serve(
     scenario = load_room(settings.scenario)
     handlers = _install_signal_handlers(loop, stop)
     runners: list[Any] = []
+    extras: list[Any] = []
     try:
         if settings.bridge_url is not None:
             from simvehicle.bridge import Bridge, bridge_config_from_settings
@@ -564,6 +610,9 @@ async def serve(
             runners = await open_vehicles(settings, on_event, scenario)
             for line in _describe(settings, scenario):
                 log(line)
+            extras = await open_components(settings, runners)
+            for extra in extras:
+                log(extra.describe())
         if on_ready is not None:
             on_ready(runners)
         if settings.duration_s is not None:
@@ -574,6 +623,8 @@ async def serve(
         else:
             await stop.wait()
     finally:
+        for x in extras:
+            x.close()
         for r in runners:
             r.close()
         for sig in handlers:

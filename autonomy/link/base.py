@@ -155,12 +155,14 @@ class TelemetryHub:
 
     # ---------------------------------------------------------------- routing
     def _ingest(self, msg: Any, address: Any = None,
-                duplicate_key: tuple[int, int] | None = None, now_s: float | None = None) -> str:
+                duplicate_key: tuple[int, int] | None = None, now_s: float | None = None,
+                observed: bool = False) -> str:
         """Route one decoded message by the component it came from (see
         :mod:`autonomy.link.topology`); returns its role. ``duplicate_key``: (sequence,
         checksum) of its frame, to drop a second copy (None: not checked here). ``now_s``:
         the receive time on the wall clock (time.monotonic() when None; a replay passes the
-        recorded one)."""
+        recorded one). ``observed``: the transport has already shown the frame to the
+        topology (MAVSDK's raw connection sees every frame, MAVSDK delivers only some)."""
         now = time.monotonic() if now_s is None else float(now_s)
         src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
         topo = self.topology
@@ -168,7 +170,9 @@ class TelemetryHub:
                 topo.is_duplicate(src_sys, src_comp, duplicate_key, now):
             return ROLE_DUPLICATE
         name = msg.get_type()
-        if name == "HEARTBEAT":
+        if observed:
+            role = topo.role_of(name, src_sys, src_comp)
+        elif name == "HEARTBEAT":
             role = topo.classify(name, src_sys, src_comp, mav_type=int(msg.type),
                                  autopilot=int(msg.autopilot), address=address, now_s=now)
         else:
@@ -297,6 +301,11 @@ class VehicleLink(ABC):
     @abstractmethod
     def vehicle_time_s(self) -> float | None:
         """Vehicle clock: newest ``time_boot_ms / 1000`` seen (None before any)."""
+
+    @abstractmethod
+    def add_event_sink(self, callback: Callable[[str], None]) -> None:
+        """Call ``callback(text)`` for each link event (what the link learns of the MAVLink
+        system: a GCS, other components, a second route, a second range source)."""
 
     @property
     def armed(self) -> bool:

@@ -78,7 +78,6 @@ MAVSDK_SETPOINT_PERIOD_S = 0.05  # MAVSDK's offboard resend interval (SEND_INTER
 SETPOINT_LEAD_S = 0.25  # stream this long before asking for OFFBOARD
 _SCHEMES = ("udpin", "udpout", "serial", "tcpin", "tcpout")
 
-MAV_AUTOPILOT_INVALID = 8
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
@@ -231,7 +230,6 @@ class RawUdpTransport:
         self._mavsdk: Any = None
         self._peer: Any = None
         self._autopilot_peer: Any = None
-        self._autopilot: tuple[int, int] | None = None
         self._handle: Any = None
         self.sent = 0
         self.junk_bytes = 0
@@ -284,14 +282,15 @@ class RawUdpTransport:
             if topo.is_duplicate(f.system_id, f.component_id, (f.seq, f.checksum)):
                 continue
             keep.append(data[f.start:f.end])
-            src = (f.system_id, f.component_id)
             hb = f.heartbeat_autopilot()
-            if self._autopilot is None and hb is not None and hb[1] != MAV_AUTOPILOT_INVALID \
-                    and topo.target_system in (0, f.system_id):
-                self._autopilot = src
-            if src == self._autopilot:
+            cls = mavlink2.mavlink_map.get(f.msg_id)
+            name = cls.msgname if cls is not None else ""
+            role = topo.classify(name, f.system_id, f.component_id,
+                                 mav_type=hb[0] if hb else None,
+                                 autopilot=hb[1] if hb else None, address=addr)
+            if role == ROLE_AUTOPILOT:
                 self._autopilot_peer = addr
-            elif self._autopilot is None:
+            elif not topo.autopilot_known:
                 self._peer = addr
         if keep:
             self._mavsdk.pass_received_raw_bytes(b"".join(keep))
@@ -441,8 +440,10 @@ class MavsdkLink(TelemetryHub, VehicleLink):
             self.bad_messages += 1
             return
         name = raw.message_name
-        key = None if self._raw is not None else (0, hash((name, raw.fields_json)))
-        role = self._ingest(msg, None, key)
+        if self._raw is not None:  # the raw transport showed every frame to the topology
+            role = self._ingest(msg, observed=True)
+        else:
+            role = self._ingest(msg, None, (0, hash((name, raw.fields_json))))
         if role not in (ROLE_AUTOPILOT, ROLE_RANGE):
             return  # another component's or system's, or a copy (see autonomy.link.topology)
         self.last_arrival_s = arrival_s

@@ -159,9 +159,10 @@ class LinkTopology:
     def classify(self, name: str, system_id: int, component_id: int, *,
                  mav_type: int | None = None, autopilot: int | None = None,
                  address: Any = None, now_s: float | None = None) -> str:
-        """The role of one (non-duplicate) message: ROLE_AUTOPILOT, ROLE_RANGE,
-        ROLE_COMPONENT, ROLE_FOREIGN or ROLE_UNKNOWN (before the autopilot is known).
-        ``mav_type`` / ``autopilot``: the HEARTBEAT's fields when ``name`` is HEARTBEAT."""
+        """Take note of one (non-duplicate) message and return its role: ROLE_AUTOPILOT,
+        ROLE_RANGE, ROLE_COMPONENT, ROLE_FOREIGN or ROLE_UNKNOWN (before the autopilot is
+        known); the last three are counted in ``dropped``. ``mav_type`` / ``autopilot``:
+        the HEARTBEAT's fields when ``name`` is HEARTBEAT."""
         now = time.monotonic() if now_s is None else now_s
         src = (int(system_id), int(component_id))
         info = self.components.get(src)
@@ -176,20 +177,23 @@ class LinkTopology:
                             "duplicate frames are dropped")
         if name == "HEARTBEAT":
             self._on_heartbeat(info, mav_type, autopilot)
-        if self.autopilot_component is None:
-            self.dropped[ROLE_UNKNOWN] += 1
-            return ROLE_UNKNOWN
-        if src[0] != self.target_system:
-            self.dropped[ROLE_FOREIGN] += 1
-            return ROLE_FOREIGN
-        if src[1] == self.autopilot_component:
+        role = self.role_of(name, *src)
+        if role == ROLE_AUTOPILOT:
             if address is not None:
                 self.autopilot_address = address
+        elif role != ROLE_RANGE:
+            self.dropped[role] += 1
+        return role
+
+    def role_of(self, name: str, system_id: int, component_id: int) -> str:
+        """The role of a message of ``name`` from (system, component), noting nothing."""
+        if self.autopilot_component is None:
+            return ROLE_UNKNOWN
+        if system_id != self.target_system:
+            return ROLE_FOREIGN
+        if component_id == self.autopilot_component:
             return ROLE_AUTOPILOT
-        if name in RANGE_MESSAGES:
-            return ROLE_RANGE
-        self.dropped[ROLE_COMPONENT] += 1
-        return ROLE_COMPONENT
+        return ROLE_RANGE if name in RANGE_MESSAGES else ROLE_COMPONENT
 
     def _autopilot_src(self) -> tuple[int, int] | None:
         if self.autopilot_component is None:

@@ -71,6 +71,7 @@ def _free_port_pair() -> tuple[int, int]:
 class SimProcess:
     api_port: int
     proc: subprocess.Popen
+    gcs_port: int | None = None
 
     @property
     def url(self) -> str:
@@ -78,17 +79,25 @@ class SimProcess:
 
 
 @contextmanager
-def running_sim(scenario: str = "empty-room", spawn: str = "first") -> Iterator[SimProcess]:
+def running_sim(scenario: str = "empty-room", spawn: str = "first",
+                extra_args: tuple[str, ...] = (), gcs: bool = False) -> Iterator[SimProcess]:
     """``python -m simvehicle.sim_cli`` at speed factor 5 on free UDP ports, stopped after
-    (killed when it does not stop on SIGTERM within 3 s)."""
+    (killed when it does not stop on SIGTERM within 3 s). ``gcs``: also open the ground
+    station link (its remote port in ``gcs_port``)."""
     remote, local = _free_port_pair()
     cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", spawn, "--scenario", scenario,
-           "--speed-factor", "5", "--seed", "0", "--no-gcs",
-           "--port-api-remote", str(remote), "--port-api-local", str(local)]
+           "--speed-factor", "5", "--seed", "0",
+           "--port-api-remote", str(remote), "--port-api-local", str(local), *extra_args]
+    gcs_remote = None
+    if gcs:
+        gcs_remote, gcs_local = _free_port_pair()
+        cmd += ["--port-gcs-remote", str(gcs_remote), "--port-gcs-local", str(gcs_local)]
+    else:
+        cmd.append("--no-gcs")
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
-        yield SimProcess(remote, proc)
+        yield SimProcess(remote, proc, gcs_remote)
     finally:
         proc.terminate()
         try:
