@@ -368,8 +368,10 @@ class MavsdkLink(TelemetryHub, VehicleLink):
                 if native is None or not hasattr(native, "pass_received_raw_bytes"):
                     raise LinkError("this mavsdk version has no raw connection; the mavsdk "
                                     "backend needs mavsdk 4.x")
-                await self._mavsdk.add_any_connection("raw://")
+                # socket and send callback first: MAVSDK sends its first heartbeat as soon
+                # as the raw connection exists
                 await self._raw.open(self._loop, native)
+                await self._mavsdk.add_any_connection("raw://")
             else:
                 await self._mavsdk.add_any_connection(self.url)
         except (m["MavsdkConnectionError"], OSError) as exc:
