@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import socket
+from importlib.util import find_spec
 from pathlib import Path
 
 import pytest
@@ -203,5 +204,47 @@ def test_a_gcs_mode_switch_still_ends_the_flight_with_offboard_lost(
     with running_sim(extra_args=ALL_COMPONENTS, gcs=True) as sim:
         result = asyncio.run(main(sim))
     assert result.status == "offboard_lost", result
+    ends = [r for r in _records(log_dir) if "left offboard" in r.get("event", "")]
+    assert len(ends) == 1 and "Hold" in ends[0]["event"]
+
+
+@pytest.mark.skipif(find_spec("MAVProxy") is None,
+                    reason="MAVProxy (test extra) is not installed")
+def test_mavproxy_beside_a_flight_loads_the_parameters_and_its_mode_switch_ends_it(
+        steer_bundle, tmp_path):
+    """MAVProxy on the GCS link while the runtime flies (pymavlink link) with the crowd of
+    components on the API link: MAVProxy loads all parameters, shows Offboard, and its
+    Hold ends the flight with offboard_lost."""
+    from tests.simvehicle.integration.test_udp_gcs import MavProxy
+
+    log_dir = tmp_path / "log"
+
+    async def main(sim, mp):
+        link = open_link(f"udpin://127.0.0.1:{sim.api_port}", "pymavlink")
+        await link.connect(15.0)
+        try:
+            runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
+                                    log_dir=log_dir, config=RuntimeConfig(max_flight_s=120.0))
+            task = asyncio.create_task(runtime.run(takeoff=True, land_at_end=True))
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, mp.wait_for, "Mode OFFBOARD", 40.0)
+            while runtime.decisions < 4:
+                assert not task.done(), task
+                await asyncio.sleep(0.02)
+            mp.send("long DO_SET_MODE 1 4 3")  # Hold, as MAVProxy's operator would
+            return await asyncio.wait_for(task, 30.0)
+        finally:
+            await link.close()
+
+    with running_sim(extra_args=ALL_COMPONENTS, gcs=True) as sim:
+        mp = MavProxy(sim.gcs_port)
+        try:
+            mp.wait_for("Received 907 parameters", 30.0)
+            result = asyncio.run(main(sim, mp))
+            mp.wait_for("Mode LOITER", 10.0)
+        finally:
+            mp.close()
+    assert result.status == "offboard_lost", result
+    assert not any("Traceback" in line for line in mp.lines), "\n".join(mp.lines)
     ends = [r for r in _records(log_dir) if "left offboard" in r.get("event", "")]
     assert len(ends) == 1 and "Hold" in ends[0]["event"]
