@@ -291,13 +291,9 @@ class FtpServer:
             s.next_burst_s = now_s
             return Err.NONE, 0
         if op == Op.CALC_FILE_CRC32:
-            path = req.path()
-            if _has_dotdot(path):
-                return Err.FILE_PROTECTED, 0
-            content = self.files.read(path)
+            content, err = self._file(req)
             if content is None:
-                return (Err.FAIL_ERRNO, EISDIR) if self.files.is_dir(path) else \
-                    (Err.FAIL_ERRNO, ENOENT)
+                return err
             rep.data = struct.pack("<I", crc32_px4(content))
             rep.size = 4
             return Err.NONE, 0
@@ -305,16 +301,23 @@ class FtpServer:
             return Err.FILE_PROTECTED, 0
         return Err.UNKNOWN_COMMAND, 0
 
+    def _file(self, req: Payload) -> tuple[bytes | None, tuple[Err, int]]:
+        """The content of the file a request names, or None and PX4's error for it."""
+        path = req.path()
+        if _has_dotdot(path):
+            return None, (Err.FILE_PROTECTED, 0)
+        content = self.files.read(path)
+        if content is None:
+            return None, ((Err.FAIL_ERRNO, EISDIR) if self.files.is_dir(path) else
+                          (Err.FAIL_ERRNO, ENOENT))
+        return content, (Err.NONE, 0)
+
     def _open(self, req: Payload, rep: Payload, now_s: float) -> tuple[Err, int]:
         if self._session is not None:
             return Err.NO_SESSIONS_AVAILABLE, 0
-        path = req.path()
-        if _has_dotdot(path):
-            return Err.FILE_PROTECTED, 0
-        content = self.files.read(path)
+        content, err = self._file(req)
         if content is None:
-            return (Err.FAIL_ERRNO, EISDIR) if self.files.is_dir(path) else \
-                (Err.FAIL_ERRNO, ENOENT)
+            return err
         self._session = _Session(content, now_s)
         rep.session = 0
         rep.data = struct.pack("<I", len(content))
