@@ -153,9 +153,14 @@ class RangeMerger:
         if key not in self._announced:
             self._announced.add(key)
             if len(self._announced) > 1:
-                what = "OBSTACLE_DISTANCE" if kind == "od" else f"DISTANCE_SENSOR id {key[2]}"
+                if kind == "od":
+                    what, how = "OBSTACLE_DISTANCE", "merged newest per sector"
+                else:
+                    what = f"DISTANCE_SENSOR id {key[2]}"
+                    how = "merged newest per sector" if self.config.distance_sensors == \
+                        "merge" else "used only while no OBSTACLE_DISTANCE is fresh"
                 self._event(f"range source {len(self._announced)}: {what} from system "
-                            f"{system_id} component {component_id} (merged newest per sector)")
+                            f"{system_id} component {component_id} ({how})")
         self._order += 1
         self._sources[key] = _Source(key, kind, msg, float(t_s), self._order)
         return self.merge(float(t_s), yaw_rad)
