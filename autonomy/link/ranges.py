@@ -110,7 +110,7 @@ class RangeMerger:
         self._sources: dict[tuple[int, ...], _Source] = {}
         self._order = 0
         self._geometry: tuple[float, float, int, int] | None = None  # inc, offset, min, max
-        self._announced: set[tuple[int, ...]] = set()
+        self._announced: set[tuple[int, int]] = set()
         self._bad_frames: set[int] = set()
         self.merged = 0
 
@@ -150,17 +150,18 @@ class RangeMerger:
             kind = "ds"
         else:
             return None
-        if key not in self._announced:
-            self._announced.add(key)
+        src = (int(system_id), int(component_id))
+        if src not in self._announced:  # a new component with range data is news
+            self._announced.add(src)
             if len(self._announced) > 1:
                 if kind == "od":
                     what, how = "OBSTACLE_DISTANCE", "merged newest per sector"
                 else:
-                    what = f"DISTANCE_SENSOR id {key[2]}"
+                    what = "DISTANCE_SENSOR"
                     how = "merged newest per sector" if self.config.distance_sensors == \
                         "merge" else "used only while no OBSTACLE_DISTANCE is fresh"
-                self._event(f"range source {len(self._announced)}: {what} from system "
-                            f"{system_id} component {component_id} ({how})")
+                self._event(f"range source: {what} from system {system_id} component "
+                            f"{component_id} too ({how})")
         self._order += 1
         self._sources[key] = _Source(key, kind, msg, float(t_s), self._order)
         return self.merge(float(t_s), yaw_rad)
