@@ -85,6 +85,7 @@ class ComponentInfo:
     duplicates: int = 0
     addresses: set[Any] = field(default_factory=set)
     last_seen_s: float = 0.0
+    announced: bool = False
 
     def as_dict(self) -> dict[str, Any]:
         return {"system_id": self.system_id, "component_id": self.component_id,
@@ -202,26 +203,37 @@ class LinkTopology:
 
     def _on_heartbeat(self, info: ComponentInfo, mav_type: int | None,
                       autopilot: int | None) -> None:
-        first = info.mav_type is None
-        changed = not first and mav_type != info.mav_type
+        changed = info.mav_type is not None and mav_type != info.mav_type
         info.mav_type, info.autopilot = mav_type, autopilot
         is_autopilot = autopilot is not None and autopilot != MAV_AUTOPILOT_INVALID
-        if self.autopilot_component is None and is_autopilot and \
-                self.target_system in (0, info.system_id):
-            self.target_system = info.system_id
-            self.autopilot_component = info.component_id
+        if self.autopilot_component is None:
+            if is_autopilot and self.target_system in (0, info.system_id):
+                self.target_system = info.system_id
+                self.autopilot_component = info.component_id
+                info.announced = True
+                for other in self.components.values():  # heard before the autopilot
+                    if other.mav_type is not None and not other.announced:
+                        self._announce(other)
             return
-        if not (first or changed):
-            return
+        if changed or not info.announced:
+            self._announce(info)
+
+    def _announce(self, info: ComponentInfo) -> None:
+        """The link event for a component's (first or changed) heartbeat; the autopilot is
+        known by then, so "another system" means just that."""
+        info.announced = True
+        mav_type = info.mav_type
         if mav_type == MAV_TYPE_GCS:
             self._event(f"ground station on the link: system {info.system_id} component "
                         f"{info.component_id} (its messages are not read)")
-        elif info.system_id == self.target_system and \
-                info.component_id != self.autopilot_component:
+        elif info.system_id == self.target_system:
+            if info.component_id == self.autopilot_component:
+                return
+            is_autopilot = info.autopilot is not None and info.autopilot != MAV_AUTOPILOT_INVALID
             kind = "an autopilot" if is_autopilot else f"MAV_TYPE {mav_type}"
             self._event(f"{component_name(info.component_id)} of system {info.system_id} on "
                         f"the link ({kind}): only its range data are read")
-        elif first and info.system_id != self.target_system:
+        else:
             self._event(f"system {info.system_id} component {info.component_id} on the link "
                         f"(MAV_TYPE {mav_type}): another system, not read")
 

@@ -151,11 +151,17 @@ def test_topology_owner_of_each_message_and_duplicates():
     events = []
     topo = LinkTopology(on_event=events.append)
     assert topo.classify("ATTITUDE", 1, 1, now_s=0.0) == ROLE_UNKNOWN
+    # the bridge's heartbeat before the autopilot's: announced once the system is known
+    assert topo.classify("HEARTBEAT", 1, 196, mav_type=18, autopilot=8, now_s=0.0) == \
+        ROLE_UNKNOWN
+    assert events == []
     assert topo.classify("HEARTBEAT", 1, 196, mav_type=18, autopilot=8, now_s=0.0) == \
         ROLE_UNKNOWN  # an onboard controller is not the autopilot
     assert topo.classify("HEARTBEAT", 1, 1, mav_type=2, autopilot=12, address=("a", 1),
                          now_s=0.1) == ROLE_AUTOPILOT
     assert topo.autopilot_address == ("a", 1)
+    assert events == ["obstacle avoidance (196) of system 1 on the link (MAV_TYPE 18): only "
+                      "its range data are read"]
     assert topo.classify("HEARTBEAT", 1, 196, mav_type=18, autopilot=8, now_s=0.2) == \
         ROLE_COMPONENT
     assert topo.classify("OBSTACLE_DISTANCE", 1, 196, now_s=0.2) == ROLE_RANGE
