@@ -62,7 +62,8 @@ class ReplayLink(TelemetryHub, VehicleLink):
         self._sent = 0
 
     def receive(self, msg: Any, wall_s: float) -> bool:
-        """Take one recorded message; True when it is from the autopilot's system."""
+        """Take one recorded message; True when the link delivers it (the autopilot's own,
+        or range data of a component of its system)."""
         self.now_wall_s = wall_s
         role = self._ingest(msg, duplicate_key=(msg.get_seq(), msg.get_crc()), now_s=wall_s)
         self.target_system = self.topology.target_system

@@ -129,7 +129,6 @@ class SimComponent:
         self._timer: asyncio.TimerHandle | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._next: dict[str, float] = {}
-        self._rng = np.random.default_rng(endpoint.instance)
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()

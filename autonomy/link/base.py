@@ -5,8 +5,8 @@ MAVSDK's plugins so a second backend can sit behind the same interface:
 
 * telemetry — the latest decoded LOCAL_POSITION_NED / ATTITUDE / OBSTACLE_DISTANCE /
   HEARTBEAT / EXTENDED_SYS_STATE (``latest(name)``; vehicle state from the autopilot
-  component alone, range data from every component merged: :mod:`autonomy.link.topology`), the vehicle clock (``vehicle_time_s``,
-  from ``time_boot_ms``), the wall age of the newest telemetry (``telemetry_age_s``), and
+  component alone, range data from every component merged: :mod:`autonomy.link.topology`),
+  the vehicle clock (``vehicle_time_s``, from ``time_boot_ms``), the wall age of the newest telemetry (``telemetry_age_s``), and
   every received message as an asyncio queue (``subscribe``) or a callback (``add_listener``);
 * action — ``arm``, ``disarm``, ``takeoff``, ``land``, ``hold``;
 * offboard — ``start_offboard`` (setpoint stream first, then the switch to OFFBOARD, as PX4

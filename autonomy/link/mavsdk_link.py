@@ -228,9 +228,7 @@ class RawUdpTransport:
         self._transport: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._mavsdk: Any = None
-        self._peer: Any = None
-        self._autopilot_peer: Any = None
-        self._handle: Any = None
+        self._peer: Any = None  # the last sender (used until the autopilot is known)
         self.sent = 0
         self.junk_bytes = 0
 
@@ -245,7 +243,7 @@ class RawUdpTransport:
             self._peer = (u.host, u.port)
             self._transport, _ = await loop.create_datagram_endpoint(
                 lambda: _RawUdp(self), remote_addr=(u.host, u.port))
-        self._handle = mavsdk.subscribe_raw_bytes_to_be_sent(self._to_send)
+        mavsdk.subscribe_raw_bytes_to_be_sent(self._to_send)  # released by Mavsdk.destroy
 
     def close(self) -> None:
         if self._transport is not None:
@@ -265,7 +263,7 @@ class RawUdpTransport:
         if self.url.scheme == "udpout":
             self._transport.sendto(data)
         else:
-            peer = self._autopilot_peer or self._peer
+            peer = self.topology.autopilot_address or self._peer
             if peer is None:
                 return
             self._transport.sendto(data, peer)
@@ -285,13 +283,9 @@ class RawUdpTransport:
             hb = f.heartbeat_autopilot()
             cls = mavlink2.mavlink_map.get(f.msg_id)
             name = cls.msgname if cls is not None else ""
-            role = topo.classify(name, f.system_id, f.component_id,
-                                 mav_type=hb[0] if hb else None,
-                                 autopilot=hb[1] if hb else None, address=addr)
-            if role == ROLE_AUTOPILOT:
-                self._autopilot_peer = addr
-            elif not topo.autopilot_known:
-                self._peer = addr
+            topo.classify(name, f.system_id, f.component_id, mav_type=hb[0] if hb else None,
+                          autopilot=hb[1] if hb else None, address=addr)
+            self._peer = addr
         if keep:
             self._mavsdk.pass_received_raw_bytes(b"".join(keep))
 
@@ -441,11 +435,9 @@ class MavsdkLink(TelemetryHub, VehicleLink):
         except (ValueError, TypeError, KeyError):
             self.bad_messages += 1
             return
-        name = raw.message_name
-        if self._raw is not None:  # the raw transport showed every frame to the topology
-            role = self._ingest(msg, observed=True)
-        else:
-            role = self._ingest(msg, None, (0, hash((name, raw.fields_json))))
+        # with the raw transport every frame was shown to the topology there (duplicates
+        # dropped before MAVSDK); MAVSDK's own serial / TCP connection has one route
+        role = self._ingest(msg, observed=self._raw is not None)
         if role not in (ROLE_AUTOPILOT, ROLE_RANGE):
             return  # another component's or system's, or a copy (see autonomy.link.topology)
         self.last_arrival_s = arrival_s

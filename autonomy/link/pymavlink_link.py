@@ -124,7 +124,8 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
     target_system: the autopilot's system id; 0 = take it from the first autopilot heartbeat
     (the component whose HEARTBEAT has autopilot != INVALID; component 1 on PX4). Commands
     go to that component, at the address its frames come from; see
-    :mod:`autonomy.link.topology` for what is read from whom. setpoint_rate_hz: offboard stream rate (>= 20). signing_key: 32 bytes.
+    :mod:`autonomy.link.topology` for what is read from whom. setpoint_rate_hz: offboard
+    stream rate (>= 20). signing_key: 32 bytes.
     tlog_path: record every received frame there.
     """
 
@@ -246,8 +247,8 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
         elif self._transport is not None and self._peer is not None:
             if self.url.scheme == "udpout":
                 self._transport.sendto(buf)
-            else:
-                self._transport.sendto(buf, self._peer)
+            else:  # udpin: the autopilot's address (topology), the last sender before it
+                self._transport.sendto(buf, self.topology.autopilot_address or self._peer)
 
     def _on_data(self, data: bytes, addr: Any) -> None:
         if self._closed:
@@ -261,9 +262,8 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
             if msg.get_type() == "BAD_DATA":
                 self.bad_frames += 1
                 continue
-            if self.url.scheme == "udpin" and addr is not None and \
-                    not self.topology.autopilot_known:
-                self._peer = addr  # until the autopilot is known: whoever spoke last
+            if self.url.scheme == "udpin" and addr is not None:
+                self._peer = addr  # the last sender: where to send until the autopilot is known
             self._handle(msg, addr)
 
     def _handle(self, msg: Any, addr: Any = None) -> None:
@@ -276,8 +276,6 @@ class PymavlinkLink(TelemetryHub, VehicleLink):
         if role != ROLE_AUTOPILOT:
             return
         self.target_system = self.topology.target_system
-        if self.url.scheme == "udpin" and addr is not None:
-            self._peer = addr
         if not self._connected.is_set():
             self.target_component = self.topology.autopilot_component or 1
             self._connected.set()

@@ -196,7 +196,7 @@ class RangeMerger:
             if vals is None:
                 continue
             _enter(dist[:n_bins], maxr[:n_bins], vals, rng)
-        out = dist.copy()
+        out = dist  # free readings and hits written in the merged message's units
         # free readings (>= their sensor's range) in the merged message's units
         known = out[:n_bins] < UINT16_UNKNOWN
         free = known & (out[:n_bins] >= maxr[:n_bins])
