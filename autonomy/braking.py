@@ -53,7 +53,14 @@ class BrakingConfig:
     """The shield's vehicle and sensor model; metres, seconds.
 
     min_distance_m: closest allowed approach of the vehicle centre to an obstacle the scan
-        shows (PX4's CP_DIST; default: vehicle radius 0.3 m + margin 0.2 m).
+        shows, at rest (PX4's CP_DIST; default: vehicle radius 0.3 m + surface clearance
+        0.05 m). Where the predicted path is faster, the centre must keep
+        ``clearance_per_speed_s`` x that speed more; callers add the estimate's uncertainty
+        per vehicle (``margin_m`` of :func:`admissible_speeds`).
+    clearance_per_speed_s: extra centre distance per m/s of predicted speed at each point of
+        the path (a fast vehicle's tracking error and the scan's motion blur grow with speed;
+        0.1 s: 0.2 m more at 2 m/s). A 0.9 m door (2 r + 0.3) passes centred below
+        (0.45 - min_distance_m) / clearance_per_speed_s = 1 m/s.
     delay_s: scan latency and setpoint transport, added to the decision period (CP_DELAY).
     decision_period_s: how long a setpoint is held (the runtime sets the bundle's).
     response_tau_s, response_ki_1_s2, response_drag_1_s, jerk_max_m_s3, accel_max_m_s2: the
@@ -72,7 +79,8 @@ class BrakingConfig:
         are checked with and without it, so a drift away from an obstacle is never relied on.
     """
 
-    min_distance_m: float = 0.5
+    min_distance_m: float = 0.35
+    clearance_per_speed_s: float = 0.1
     delay_s: float = 0.1
     decision_period_s: float = 0.5
     response_tau_s: float = 0.638
@@ -96,7 +104,7 @@ class BrakingConfig:
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BrakingConfig.{name} must be a positive number, got {v!r}")
         for name in ("delay_s", "no_data_travel_m", "response_ki_1_s2", "response_drag_1_s",
-                 "guide_angle_rad"):
+                     "guide_angle_rad", "clearance_per_speed_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"BrakingConfig.{name} must be a number >= 0, got {v!r}")
@@ -229,10 +237,12 @@ def propagate_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np
 
 
 def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: ResponseState,
-                  config: BrakingConfig, offsets_rad: np.ndarray | None = None) -> np.ndarray:
+                  config: BrakingConfig, offsets_rad: np.ndarray | None = None,
+                  with_speed: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Positions (N, C, K, 2) in each vehicle's decision-time body frame along candidate c:
     ``speeds_m_s[n, c]`` in the body direction ``offsets_rad[n, c]`` (0 = forward, + = to
-    the right) at ``yaw_rate_rad_s[n]`` for the hold, then braking."""
+    the right, the direction turning with the body at ``yaw_rate_rad_s[n]``) for the hold,
+    then braking. ``with_speed``: also the speed (N, C, K) m/s at each point."""
     cfg = config
     speeds = np.atleast_2d(np.asarray(speeds_m_s, dtype=np.float64))
     n, c = speeds.shape
@@ -251,6 +261,8 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
     p = np.zeros((n, c, 2))
     out = np.empty((n, c, steps + 1, 2))
     out[:, :, 0] = 0.0
+    speed = np.empty((n, c, steps + 1))
+    speed[:, :, 0] = np.linalg.norm(v, axis=-1)
     decay = math.exp(-dt / cfg.drift_tau_s)
     for k in range(steps):
         drift = drift * decay
@@ -263,11 +275,14 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
         v, thr, integ = step_response(v, thr, integ, sp, dt, cfg)
         p = p + v * (dt * cfg.response_margin)
         out[:, :, k + 1] = p
-    return out
+        speed[:, :, k + 1] = np.linalg.norm(v, axis=-1)
+    return (out, speed) if with_speed else out
 
 
-def clearance_m(paths: np.ndarray, arcs: ScanArcs, within_m: float = math.inf) -> np.ndarray:
-    """Smallest distance (N, C) from each path's points (N, C, K, 2) to its scan's arcs.
+def clearance_m(paths: np.ndarray, arcs: ScanArcs, within_m: float = math.inf,
+                extra_m: np.ndarray | None = None) -> np.ndarray:
+    """Smallest distance (N, C) from each path's points (N, C, K, 2) to its scan's arcs,
+    less ``extra_m`` (N, C, K) at each point when given (a speed-dependent margin).
 
     For a point inside an arc's circle the nearest point of the region behind the arc lies
     on the arc: | |p| - r | when the point's bearing is within the arc, else the distance to
@@ -300,71 +315,103 @@ def clearance_m(paths: np.ndarray, arcs: ScanArcs, within_m: float = math.inf) -
             dist = np.hypot(px - r * np.cos(ang), py - r * np.sin(ang))
             ends = dist if ends is None else np.minimum(ends, dist)
         d = np.where(inside, radial, ends)
-    d = np.where(np.isfinite(r), d, np.inf)
-    return d.min(axis=(2, 3))
+    d = np.where(np.isfinite(r), d, np.inf).min(axis=3)
+    if extra_m is not None:
+        d = d - extra_m
+    return d.min(axis=2)
 
 
 @dataclass(frozen=True)
 class BrakingVerdicts:
-    """Per vehicle: the admissible forward speed (m/s), the clearance of its path (m), and
-    what limited it: "" (nothing), "obstacle" or "no_data" (the nearer arc to the asked path);
-    ``right_m_s`` the sideways component when the setpoint slides along an obstacle."""
+    """Per vehicle: the admissible body velocity (forward, right m/s), the clearance of its
+    path beyond the speed margin (m), and what limited it: "" (nothing), "obstacle" or
+    "no_data" (the nearer arc to the asked path); ``slide_rad`` how far the setpoint was
+    turned to slide along an obstacle (0: along the asked direction)."""
 
     forward_m_s: np.ndarray
     clearance_m: np.ndarray
     limited_by: list[str]
     right_m_s: np.ndarray | None = None
+    slide_rad: np.ndarray | None = None  # how far the setpoint was turned (0: not)
+
+
+def _speed_margin(speed: np.ndarray, config: BrakingConfig) -> np.ndarray:
+    """The centre distance (N, C, K) m each path point needs beyond min_distance_m: the
+    speed there x clearance_per_speed_s (none at the start: the vehicle is where it is)."""
+    extra = config.clearance_per_speed_s * speed
+    extra[..., 0] = 0.0
+    return extra
 
 
 def _clearance_both(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
-                    config: BrakingConfig, offsets: np.ndarray | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """(paths with the drift, clearance (N, C)): the smaller of the paths' clearances with
-    and without the estimated drift, so that a drift is counted only where it hurts."""
-    paths = predict_paths(speeds, rate, state, config, offsets)
-    clear = clearance_m(paths, arcs, config.min_distance_m)
+                    config: BrakingConfig, offsets: np.ndarray | None = None,
+                    within_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(paths with the drift, their speed margins, clearance (N, C)): the smaller of the
+    paths' clearances with and without the estimated drift, so that a drift is counted only
+    where it hurts; each less the speed margin of its points."""
+    within = config.min_distance_m if within_m is None else within_m
+    paths, speed = predict_paths(speeds, rate, state, config, offsets, with_speed=True)
+    extra = _speed_margin(speed, config)
+    clear = clearance_m(paths, arcs, within + float(extra.max(initial=0.0)), extra)
     if np.any(state.drift_m_s != 0.0):
         calm = ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
                              np.zeros_like(state.drift_m_s))
-        clear = np.minimum(clear, clearance_m(predict_paths(speeds, rate, calm, config, offsets),
-                                              arcs, config.min_distance_m))
-    return paths, clear
+        p2, s2 = predict_paths(speeds, rate, calm, config, offsets, with_speed=True)
+        e2 = _speed_margin(s2, config)
+        clear = np.minimum(clear, clearance_m(p2, arcs, within + float(e2.max(initial=0.0)),
+                                              e2))
+    return paths, extra, clear
 
 
 def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: ScanArcs,
-                      state: ResponseState, config: BrakingConfig) -> BrakingVerdicts:
-    """Largest candidate speed in [0, asked] per vehicle whose predicted path stays
-    ``min_distance_m`` clear of its arcs; 0 when none does (module docstring). With
-    ``guide_angle_rad`` > 0, a vehicle whose forward speed is cut may instead slide: the
-    setpoint turned up to that angle to either side (the yaw rate unchanged), when that
-    makes more progress along the asked direction (speed x cos angle), as PX4's CP_GUIDE_ANG."""
+                      state: ResponseState, config: BrakingConfig,
+                      direction_rad: np.ndarray | None = None,
+                      margin_m: np.ndarray | None = None) -> BrakingVerdicts:
+    """Largest candidate speed in [0, asked] per vehicle, along the asked body direction
+    ``direction_rad`` (0 = forward, + = to the right; default forward), whose predicted path
+    stays ``min_distance_m + margin_m`` (plus the speed margin at each point) clear of its
+    arcs; 0 when none does (module docstring). ``margin_m`` (N,): each vehicle's extra centre
+    distance (the estimate's uncertainty; default 0). With ``guide_angle_rad`` > 0, a
+    vehicle whose speed is cut may instead slide: the setpoint turned up to that angle to
+    either side (the yaw rate unchanged), when that makes more progress along the asked
+    direction (speed x cos angle), as PX4's CP_GUIDE_ANG."""
     cfg = config
     asked = np.maximum(0.0, np.asarray(asked_m_s, dtype=np.float64).reshape(-1))
     n = asked.size
     rate = np.broadcast_to(np.asarray(yaw_rate_rad_s, dtype=np.float64).reshape(-1), (n,))
+    dirn = np.zeros(n) if direction_rad is None else np.broadcast_to(
+        np.asarray(direction_rad, dtype=np.float64).reshape(-1), (n,))
+    margin = np.zeros(n) if margin_m is None else np.broadcast_to(
+        np.maximum(0.0, np.asarray(margin_m, dtype=np.float64).reshape(-1)), (n,))
     k = np.arange(cfg.speed_steps, -1, -1, dtype=np.float64)
     fractions = k / cfg.speed_steps  # asked first
-    out_speed = asked.copy()
-    out_right = np.zeros(n)
+    out_speed = np.where(np.abs(np.cos(dirn)) < 1e-12, 0.0, asked * np.cos(dirn))
+    out_right = np.where(np.abs(np.sin(dirn)) < 1e-12, 0.0, asked * np.sin(dirn))
+    out_slide = np.zeros(n)
     out_clear = np.full(n, np.inf)
     limited = [""] * n
+    min_d = cfg.min_distance_m + margin
     # only vehicles with something within reach need a prediction
+    v_now = np.linalg.norm(state.vel_m_s, axis=1)
     reach = (1.0 + asked) * (cfg.hold_s + cfg.horizon_s) * cfg.response_margin \
-        + np.linalg.norm(state.vel_m_s, axis=1) * cfg.horizon_s + cfg.min_distance_m
+        + v_now * cfg.horizon_s + min_d + cfg.clearance_per_speed_s * (asked + v_now)
     near = np.flatnonzero((arcs.range_m < reach[:, None]).any(axis=1))
     if near.size == 0:
-        return BrakingVerdicts(out_speed, out_clear, limited, out_right)
+        return BrakingVerdicts(out_speed, out_clear, limited, out_right, out_slide)
     sub, st, r = arcs.take(near), state.take(near), rate[near]
+    within = float(min_d[near].max())
     speeds = asked[near, None] * fractions[None, :]
-    paths, clear = _clearance_both(speeds, r, st, sub, cfg)
+    offs = np.repeat(dirn[near, None], fractions.size, axis=1)
+    paths, extra, clear = _clearance_both(speeds, r, st, sub, cfg, offs, within)
     # already closer than min_distance_m to something: a path may not come closer than now
-    start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, cfg.min_distance_m)[:, 0]
-    need = np.minimum(cfg.min_distance_m, start - 0.01)[:, None]
+    start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, within)[:, 0]
+    need = np.minimum(min_d[near], start - 0.01)[:, None]
     ok = clear >= need
     first_ok = np.where(ok.any(axis=1), ok.argmax(axis=1), speeds.shape[1] - 1)
     nd_arcs = ScanArcs(sub.bearing_rad, np.where(sub.no_data, sub.range_m, np.inf), sub.no_data,
                        sub.half_width_rad)
-    nd_clear = clearance_m(paths[:, :1], nd_arcs, cfg.min_distance_m)[:, 0]
+    nd_clear = clearance_m(paths[:, :1], nd_arcs, within + float(extra.max(initial=0.0)),
+                           extra[:, :1])[:, 0]
     best = speeds[np.arange(near.size), first_ok]
     offset = np.zeros(near.size)
     best_clear = clear[np.arange(near.size), first_ok]
@@ -374,8 +421,8 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
         c_ang = np.repeat(angles, fractions.size)
         c_frac = np.tile(fractions, angles.size)
         sp2 = asked[near[cut], None] * c_frac[None, :]
-        _, clear2 = _clearance_both(sp2, r[cut], st.take(cut), sub.take(cut), cfg,
-                                    c_ang[None, :])
+        _, _, clear2 = _clearance_both(sp2, r[cut], st.take(cut), sub.take(cut), cfg,
+                                       dirn[near[cut], None] + c_ang[None, :], within)
         gain = np.where(clear2 >= need[cut], sp2 * np.cos(c_ang)[None, :], -1.0)
         pick = gain.argmax(axis=1)
         rows = np.arange(cut.size)
@@ -385,9 +432,12 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
             best[jj], offset[jj] = sp2[j, pick[j]], c_ang[pick[j]]
             best_clear[jj] = clear2[j, pick[j]]
     for j, i in enumerate(near):
-        out_speed[i] = best[j] * math.cos(offset[j])
-        out_right[i] = best[j] * math.sin(offset[j])
+        heading = dirn[i] + offset[j]
+        f, r = best[j] * math.cos(heading), best[j] * math.sin(heading)
+        out_speed[i] = 0.0 if abs(f) < 1e-12 else f  # no -0.0 / 1e-17 residues of cos/sin
+        out_right[i] = 0.0 if abs(r) < 1e-12 else r
+        out_slide[i] = offset[j]
         out_clear[i] = best_clear[j]
         if first_ok[j] > 0 or not ok[j, 0]:
             limited[i] = "no_data" if nd_clear[j] < need[j, 0] else "obstacle"
-    return BrakingVerdicts(out_speed, out_clear, limited, out_right)
+    return BrakingVerdicts(out_speed, out_clear, limited, out_right, out_slide)

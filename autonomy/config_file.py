@@ -41,7 +41,7 @@ DEFAULT_CONNECT = "udpin://0.0.0.0:14540"
 _GEOFENCE_FIELDS = ("north_min_m", "north_max_m", "east_min_m", "east_max_m")
 _RENAMED = {("safety", "stop_distance_m"): (
     "the forward stop distance was replaced by the braking shield's min_distance_m (vehicle "
-    "centre to obstacle, every direction; default 0.5 m): see docs/runtime.md")}
+    "centre to obstacle at rest, every direction; default 0.35 m): see docs/runtime.md")}
 
 
 class ConfigError(ValueError):

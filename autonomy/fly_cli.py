@@ -28,7 +28,6 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
-from autonomy.actions import PAPER_ACTIONS
 from autonomy.config_file import INFERENCE_CHOICES, ConfigError, FlyConfig, merge_fly_args
 from autonomy.link import BACKENDS, LinkError, check_url, open_link
 from autonomy.navigation import Navigator
@@ -259,7 +258,6 @@ def run(args: argparse.Namespace) -> int:
         bundle = resolve_bundle(args.bundle)
         inference, why = choose_backend(args.inference, bundle)
         policy = Policy.load(bundle, expect_observation=ObservationSpec(),
-                             expect_actions=PAPER_ACTIONS,
                              expect_decision_period_s=args.decision_period, backend=inference)
         print(f"uavnav fly: policy {bundle} ({policy.spec.observation.size()} inputs, "
               f"inference {policy.backend}: {why})", flush=True)

@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from autonomy.actions import ActionTable
+from autonomy.actions import ActionSpace, action_space_from_json
 from autonomy.observation import ObservationSpec
 
 BUNDLE_FORMAT = "uavnav.policy-bundle"
@@ -162,7 +162,7 @@ class BundleSpec:
     """The parsed ``spec.json``; ``raw`` keeps every field (training figures etc.)."""
 
     observation: ObservationSpec
-    actions: ActionTable
+    actions: ActionSpace
     decision_period_s: float
     hidden_sizes: tuple[int, ...]
     activation: str
@@ -182,7 +182,7 @@ class BundleSpec:
             net = raw["network"]
             return cls(
                 observation=ObservationSpec.from_json(raw["observation"]),
-                actions=ActionTable.from_json(raw["actions"]),
+                actions=action_space_from_json(raw["actions"]),
                 decision_period_s=float(raw["decision_period_s"]),
                 hidden_sizes=tuple(int(h) for h in net["hidden_sizes"]),
                 activation=str(net["activation"]),
@@ -252,7 +252,7 @@ class Policy:
 
     @classmethod
     def load(cls, path: str | Path, *, expect_observation: ObservationSpec | None = None,
-             expect_actions: ActionTable | None = None,
+             expect_actions: ActionSpace | None = None,
              expect_decision_period_s: float | None = None, backend: str = "numpy") -> Policy:
         """Load and check a bundle; ``backend``: "numpy", "torch", "onnx" or "auto"
         (:func:`choose_backend`). File and spec checks run before any inference library is
@@ -439,7 +439,7 @@ def _read_layers(weights: Path, spec: BundleSpec) -> list[tuple[np.ndarray, np.n
     return layers
 
 
-def _check_expectations(spec: BundleSpec, obs: ObservationSpec | None, actions: ActionTable | None,
+def _check_expectations(spec: BundleSpec, obs: ObservationSpec | None, actions: ActionSpace | None,
                         period_s: float | None, where: str) -> None:
     if obs is not None:
         why = spec.observation.describe_mismatch(obs)

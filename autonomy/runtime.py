@@ -466,16 +466,17 @@ class PolicyRuntime:
         est_ok = self.estimator.initialised
         health = self.estimator.health(t) if est_ok else None
         healthy = bool(health and health.healthy)
-        pos = yaw = vel = verr = None
+        pos = yaw = vel = verr = sigma = None
         record: dict[str, Any] = {"t_s": t, "wall_s": time.time(), "goal_index": self._goal_index}
         obs = None
         action = None
-        fwd = rate = 0.0
+        fwd = right = rate = 0.0
         stochastic = False
         if est_ok:
             est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
             vel = (float(est.x[2]), float(est.x[3]))
+            sigma = float(est.sigma_position_m)
             if est.velocity_error_ne_m_s is not None:
                 verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
             self.trajectory.append(pos)
@@ -516,13 +517,14 @@ class PolicyRuntime:
                                             sc.angle_offset_deg, min_cm, sc.max_distance_cm)[0]
                     action = int(self.policy.act(obs, deterministic=not stochastic,
                                                  rng=self._recovery_rng))
-                    fwd, rate = spec.actions.to_setpoint(action)
+                    fwd, right, rate = spec.actions.to_frd(action)
         situation = SafetyInput(
             t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
             pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
             estimator_reason=health.reason if health is not None else "not initialised",
-            vel_ne_m_s=vel, velocity_error_ne_m_s=verr)
-        decision = self.shield.filter(fwd, rate, situation)
+            vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
+            sigma_position_m=sigma)
+        decision = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(decision, situation)
         down = self.altitude.down_m_s(*reported_z(self.link.latest("LOCAL_POSITION_NED"),
                                                   self.link.vehicle_time_s)) \
@@ -533,7 +535,7 @@ class PolicyRuntime:
         self.decisions += 1
         record.update({
             "observation": None if obs is None else [float(v) for v in obs],
-            "action": action, "policy_setpoint": [fwd, rate],
+            "action": action, "policy_setpoint": [fwd, rate, right],
             "setpoint": [decision.forward_m_s, decision.yaw_rate_rad_s],
             "right_m_s": decision.right_m_s,
             "safety_action": decision.action,

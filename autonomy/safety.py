@@ -75,7 +75,9 @@ class SafetyConfig:
     link_loss_action: "hold" or "land". range_timeout_s: vehicle seconds a range reading
     stays valid (older: every sector counts as without data).
     min_distance_m .. go_no_data: the braking shield (:class:`autonomy.braking.BrakingConfig`
-    has their meaning: min_distance_m = vehicle radius + margin, centre to obstacle;
+    has their meaning: min_distance_m = vehicle radius + surface clearance, centre to
+    obstacle at rest; clearance_per_speed_s = more centre distance per m/s of predicted
+    speed; sigma_gain = more centre distance per metre of the estimate's position sigma;
     shield_delay_s = scan latency + transport; decision_period_s = how long a setpoint is
     held, set by the runtime from the bundle; response_* / jerk / accel = the vehicle's
     velocity response, defaults fitted to PX4 SIH). compensate_velocity_error_m_s: the setpoint
@@ -89,6 +91,8 @@ class SafetyConfig:
 
     # the braking model's defaults are BrakingConfig's (fitted once, in one place)
     min_distance_m: float = BrakingConfig.min_distance_m
+    clearance_per_speed_s: float = BrakingConfig.clearance_per_speed_s
+    sigma_gain: float = 1.0
     shield_delay_s: float = BrakingConfig.delay_s
     decision_period_s: float = BrakingConfig.decision_period_s
     response_tau_s: float = BrakingConfig.response_tau_s
@@ -130,7 +134,7 @@ class SafetyConfig:
         if not (math.isfinite(self.geofence_margin_m) and self.geofence_margin_m >= 0):
             raise ValueError("SafetyConfig.geofence_margin_m must be >= 0")
         for name, hi in (("hold_clearance_m", 2.0), ("hold_backoff_gain_per_s", 4.0),
-                         ("hold_backoff_m_s", 2.0)):
+                         ("hold_backoff_m_s", 2.0), ("sigma_gain", 5.0)):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v <= hi):
                 raise ValueError(f"SafetyConfig.{name} must be a number in [0, {hi:g}], got {v!r}")
@@ -152,7 +156,8 @@ class SafetyConfig:
         """The braking shield's model (:class:`autonomy.braking.BrakingConfig`), built and
         validated once per config."""
         return BrakingConfig(
-            min_distance_m=self.min_distance_m, delay_s=self.shield_delay_s,
+            min_distance_m=self.min_distance_m, clearance_per_speed_s=self.clearance_per_speed_s,
+            delay_s=self.shield_delay_s,
             decision_period_s=self.decision_period_s, response_tau_s=self.response_tau_s,
             response_ki_1_s2=self.response_ki_1_s2, response_drag_1_s=self.response_drag_1_s,
             jerk_max_m_s3=self.jerk_max_m_s3, accel_max_m_s2=self.accel_max_m_s2,
@@ -214,8 +219,9 @@ class SafetyInput:
     For the braking shield: the estimated velocity (north, east m/s) and the estimated
     error of the velocity the autopilot reports (it holds that estimate, so the vehicle
     drifts by minus it); or, from a simulator, the exact body-frame ``response`` state; or a
-    precomputed ``braking`` verdict (forward m/s, limited_by, clearance m, right m/s) from a batched
-    :func:`autonomy.braking.admissible_speeds`."""
+    precomputed ``braking`` verdict (forward m/s, limited_by, clearance m, right m/s, slide
+    rad) from a batched :func:`autonomy.braking.admissible_speeds`. ``sigma_position_m``:
+    the estimator's 1-sigma position uncertainty (m), which widens the shield's margin."""
 
     t_s: float
     telemetry_age_s: float
@@ -227,7 +233,8 @@ class SafetyInput:
     vel_ne_m_s: tuple[float, float] | None = None
     velocity_error_ne_m_s: tuple[float, float] | None = None
     response: ResponseState | None = None
-    braking: tuple[float, str, float, float] | None = None
+    braking: tuple[float, str, float, float, float] | None = None
+    sigma_position_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -274,37 +281,44 @@ class SafetyShield:
     _last: tuple | None = None
     _observed: ResponseState | None = None
 
-    def filter(self, forward_m_s: float, yaw_rate_rad_s: float, s: SafetyInput) -> SafetyDecision:
+    def filter(self, forward_m_s: float, yaw_rate_rad_s: float, s: SafetyInput,
+               right_m_s: float = 0.0) -> SafetyDecision:
+        """What may be flown of the body FRD setpoint (forward, right m/s; yaw rate rad/s,
+        + clockwise) in situation ``s`` (module docstring)."""
         cfg = self.config
         found: list[tuple[str, str]] = []
         action = "fly"
         fwd, rate = float(forward_m_s), float(yaw_rate_rad_s)
+        asked_right = float(right_m_s)
         if s.telemetry_age_s > cfg.link_loss_timeout_s:
             found.append(("link_loss", f"no telemetry for {s.telemetry_age_s:.2f} s"))
             action = cfg.link_loss_action
         elif not s.estimator_healthy:
             found.append(("estimator_unhealthy", s.estimator_reason))
             action = "hold"
-        right = 0.0
+        right = asked_right
         if action != "fly":
-            fwd, rate = 0.0, 0.0
+            fwd, right, rate = 0.0, 0.0, 0.0
             if action == "hold" and s.telemetry_age_s <= cfg.link_loss_timeout_s:
                 backoff = self._backoff(s)
                 if backoff is not None:
                     fwd, right, why = backoff
                     found.append(("hold_backoff", why))
         else:
-            speed, limited, clear, side = s.braking if s.braking is not None \
-                else self._braking(max(fwd, 0.0), rate, s)
-            if side != 0.0:
-                found.append(("obstacle_slide", f"{fwd:.2f} m/s forward blocked: sliding at "
-                              f"{math.degrees(math.atan2(side, speed)):.0f} deg, "
-                              f"{math.hypot(speed, side):.2f} m/s"))
-                fwd, right = speed, side
-            elif speed < fwd - 1e-9:
+            asked = math.hypot(fwd, right)
+            v_fwd, limited, clear, v_right, slide = s.braking if s.braking is not None \
+                else self._braking(fwd, right, rate, s)
+            speed = math.hypot(v_fwd, v_right)
+            what_dir = f"{math.degrees(math.atan2(right, fwd)):.0f} deg" if asked > 0 else ""
+            if slide != 0.0:
+                found.append(("obstacle_slide", f"{asked:.2f} m/s at {what_dir} blocked: "
+                              f"sliding {math.degrees(slide):+.0f} deg, {speed:.2f} m/s"))
+                fwd, right = v_fwd, v_right
+            elif speed < asked - 1e-9:
                 stale = s.scan is None or s.t_s - s.scan.t_s > cfg.range_timeout_s
-                what = (f"{fwd:.2f} -> {speed:.2f} m/s: braking from there keeps "
-                        f"{clear:.2f} m" if math.isfinite(clear) else f"{fwd:.2f} -> {speed:.2f} m/s")
+                what = (f"{asked:.2f} -> {speed:.2f} m/s: braking from there keeps "
+                        f"{clear:.2f} m" if math.isfinite(clear)
+                        else f"{asked:.2f} -> {speed:.2f} m/s")
                 if limited == "no_data":
                     age = "none yet" if s.scan is None else f"{s.t_s - s.scan.t_s:.2f} s old"
                     found.append(("stale_range_data", f"range data {age}: {what}") if stale
@@ -312,17 +326,17 @@ class SafetyShield:
                 else:
                     found.append(("obstacle_stop" if speed <= 0.0 else "obstacle_slow",
                                   f"obstacle within reach: {what} "
-                                  f"(min {cfg.min_distance_m} m)"))
-                fwd = speed
-            if fwd <= 0.0 and right == 0.0 and clear < cfg.min_distance_m:
+                                  f"(min {self._min_distance_m(s):.2f} m at rest)"))
+                fwd, right = v_fwd, v_right
+            if fwd == 0.0 and right == 0.0 and clear < self._min_distance_m(s):
                 backoff = self._backoff(s)
                 if backoff is not None:
                     fwd, right, why = backoff
                     rate = 0.0
                     found.append(("obstacle_backoff", why))
             if cfg.has_geofence and s.pos_ne_m is not None and s.yaw_rad is not None \
-                    and fwd > 0.0:
-                why = self._geofence(fwd, s.pos_ne_m, s.yaw_rad)
+                    and (fwd != 0.0 or right != 0.0):
+                why = self._geofence(fwd, right, s.pos_ne_m, s.yaw_rad)
                 if why:
                     found.append(("geofence", why))
                     fwd, right = 0.0, 0.0
@@ -372,7 +386,18 @@ class SafetyShield:
         return ResponseState((to_body @ v)[None], (to_body @ thr)[None], (to_body @ integ)[None],
                              (to_body @ drift)[None])
 
-    def _braking(self, fwd: float, rate: float, s: SafetyInput) -> tuple[float, str, float]:
+    def _margin_m(self, s: SafetyInput) -> float:
+        """The estimate's share of the margin: sigma_gain x its position sigma (m)."""
+        sigma = s.sigma_position_m
+        if sigma is None or not math.isfinite(sigma) or sigma <= 0:
+            return 0.0
+        return self.config.sigma_gain * float(sigma)
+
+    def _min_distance_m(self, s: SafetyInput) -> float:
+        return self.config.min_distance_m + self._margin_m(s)
+
+    def _braking(self, fwd: float, right: float, rate: float, s: SafetyInput
+                 ) -> tuple[float, str, float, float, float]:
         cfg = self.config
         scan = s.scan
         stale = scan is None or s.t_s - scan.t_s > cfg.range_timeout_s
@@ -384,10 +409,12 @@ class SafetyShield:
                                        scan.angle_offset_deg, scan.max_distance_cm,
                                        cfg.braking, stale=stale)
         self._observed = self._response(s)
-        v = admissible_speeds(np.array([fwd]), np.array([rate]), arcs, self._observed,
-                              cfg.braking)
+        v = admissible_speeds(np.array([math.hypot(fwd, right)]), np.array([rate]), arcs,
+                              self._observed, cfg.braking,
+                              direction_rad=np.array([math.atan2(right, fwd)]),
+                              margin_m=np.array([self._margin_m(s)]))
         return (float(v.forward_m_s[0]), v.limited_by[0], float(v.clearance_m[0]),
-                float(v.right_m_s[0]) if v.right_m_s is not None else 0.0)
+                float(v.right_m_s[0]), float(v.slide_rad[0]))
 
     def _remember(self, s: SafetyInput, fwd: float, right: float) -> None:
         """Keep the observer's state and the setpoint let through (local NE frame)."""
@@ -438,13 +465,15 @@ class SafetyShield:
         return fwd, right, (f"obstacle {nearest:.2f} m < {cfg.hold_clearance_m} m on the raw "
                             f"scan: backing away towards {away_deg:.0f} deg at {speed:.2f} m/s")
 
-    def _geofence(self, fwd: float, pos: tuple[float, float], yaw: float) -> str | None:
+    def _geofence(self, fwd: float, right: float, pos: tuple[float, float], yaw: float
+                  ) -> str | None:
         cfg = self.config
         m = cfg.geofence_margin_m
         lo = np.array([cfg.north_min_m + m, cfg.east_min_m + m])
         hi = np.array([cfg.north_max_m - m, cfg.east_max_m - m])
         p = np.asarray(pos, dtype=np.float64)
-        nxt = p + fwd * cfg.geofence_lookahead_s * np.array([math.cos(yaw), math.sin(yaw)])
+        c, sn = math.cos(yaw), math.sin(yaw)
+        nxt = p + cfg.geofence_lookahead_s * np.array([c * fwd - sn * right, sn * fwd + c * right])
 
         def outside(q: np.ndarray) -> float:
             return float(np.maximum(np.maximum(lo - q, q - hi), 0.0).max())

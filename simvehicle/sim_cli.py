@@ -419,6 +419,10 @@ def load_room(name_or_path: str) -> Any:
         load_scenario,
     )
 
+    if name_or_path.startswith("door:"):
+        from simvehicle.world.door import door_scenario, parse_door
+
+        return door_scenario(*parse_door(name_or_path))
     if name_or_path.startswith("procedural-building:"):
         text = name_or_path.split(":", 1)[1]
         try:

@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 Handler = Callable[[argparse.Namespace], int]
-SHIELD_MIN_DISTANCE_M = 0.5  # autonomy.safety.SafetyConfig's default (checked in tests)
+SHIELD_MIN_DISTANCE_M = 0.35  # autonomy.safety.SafetyConfig's default (checked in tests)
 
 
 def _world_show(args: argparse.Namespace) -> int:
@@ -205,7 +205,7 @@ def _train_mavlink(args: argparse.Namespace) -> int:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train a policy with PPO and the curriculum")
-    t.add_argument("--preset", choices=["paper", "fast", "building"], default="fast",
+    t.add_argument("--preset", choices=["paper", "fast", "building", "holonomic"], default="fast",
                    help="paper: the study's setup; fast: our wall-clock settings (the bundled "
                    "policy); building: fast, then a local controller for the navigation layer "
                    "trained on route subgoals in buildings (docs/training.md)")
@@ -344,6 +344,8 @@ def _eval(args: argparse.Namespace) -> int:
         extra = ""
         if res.spl is not None:
             extra += f"  SPL {res.spl:.3f}"
+        if res.time_efficiency is not None:
+            extra += f"  time efficiency {res.time_efficiency:.3f}"
         if res.unreachable_rate:
             extra += f"  unreachable {res.unreachable_rate:.1%}"
         if res.shield:
@@ -360,6 +362,8 @@ def _eval(args: argparse.Namespace) -> int:
                   f"{motion['turning_in_place']:.0%}, standing {motion['standing']:.0%}")
         for kind, row in res.by_layout.items():
             spl = "" if row["spl"] is None else f"  SPL {row['spl']:.3f}"
+            if row.get("time_efficiency") is not None:
+                spl += f"  time efficiency {row['time_efficiency']:.3f}"
             turn = (motion or {}).get("by_layout", {}).get(kind)
             turning = "" if turn is None else f"  turning in place {turn['turning_in_place']:.0%}"
             print(f"  {kind}: {row['episodes']} episodes  goal {row['goal_rate']:.1%}  "

@@ -61,12 +61,13 @@ def run_fast_demo(bundle: str, out_dir: str, scenario: str = "paper-room",
             res = sim.step(a)
             pos, yaw = sim.true_pose()
             traj.append(pos[0].copy())
-            sp = spec.actions.to_setpoint(int(a[0]))
+            sp = spec.actions.to_frd(int(a[0]))
             log.write(json.dumps({
                 "leg": leg, "t_s": float(sim.steps[0] * cfg.decision_period_s),
                 "pos_ne_m": pos[0].round(3).tolist(), "yaw_rad": round(float(yaw[0]), 4),
                 "goal_ne_m": list(goal), "action": int(a[0]),
-                "setpoint": {"forward_m_s": sp[0], "yaw_rate_rad_s": sp[1]},
+                "setpoint": {"forward_m_s": sp[0], "right_m_s": sp[1],
+                             "yaw_rate_rad_s": sp[2]},
                 "observation": [round(float(x), 4) for x in res.obs[0]], "interventions": [],
             }) + "\n")
             obs = res.obs

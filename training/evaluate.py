@@ -63,6 +63,8 @@ class EvalResult:
     details: dict[str, Any] = field(default_factory=dict)
     planner: bool = False
     spl: float | None = None  # success weighted by path length, in [0, 1]
+    # success weighted by time: (shortest path / the bundle's top speed) / time to goal
+    time_efficiency: float | None = None
     unreachable_rate: float = 0.0
     by_layout: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -74,6 +76,8 @@ class EvalResult:
             "mean_time_to_goal_s": self.mean_time_to_goal_s,
             "unreachable_rate": self.unreachable_rate,
             "path_length_ratio": self.path_length_ratio, "spl": self.spl,
+            "time_efficiency": self.time_efficiency,
+            "turning_in_place": self.details.get("motion", {}).get("turning_in_place"),
             "scenario": self.scenario, "mode": self.mode, "shield": self.shield,
             "planner": self.planner,
             "interventions": dict(sorted(self.interventions.items())),
@@ -111,7 +115,7 @@ class _FastShield:
         self.sim = sim
         self.config = replace(config, decision_period_s=sim.config.decision_period_s)
         self.shields = [SafetyShield(self.config) for _ in range(sim.num_envs)]
-        self.table = sim.actions.table
+        self.table = sim.actions.frd_table  # (A, 3) forward, right m/s, yaw rate rad/s
         # lidar noise and scan drops draw from their own generators: the episodes stay
         # those of shield off
         self.rng = np.random.default_rng(seed + 7919) if sim.lidar.is_random else None
@@ -187,17 +191,21 @@ class _FastShield:
         arcs = arcs.moved(fwd_m, right_m, turned)
         asked = self.table[acts]
         response = self._response(yaw)
-        verdicts = admissible_speeds(asked[:, 0], asked[:, 1], arcs, response, cfg.braking)
+        verdicts = admissible_speeds(np.hypot(asked[:, 0], asked[:, 1]), asked[:, 2], arcs,
+                                     response, cfg.braking,
+                                     direction_rad=np.arctan2(asked[:, 1], asked[:, 0]),
+                                     margin_m=np.zeros(n))
         setpoints = np.full((n, 3), np.nan)
         hit = np.zeros(n, dtype=bool)
         for i in np.flatnonzero(active):
             scan = RangeScan(self._scan_cm[i], inc, 0.0, max_cm, float(self._scan_t[i]))
-            d = self.shields[i].filter(float(asked[i, 0]), float(asked[i, 1]), SafetyInput(
+            d = self.shields[i].filter(float(asked[i, 0]), float(asked[i, 2]), SafetyInput(
                 t_s=float(t[i]), telemetry_age_s=0.0, estimator_healthy=True,
                 pos_ne_m=(float(pos[i, 0]), float(pos[i, 1])), yaw_rad=float(yaw[i]),
                 scan=scan, response=response.take(np.array([i])),
                 braking=(float(verdicts.forward_m_s[i]), verdicts.limited_by[i],
-                         float(verdicts.clearance_m[i]), float(verdicts.right_m_s[i]))))
+                         float(verdicts.clearance_m[i]), float(verdicts.right_m_s[i]),
+                         float(verdicts.slide_rad[i]))), right_m_s=float(asked[i, 1]))
             if d.interventions:
                 hit[i] = True
                 setpoints[i] = (d.forward_m_s, d.right_m_s, d.yaw_rate_rad_s)
@@ -280,6 +288,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     (a grid search per new start/goal pair, ~0.05 s each; ``uavnav eval`` asks for it)."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
+    config = replace(config, actions=policy.spec.actions)  # the bundle's action space
     n = min(num_envs, episodes)
     # every room of the pool is flown (slots go round-robin over the rooms), not only the
     # first window a training run would fly
@@ -321,7 +330,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         if plan is not None and plan.hold.any():
             setpoints = np.full((n, 3), np.nan) if setpoints is None else setpoints
             setpoints[plan.hold] = 0.0  # no route: hold where it is
-        motion.count(sim.actions.table[np.asarray(actions).reshape(-1)], setpoints, active)
+        motion.count(sim.actions.frd_table[np.asarray(actions).reshape(-1)], setpoints, active)
         out = sim.step(actions, setpoints)
         pos, _ = sim.true_pose()
         gave_up = plan.given_up() & ~out.terminated if plan is not None else np.zeros(n, bool)
@@ -341,7 +350,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             if spl:  # the shortest paths are searched at the end, room by room
                 spl_episodes.append((int(sim.slot_room[i]), tuple(sim.start_ne_m[i]),
                                      tuple(sim.goal_ne_m[i]), float(sim.path_length_m[i]),
-                                     reason == "goal"))
+                                     reason == "goal",
+                                     float(out.episode_length[i] * config.decision_period_s)))
             if len(kept) < keep_trajectories:
                 kept.append(np.array(trajs[i]))
                 goals.append(sim.goal_ne_m[i].copy())
@@ -370,9 +380,11 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     # the shortest paths room by room (each room's free grid is built once), kept in
     # episode order
     spl_terms = [0.0] * len(spl_episodes)
+    te_terms = [0.0] * len(spl_episodes)
+    top = config.actions.max_speed_m_s
     for k in sorted(range(len(spl_episodes)), key=lambda k: spl_episodes[k][0]):
-        room, a, b, flown, ok = spl_episodes[k]
-        spl_terms[k] = _spl_term(sim.scenarios[room], a, b, flown, ok)
+        room, a, b, flown, ok, dur = spl_episodes[k]
+        spl_terms[k], te_terms[k] = _spl_term(sim.scenarios[room], a, b, flown, ok, dur, top)
     details: dict[str, Any] = {"motion": motion.summary()}
     if plan is not None:
         details["planner"] = plan.stats()
@@ -382,7 +394,9 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                       episodes_with_intervention=with_intervention, details=details,
                       planner=plan is not None,
                       spl=float(np.mean(spl_terms)) if spl_terms else None,
-                      by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None))
+                      time_efficiency=float(np.mean(te_terms)) if te_terms else None,
+                      by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None,
+                                           te_terms if spl else None, details["motion"]))
 
 
 class _MotionShares:
@@ -401,10 +415,10 @@ class _MotionShares:
 
     def count(self, asked: np.ndarray, setpoints: np.ndarray | None,
               active: np.ndarray) -> None:
-        """asked (N, 2) [forward m/s, yaw rate rad/s] of the actions; setpoints (N, 3)
-        [forward, right, yaw rate] with NaN rows where the action is flown as it is."""
-        speed = np.abs(asked[:, 0]).astype(np.float64)
-        rate = np.abs(asked[:, 1]).astype(np.float64)
+        """asked (N, 3) [forward m/s, right m/s, yaw rate rad/s] of the actions; setpoints
+        (N, 3) [forward, right, yaw rate] with NaN rows where the action is flown as it is."""
+        speed = np.hypot(asked[:, 0], asked[:, 1]).astype(np.float64)
+        rate = np.abs(asked[:, 2]).astype(np.float64)
         if setpoints is not None:
             rows = ~np.isnan(setpoints).any(axis=1)
             speed[rows] = np.hypot(setpoints[rows, 0], setpoints[rows, 1])
@@ -431,10 +445,12 @@ class _MotionShares:
         return out
 
 
-def _by_layout(kinds: list[str], outcomes: list[str],
-               spl_terms: list[float] | None) -> dict[str, dict[str, Any]]:
+def _by_layout(kinds: list[str], outcomes: list[str], spl_terms: list[float] | None,
+               te_terms: list[float] | None = None, motion: dict[str, Any] | None = None
+               ) -> dict[str, dict[str, Any]]:
     """Per layout kind (``simvehicle.world.building.layout_kind``) of a pool with more than
-    one kind: episodes, goal / collision / timeout / unreachable rates and SPL."""
+    one kind: episodes, goal / collision / timeout / unreachable rates, SPL, time efficiency
+    and (fast evaluation) the share of decisions turning in place."""
     if len(set(kinds)) < 2:
         return {}
     out: dict[str, dict[str, Any]] = {}
@@ -445,19 +461,27 @@ def _by_layout(kinds: list[str], outcomes: list[str],
         for name in ("goal", "collision", "timeout", "unreachable"):
             row[f"{name}_rate"] = got.count(name) / len(idx)
         row["spl"] = float(np.mean([spl_terms[k] for k in idx])) if spl_terms else None
+        row["time_efficiency"] = float(np.mean([te_terms[k] for k in idx])) \
+            if te_terms else None
+        shares = (motion or {}).get("by_layout", {}).get(kind)
+        row["turning_in_place"] = None if shares is None else shares["turning_in_place"]
         out[kind] = row
     return out
 
 
-def _spl_term(scenario, start_ne_m, goal_ne_m, flown_m: float, success: bool) -> float:
-    """One episode's SPL term (Anderson et al. 2018): S * l / max(p, l), with l the shortest
-    collision-free path on the true map and p the path flown."""
+def _spl_term(scenario, start_ne_m, goal_ne_m, flown_m: float, success: bool,
+              time_s: float, top_speed_m_s: float) -> tuple[float, float]:
+    """One episode's (SPL term, time-efficiency term). SPL (Anderson et al. 2018):
+    S * l / max(p, l), with l the shortest collision-free path on the true map and p the
+    path flown. Time efficiency: S * min(1, (l / v) / t), with v the bundle's top speed
+    (the fastest its action table flies) and t the time to goal."""
     if not success:
-        return 0.0
+        return 0.0, 0.0
     shortest = shortest_path_length_m(scenario, start_ne_m, goal_ne_m)
     if shortest is None:
-        return 0.0
-    return float(shortest / max(flown_m, shortest))
+        return 0.0, 0.0
+    ideal_s = shortest / max(top_speed_m_s, 1e-9)
+    return float(shortest / max(flown_m, shortest)), float(min(1.0, ideal_s / max(time_s, 1e-9)))
 
 
 def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, seed: int = 0,
@@ -485,6 +509,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
 
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
+    config = replace(config, actions=policy.spec.actions)  # the bundle's action space
     link = link if link is not None else MavlinkEnvConfig()
     outcomes: list[str] = []
     times: list[float] = []
@@ -496,6 +521,7 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
     lost_texts: list[list[str]] = []
     collisions: list[dict] = []
     spl_terms: list[float] = []
+    te_terms: list[float] = []
     kinds: list[str] = []
     bar = None
     if progress:
@@ -550,8 +576,12 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                 times.append(ep["l"] * config.decision_period_s)
                 effs.append(ep["path_length_m"] / max(ep["straight_line_m"], 1e-9))
             if spl:
-                spl_terms.append(_spl_term(room, start_ne, goal_ne, float(ep["path_length_m"]),
-                                           info["reason"] == "goal"))
+                spl_k, te_k = _spl_term(room, start_ne, goal_ne, float(ep["path_length_m"]),
+                                        info["reason"] == "goal",
+                                        ep["l"] * config.decision_period_s,
+                                        config.actions.max_speed_m_s)
+                spl_terms.append(spl_k)
+                te_terms.append(te_k)
             with_intervention += int(ep["steps_with_intervention"] > 0)
             if info["reason"] == "lost":
                 lost_texts.append(info.get("vehicle_texts", []))
@@ -587,4 +617,6 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
                       interventions=counts, episodes_with_intervention=with_intervention,
                       details=details, planner=link.planner is not None,
                       spl=float(np.mean(spl_terms)) if spl_terms else None,
-                      by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None))
+                      time_efficiency=float(np.mean(te_terms)) if te_terms else None,
+                      by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None,
+                                           te_terms if spl else None))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from autonomy.actions import HOLONOMIC_ACTIONS, PAPER_ACTIONS, ActionSpace
 from training.curriculum import PAPER, Curriculum, Stage
 
 
@@ -52,6 +53,8 @@ class Preset:
     extra: dict = field(default_factory=dict)
     # route-subgoal stages: each episode's lookahead is drawn from [min, max] m
     subgoal_lookahead_m: tuple[float, float] = (4.0, 4.0)
+    # the action space every env of the preset flies and its bundle carries
+    actions: ActionSpace = PAPER_ACTIONS
 
 
 PAPER_PRESET = Preset(
@@ -103,7 +106,24 @@ BUILDING_PRESET = replace(
     "closer than its 4 m lookahead in narrow passages), progress measured along the route",
 )
 
-PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET)}
+# The door benchmark's rooms in training: 8 entries per width, candidate points of seeds 1-4
+# (the evaluation's door:W rooms have the points of seed 0)
+DOOR_POOL = "door:0.8:1*8,door:0.85:2*8,door:0.9:3*8,door:1:4*8"
+
+HOLONOMIC_PRESET = replace(
+    BUILDING_PRESET,
+    name="holonomic",
+    actions=HOLONOMIC_ACTIONS,
+    curriculum=Curriculum((
+        *FAST_PRESET.curriculum.stages,
+        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=250, subgoals="route"),
+    )),
+    description="the building preset's curriculum for a multicopter: the holonomic action "
+    "table (16 body-frame directions x 0.5/1/2 m/s and hover, x -1/0/1 rad/s), its last "
+    "stage also flying the door benchmark's rooms (0.8-1.0 m doors)",
+)
+
+PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET, HOLONOMIC_PRESET)}
 
 
 def get_preset(name: str, **overrides) -> Preset:

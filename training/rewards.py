@@ -15,6 +15,11 @@ Per step the reward is the sum of four terms (paper.md, "Reward models"):
 Choices the study leaves open (documented in docs/training.md): ``v`` is the action's
 commanded speed, not the measured one, and ``h`` is measured after the step, when the
 action's effect is visible.
+
+A multicopter action flies sideways and backwards too (:class:`autonomy.actions.HolonomicActions`):
+then ``v`` is the commanded horizontal speed and ``h`` the heading of the commanded velocity
+to the goal (:func:`velocity_heading`; the body's heading when hovering). For the paper's
+forward-only table both are exactly the study's.
 """
 
 from __future__ import annotations
@@ -63,6 +68,19 @@ def heading_term(heading_rad: np.ndarray, speed_m_s: np.ndarray, cfg: RewardConf
         1.0 + cfg.speed_factor * v
     )
     return np.where(h < cfg.heading_band_rad, aligned, away)
+
+
+def velocity_heading(heading_rad: np.ndarray, forward_m_s: np.ndarray, right_m_s: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(speed m/s, heading of the velocity to the goal rad in [-pi, pi]) from the body's
+    heading to the goal (rad, + = goal to the right) and a body FRD velocity setpoint: the
+    velocity's bearing in the body frame is subtracted; a hover keeps the body's heading."""
+    f = np.asarray(forward_m_s, dtype=np.float64)
+    r = np.asarray(right_m_s, dtype=np.float64)
+    speed = np.hypot(f, r)
+    bearing = np.where(speed > 0.0, np.arctan2(r, f), 0.0)
+    h = np.asarray(heading_rad, dtype=np.float64) - bearing
+    return speed, np.mod(h + math.pi, 2.0 * math.pi) - math.pi
 
 
 def compute_rewards(

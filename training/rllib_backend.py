@@ -331,6 +331,12 @@ class RLlibTrainer:
         if ray_config.ppo is not None:
             preset = replace(preset, ppo=ray_config.ppo)
         preset.curriculum.require_goal_subgoals("the RLlib backend")
+        from autonomy.actions import PAPER_ACTIONS
+
+        if preset.actions.describe_mismatch(PAPER_ACTIONS) is not None:
+            raise ValueError(f"the RLlib backend trains the paper's 15-action table only; "
+                             f"preset {preset.name!r} flies another action space: train it "
+                             "with --backend sb3")
         self.preset: Preset = preset
         self.out = Path(config.out_dir)
         self.ckpt = self.out / "checkpoint"

@@ -24,7 +24,6 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from autonomy.actions import PAPER_ACTIONS
 from autonomy.policy import save_bundle
 from training.curriculum import Curriculum, CurriculumState
 from training.envs.config import NavEnvConfig
@@ -142,6 +141,7 @@ class Trainer:
     def _env_config(self, scenario: str) -> NavEnvConfig:
         lo, hi = self.preset.subgoal_lookahead_m
         return NavEnvConfig(scenario=scenario, reward_model=self.config.reward_model,
+                            actions=self.preset.actions,
                             decision_period_s=self.preset.decision_period_s,
                             max_episode_steps=self.preset.max_episode_steps,
                             subgoal_lookahead_m=hi,
@@ -368,7 +368,7 @@ class Trainer:
         by_stage = stage_summary(rows)
         spec = {
             "observation": env_spec["observation"],
-            "actions": PAPER_ACTIONS.to_json(),
+            "actions": self.preset.actions.to_json(),
             "decision_period_s": self.preset.decision_period_s,
             "lidar": env_spec["lidar"],
             "network": {"activation": self.preset.ppo.activation},

@@ -12,7 +12,8 @@ USER_1 (31010) place the vehicle: p1 north (m), p2 east (m), p3 yaw (rad, NaN ke
     obstacle than the vehicle radius. Clears crash contact, failsafes and termination.
 USER_2 (31011) pick scenario and start/goal: p1 scenario (NaN keep; 0.. built-in index in
     BUILTIN_NAMES order: 0 empty-room, 1 paper-room, 2 pillar-forest, 3 cross-wall, 4 l-walls,
-    5 hall, 6 open; -1 procedural room with seed p2; -2 procedural building with seed p2),
+    5 hall, 6 open; -1 procedural room with seed p2; -2 procedural building with seed p2;
+    -3 the door room with a door p2 m wide),
     p3 start point index (NaN: do not move), p4 goal point index (NaN: no goal),
     p5 0 landed / 1 hovering at the start, p6 yaw at the start (rad, NaN: face the goal,
     or 0 without one). ack.result_param2 = the scenario's number of candidate points.
@@ -153,10 +154,17 @@ def _pick_scenario(cmd: Command, current: Scenario) -> Scenario | str:
             return generate_building(cmd.p_int(2), BuildingConfig())
         except ScenarioError as exc:
             return f"procedural building {cmd.p_int(2)} failed: {exc}"
+    if which == -3:
+        from simvehicle.world.door import door_scenario
+
+        try:
+            return door_scenario(cmd.p(2))
+        except ScenarioError as exc:
+            return f"door room (param1 -3, width m in param2) failed: {exc}"
     if 0 <= which < len(BUILTIN_NAMES):
         return load_scenario(BUILTIN_NAMES[which])
     return (f"scenario index {which} unknown: 0..{len(BUILTIN_NAMES) - 1} "
-            f"({', '.join(BUILTIN_NAMES)}), -1 (procedural) or -2 (building)")
+            f"({', '.join(BUILTIN_NAMES)}), -1 (procedural), -2 (building) or -3 (door)")
 
 
 def _scenario(cmd: Command, sim: SimTarget, now_s: float) -> Outcome:

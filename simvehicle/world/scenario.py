@@ -77,7 +77,8 @@ class Scenario:
     """An indoor room for one episode family.
 
     ``points_ne_m`` are candidate start/goal points (P, 2) [north, east]; every episode
-    draws two distinct ones. ``altitude_m`` is the flight altitude above ground (positive
+    draws two distinct ones. ``point_groups`` (empty, or one integer per point): when
+    given, start and goal are drawn from different groups (e.g. the two sides of a door). ``altitude_m`` is the flight altitude above ground (positive
     up; the NED ``z`` of a flying vehicle is ``-altitude_m``).
     """
 
@@ -93,6 +94,7 @@ class Scenario:
     point_clearance_m: float = 1.0
     description: str = ""
     local_origin: str = "corner"
+    point_groups: tuple[int, ...] = ()
     source: str = field(default="<memory>", compare=False)
 
     def __post_init__(self) -> None:
@@ -112,6 +114,22 @@ class Scenario:
     def points_ne_m(self) -> np.ndarray:
         """Candidate points as a (P, 2) float64 array [north, east] in metres."""
         return np.array(self.points_ne, dtype=np.float64).reshape(-1, 2)
+
+    def draw_goals(self, starts: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Goal indices (K,) for start indices (K,): uniform over the points of the other
+        ``point_groups``; without groups, over every other point (the draw every env has
+        always made: one ``rng.integers(0, P - 1)``, shifted past the start)."""
+        a = np.asarray(starts, dtype=np.int64).reshape(-1)
+        p = len(self.points_ne)
+        if not self.point_groups:
+            b = rng.integers(0, p - 1, size=a.size)
+            return b + (b >= a)
+        groups = np.asarray(self.point_groups)
+        out = np.empty(a.size, dtype=np.int64)
+        for k, start in enumerate(a):
+            others = np.flatnonzero(groups != groups[start])
+            out[k] = others[rng.integers(0, others.size)]
+        return out
 
     def to_toml(self) -> str:
         """Serialise to the TOML layout :func:`load_scenario` reads (round-trips)."""
@@ -150,7 +168,10 @@ class Scenario:
                 f"radius_m = {c.radius_m!r}",
             ]
         pts = ", ".join(f"[{n!r}, {e!r}]" for n, e in self.points_ne)
-        lines += ["", "[points]", f"ne_m = [{pts}]", ""]
+        lines += ["", "[points]", f"ne_m = [{pts}]"]
+        if self.point_groups:
+            lines.append(f"groups = [{', '.join(str(g) for g in self.point_groups)}]")
+        lines.append("")
         return "\n".join(lines)
 
 
@@ -223,6 +244,18 @@ def _validate(s: Scenario) -> list[tuple[str, str]]:
     if len(s.points_ne) < 2:
         p.append(("points.ne_m", f"has {len(s.points_ne)} point(s): at least 2 are needed (start and goal)"))
         return p
+    if s.point_groups:
+        if len(s.point_groups) != len(s.points_ne):
+            p.append(("points.groups", f"has {len(s.point_groups)} entries for "
+                      f"{len(s.points_ne)} points: give one group per point, or none"))
+            return p
+        if not all(isinstance(g, int) and not isinstance(g, bool) for g in s.point_groups):
+            p.append(("points.groups", "must hold integers"))
+            return p
+        if len(set(s.point_groups)) < 2:
+            p.append(("points.groups", "names a single group: start and goal are drawn from "
+                      "different groups, so at least 2 are needed"))
+            return p
     pts = np.array(s.points_ne, dtype=np.float64)
     if not np.isfinite(pts).all():
         p.append(("points.ne_m", "contains a non-finite coordinate"))
@@ -241,6 +274,9 @@ def _validate(s: Scenario) -> list[tuple[str, str]]:
                 "(vehicle.radius_m + vehicle.point_clearance_m)",
             ))
     d = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    if s.point_groups:  # only points of different groups are ever start and goal
+        g = np.asarray(s.point_groups)
+        d = np.where(g[:, None] != g[None, :], d, np.inf)
     i, j = np.nonzero(np.triu(d < 2 * s.goal_radius_m, k=1))
     for a, b in zip(i, j, strict=True):
         p.append((
@@ -260,7 +296,7 @@ _TABLE_KEYS = {
     "vehicle": {"radius_m", "goal_radius_m", "point_clearance_m"},
     "box": {"center_n_m", "center_e_m", "size_n_m", "size_e_m", "yaw_deg"},
     "cylinder": {"center_n_m", "center_e_m", "radius_m"},
-    "points": {"ne_m"},
+    "points": {"ne_m", "groups"},
 }
 _REQUIRED = {
     "box": {"center_n_m", "center_e_m", "size_n_m", "size_e_m"},
@@ -404,13 +440,18 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             err("points.ne_m", f"entry {i} = {pt!r} is not a [north, east] pair")
             continue
         points.append((number("points.ne_m", pt[0]), number("points.ne_m", pt[1])))
+    groups = pts_t.get("groups", [])
+    if not (isinstance(groups, list) and all(isinstance(g, int) and not isinstance(g, bool)
+                                             for g in groups)):
+        err("points.groups", "must be a list of integers, one per point")
+        groups = []
     if errors:
         raise ScenarioError(f"{source}: invalid scenario:\n  " + "\n  ".join(errors))
     try:
         return Scenario(
             name=data["name"], description=str(data.get("description", "")),
             boxes=tuple(boxes), cylinders=tuple(cylinders), points_ne=tuple(points),
-            source=source, **kwargs,
+            point_groups=tuple(groups), source=source, **kwargs,
         )
     except ScenarioError as exc:  # semantic problems: attach line numbers
         located = [f"{_where(source, loc, path)}: {path}: {msg}" for path, msg in exc.problems]

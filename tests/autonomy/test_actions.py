@@ -97,3 +97,50 @@ def test_bad_tables_are_refused():
         ActionTable(speeds_m_s=(1.0, 1.0))
     with pytest.raises(ValueError, match="finite"):
         ActionTable(yaw_rates_rad_s=(0.0, float("nan")))
+
+
+# ---------------------------------------------------------------- the holonomic table
+
+def test_holonomic_table_layout_and_setpoints():
+    from autonomy.actions import HOLONOMIC_ACTIONS as H
+
+    assert H.num_actions == 3 * (1 + 16 * 3) == 147
+    assert H.to_frd(0) == (0.0, 0.0, -1.0) and H.to_frd(1) == (0.0, 0.0, 0.0)  # hover
+    # direction 4 = 90 deg: to the right; speed 2 = 2 m/s; rate 1 = no yaw
+    assert H.to_frd(H.index(4, 2, 1)) == pytest.approx((0.0, 2.0, 0.0), abs=1e-12)
+    assert H.to_frd(H.index(8, 0, 2)) == pytest.approx((-0.5, 0.0, 1.0), abs=1e-12)  # backward
+    speeds = np.hypot(H.frd_table[:, 0], H.frd_table[:, 1])
+    assert set(np.round(speeds, 9)) == {0.0, 0.5, 1.0, 2.0} and H.max_speed_m_s == 2.0
+    np.testing.assert_array_equal(H.to_frd_setpoints(np.array([0, 146])), H.frd_table[[0, 146]])
+    with pytest.raises(ValueError, match="out of range"):
+        H.to_frd(147)
+    with pytest.raises(ValueError, match="integer"):
+        H.to_frd_setpoints(np.array([0.5]))
+    with pytest.raises(ValueError, match=r"\[0, 360\)"):
+        type(H)(directions_deg=(0.0, 360.0))
+    with pytest.raises(ValueError, match="> 0"):
+        type(H)(speeds_m_s=(0.0, 1.0))
+
+
+def test_paper_table_answers_the_shared_frd_interface():
+    assert PAPER_ACTIONS.to_frd(0) == pytest.approx((1.0, 0.0, -2 / 12))
+    assert PAPER_ACTIONS.frd_table.shape == (15, 3) and not PAPER_ACTIONS.frd_table[:, 1].any()
+    assert PAPER_ACTIONS.max_speed_m_s == 1.0
+
+
+def test_bundle_json_picks_the_action_space_and_refuses_a_mismatch():
+    from autonomy.actions import HOLONOMIC_ACTIONS, HolonomicActions, action_space_from_json
+
+    back = action_space_from_json(json.loads(json.dumps(HOLONOMIC_ACTIONS.to_json())))
+    assert isinstance(back, HolonomicActions) and back == HOLONOMIC_ACTIONS
+    assert action_space_from_json(PAPER_ACTIONS.to_json()) == PAPER_ACTIONS
+    assert "action spaces differ" in PAPER_ACTIONS.describe_mismatch(HOLONOMIC_ACTIONS)
+    assert "action spaces differ" in HOLONOMIC_ACTIONS.describe_mismatch(PAPER_ACTIONS)
+    fewer = HolonomicActions(speeds_m_s=(0.5, 1.0))
+    assert "differ" in HOLONOMIC_ACTIONS.describe_mismatch(fewer)
+    with pytest.raises(ValueError, match="index layout"):
+        action_space_from_json({**HOLONOMIC_ACTIONS.to_json(), "index": "other"})
+    with pytest.raises(ValueError, match="directions_deg"):
+        data = HOLONOMIC_ACTIONS.to_json()
+        del data["directions_deg"]
+        action_space_from_json(data)

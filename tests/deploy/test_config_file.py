@@ -42,7 +42,7 @@ def test_example_config_reads_as_documented():
     assert cfg.inference == "auto" and cfg.decision_period_s == 0.5
     assert cfg.goals == ((9.0, 9.0), (3.0, 15.0))
     assert cfg.takeoff and cfg.land_at_end and cfg.max_flight_s == 300.0
-    assert cfg.safety == SafetyConfig(min_distance_m=0.5, link_loss_action="land",
+    assert cfg.safety == SafetyConfig(min_distance_m=0.35, link_loss_action="land",
                                       north_min_m=0.0, north_max_m=30.0, east_min_m=0.0,
                                       east_max_m=30.0)
     assert cfg.log_dir == Path("/var/log/uavnav") and cfg.log_per_flight

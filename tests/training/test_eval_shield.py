@@ -49,7 +49,7 @@ def test_cut_setpoint_keeps_the_yaw_rate_and_inactive_slots_pass():
     sim = BatchedNavSim(CFG, 2)
     sim.seed(0)
     sim.reset_slots(np.arange(2))
-    north_wall = (29.0, 15.0)  # 1 m from the north wall, facing it
+    north_wall = (29.3, 15.0)  # 0.7 m from the north wall, facing it
     sim.place(0, north_wall, 0.0, (3.0, 3.0))
     sim.place(1, north_wall, 0.0, (3.0, 3.0))  # same spot, but its episode is over
     guard = _FastShield(SafetyConfig(guide_angle_deg=0.0), sim, seed=0)

@@ -18,10 +18,14 @@ from training.spl import shortest_path_length_m
 def test_spl_terms_follow_the_definition():
     room = scenario_of("empty-room")
     straight = math.dist((3.0, 3.0), (27.0, 3.0))
-    assert _spl_term(room, (3.0, 3.0), (27.0, 3.0), 30.0, False) == 0.0  # failure: 0
-    assert _spl_term(room, (3.0, 3.0), (27.0, 3.0), 2 * straight, True) == pytest.approx(
-        0.5, abs=0.01)
-    assert _spl_term(room, (3.0, 3.0), (27.0, 3.0), straight - 1.0, True) == 1.0  # capped
+    a, b = (3.0, 3.0), (27.0, 3.0)
+    assert _spl_term(room, a, b, 30.0, False, 30.0, 1.0) == (0.0, 0.0)  # failure: 0
+    spl, te = _spl_term(room, a, b, 2 * straight, True, 48.0, 1.0)
+    assert spl == pytest.approx(0.5, abs=0.01)
+    # time efficiency: the shortest path (24 m) at the top speed (1 m/s) over the time taken
+    assert te == pytest.approx(24.0 / 48.0, abs=0.01)
+    assert _spl_term(room, a, b, 2 * straight, True, 48.0, 2.0)[1] == pytest.approx(0.25, abs=0.01)
+    assert _spl_term(room, a, b, straight - 1.0, True, 10.0, 1.0) == (1.0, 1.0)  # capped
 
 
 def test_the_shortest_path_goes_through_the_door():
@@ -41,6 +45,10 @@ def test_fast_evaluation_reports_spl_below_the_goal_rate():
     # nearly straight flights in an empty room
     assert 0.8 * res.goal_rate < res.spl <= res.goal_rate
     assert res.to_json()["spl"] == res.spl
+    # the paper's table flies at most 1 m/s and turns slowly: below the SPL, above nothing
+    assert 0.2 < res.time_efficiency < res.spl
+    assert res.to_json()["time_efficiency"] == res.time_efficiency
+    assert 0.0 <= res.to_json()["turning_in_place"] <= 1.0
     assert evaluate(policy, NavEnvConfig(scenario="empty-room"), episodes=4, seed=0).spl is None
 
 
@@ -80,7 +88,7 @@ def test_motion_shares_count_what_was_flown_after_the_shield():
     from training.evaluate import _MotionShares
 
     m = _MotionShares(3)
-    asked = np.array([[1.0, 0.0], [0.0, 1 / 6], [0.0, 0.0]])
+    asked = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1 / 6], [0.0, 0.0, 0.0]])
     m.count(asked, None, np.array([True, True, True]))  # move, turn, stand
     # the shield stops slot 0 (it turns in place), slot 1 is flown as asked, slot 2 backs
     # away sideways; slot 1 already ended is not counted

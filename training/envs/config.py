@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from autonomy.actions import PAPER_ACTIONS, ActionSpace
 from simvehicle.disturbance import DisturbanceConfig
 
 SUBGOAL_MODES = ("goal", "route")
@@ -31,6 +32,8 @@ class NavEnvConfig:
       ``subgoal_lookahead_min_m`` (None = the lookahead): each episode draws its lookahead
       uniformly from [min, subgoal_lookahead_m], so the policy also meets the close
       subgoals a planner gives in narrow passages.
+    actions: the action space (:mod:`autonomy.actions`): the paper's 15-action table or the
+      multicopter's holonomic table; a bundle's spec names its own.
     """
 
     scenario: str = "empty-room"
@@ -47,6 +50,7 @@ class NavEnvConfig:
     subgoals: str = "goal"
     subgoal_lookahead_m: float = 4.0
     subgoal_lookahead_min_m: float | None = None
+    actions: ActionSpace = PAPER_ACTIONS
 
     def __post_init__(self) -> None:
         if self.reward_model not in (1, 2):

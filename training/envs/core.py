@@ -22,14 +22,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autonomy.actions import PAPER_ACTIONS, ActionTable
+from autonomy.actions import ActionSpace
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
 from simvehicle.lidar import LidarConfig, ObstacleDistance, cast, to_obstacle_distance
 from simvehicle.physics import BatchedMulticopter
 from training.envs.config import NavEnvConfig
 from training.envs.routes import RouteConfig, RouteMaps
 from training.envs.scenarios import resolve_scenarios
-from training.rewards import TERMS, RewardConfig, compute_rewards
+from training.rewards import TERMS, RewardConfig, compute_rewards, velocity_heading
 
 
 @dataclass
@@ -53,12 +53,12 @@ class BatchedNavSim:
     """N slots of the navigation task. Not a gym API itself: see the env adapters."""
 
     def __init__(self, config: NavEnvConfig, num_envs: int, *,
-                 actions: ActionTable = PAPER_ACTIONS) -> None:
+                 actions: ActionSpace | None = None) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.config = config
         self.num_envs = int(num_envs)
-        self.actions = actions
+        self.actions = config.actions if actions is None else actions
         self.reward_cfg = RewardConfig(model=config.reward_model)
         self.lidar = LidarConfig(num_beams=config.lidar_beams, max_range_m=config.lidar_range_m,
                                  noise_std_m=config.lidar_noise_std_m,
@@ -237,8 +237,7 @@ class BatchedNavSim:
             pts = sc.points_ne_m
             p = pts.shape[0]
             a = self.rng.integers(0, p, size=mine.size)
-            b = self.rng.integers(0, p - 1, size=mine.size)
-            b = b + (b >= a)  # distinct from a
+            b = sc.draw_goals(a, self.rng)  # distinct from a (another side of a door)
             yaw = self.rng.uniform(-math.pi, math.pi, size=mine.size)
             local = np.searchsorted(idx, mine)
             pos = np.c_[pts[a], np.full(mine.size, -sc.altitude_m)]
@@ -288,10 +287,10 @@ class BatchedNavSim:
         actions = np.asarray(actions).reshape(-1)
         if actions.shape[0] != self.num_envs:
             raise ValueError(f"expected {self.num_envs} actions, got {actions.shape[0]}")
-        sp = self.actions.to_setpoints(actions)  # (N, 2): forward m/s, yaw rate rad/s
+        sp = self.actions.to_frd_setpoints(actions)  # (N, 3): forward, right m/s, yaw rad/s
         self._setpoints[:, 0] = sp[:, 0]
-        self._setpoints[:, 1] = 0.0
-        self._setpoints[:, 3] = sp[:, 1]
+        self._setpoints[:, 1] = sp[:, 1]
+        self._setpoints[:, 3] = sp[:, 2]
         if setpoints is not None:
             over = np.asarray(setpoints, dtype=np.float64)
             if over.shape != (self.num_envs, 3):
@@ -301,7 +300,7 @@ class BatchedNavSim:
             self._setpoints[rows, 0] = over[rows, 0]
             self._setpoints[rows, 1] = over[rows, 1]
             self._setpoints[rows, 3] = over[rows, 2]
-            sp = np.stack([self._setpoints[:, 0], self._setpoints[:, 3]], axis=1)
+            sp = self._setpoints[:, [0, 1, 3]]
         collided = np.zeros(self.num_envs, dtype=bool)
         before, _ = self.true_pose()
         d = self.config.disturbance
@@ -327,9 +326,10 @@ class BatchedNavSim:
         now = np.where(np.isfinite(progress), progress, 0.0)
         before_m = np.where(known, self.prev_distance_m, now)
         goal = (distance <= self.goal_radius_m) & ~collided
+        speed, along = velocity_heading(heading, sp[:, 0], sp[:, 1])
         reward, terms = compute_rewards(
             self.reward_cfg, prev_distance_m=before_m, distance_m=now,
-            heading_rad=heading, speed_m_s=sp[:, 0], reached_goal=goal, collided=collided)
+            heading_rad=along, speed_m_s=speed, reached_goal=goal, collided=collided)
         self.prev_distance_m = progress
         self.steps += 1
         self.returns += reward

@@ -57,7 +57,7 @@ import numpy as np
 from gymnasium.envs.registration import EnvSpec
 from pymavlink.dialects.v20 import common as mavlink2
 
-from autonomy.actions import PAPER_ACTIONS, ActionTable
+from autonomy.actions import ActionSpace
 from autonomy.altitude import AltitudeHold, AltitudeHoldConfig, reported_z
 from autonomy.estimator import VehicleEstimator
 from autonomy.link import CommandError, LinkError, open_link
@@ -67,12 +67,12 @@ from autonomy.observation import ObservationSpec, build_observation, heading_to_
 from autonomy.runtime import feed_pipeline
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.disturbance import DisturbanceConfig
-from simvehicle.world import Scenario
+from simvehicle.world import Scenario, ScenarioError
 from simvehicle.world.scenario import BUILTIN_NAMES
 from training.envs.config import NavEnvConfig
-from training.envs.scenarios import BuildingSeed, parse_spec, scenario_of
+from training.envs.scenarios import BuildingSeed, DoorWidth, parse_spec, scenario_of
 from training.envs.spaces import make_spaces
-from training.rewards import TERMS, RewardConfig, compute_rewards
+from training.rewards import TERMS, RewardConfig, compute_rewards, velocity_heading
 from training.simproc import SimProcessError
 
 ENV_ID = "uavnav/IndoorNavMavlink-v0"
@@ -238,6 +238,12 @@ def room_pool(spec: str) -> tuple[Room, ...]:
             rooms.append(Room(sc, (-2.0, float(entry.seed)), f"procedural-building:{entry.seed}"))
         elif isinstance(entry, int):
             rooms.append(Room(sc, (-1.0, float(entry)), f"procedural:{entry}"))
+        elif isinstance(entry, DoorWidth) and entry.points_seed == 0:
+            rooms.append(Room(sc, (-3.0, float(entry.width_m)), f"door:{entry.width_m:g}"))
+        elif isinstance(entry, DoorWidth):
+            raise ScenarioError(f"door:{entry.width_m:g}:{entry.points_seed}: the simulator's "
+                                "sim control picks door rooms by width only; in the loop, fly "
+                                f"door:{entry.width_m:g}")
         elif entry in BUILTIN_NAMES:
             rooms.append(Room(sc, (float(BUILTIN_NAMES.index(entry)), _NAN), entry))
         else:
@@ -288,7 +294,7 @@ class MavlinkNavEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, config: NavEnvConfig | None = None, link: MavlinkEnvConfig | None = None,
-                 *, actions: ActionTable = PAPER_ACTIONS, loop_thread: _LoopThread | None = None,
+                 *, actions: ActionSpace | None = None, loop_thread: _LoopThread | None = None,
                  **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
         unknown = set(kwargs) - _NAV_KEYS - _LINK_KEYS
@@ -306,7 +312,7 @@ class MavlinkNavEnv(gym.Env):
             self.spec = EnvSpec(
                 ENV_ID, entry_point="training.envs.mavlink_env:MavlinkNavEnv",
                 nondeterministic=True, max_episode_steps=None)
-        self.actions = actions
+        self.actions = self.config.actions if actions is None else actions
         self.obs_spec = ObservationSpec(num_beams=self.config.lidar_beams,
                                         max_range_m=self.config.lidar_range_m)
         self.observation_space, self.action_space = make_spaces(self)
@@ -539,16 +545,16 @@ class MavlinkNavEnv(gym.Env):
         raise VehicleNotReady(f"reset: vehicle not ready after "
                               f"{self.link_config.ready_timeout_s} s: {why}")
 
-    async def _a_step(self, forward_m_s: float, yaw_rate_rad_s: float) -> dict[str, Any]:
+    async def _a_step(self, forward_m_s: float, yaw_rate_rad_s: float,
+                      right_m_s: float = 0.0) -> dict[str, Any]:
+        """Fly one decision period at a body FRD setpoint (forward, right m/s; yaw rate
+        rad/s, + clockwise), through the shield when there is one."""
         link = self._link
         self._drain_now()
         out: dict[str, Any] = {"interventions": (), "late": False}
         if self.shield is not None:
-            fwd_cmd, rate_cmd = forward_m_s, yaw_rate_rad_s
             forward_m_s, right_m_s, yaw_rate_rad_s, out["interventions"] = self._shielded(
-                fwd_cmd, rate_cmd)
-        else:
-            right_m_s = 0.0
+                forward_m_s, yaw_rate_rad_s, right_m_s)
         down = self.altitude.down_m_s(*reported_z(link.latest("LOCAL_POSITION_NED"),
                                                   link.vehicle_time_s))
         sent = link.setpoints_sent
@@ -600,7 +606,8 @@ class MavlinkNavEnv(gym.Env):
         out["t_s"] = link.vehicle_time_s
         return out
 
-    def _shielded(self, fwd: float, rate: float) -> tuple[float, float, float, tuple[str, ...]]:
+    def _shielded(self, fwd: float, rate: float, right: float = 0.0
+                  ) -> tuple[float, float, float, tuple[str, ...]]:
         """(forward m/s, right m/s, yaw rate rad/s, interventions) to send: what the shield
         lets through, plus the velocity-error compensation."""
         t = self._link.vehicle_time_s or 0.0
@@ -621,8 +628,9 @@ class MavlinkNavEnv(gym.Env):
             t_s=t, telemetry_age_s=age,
             estimator_healthy=bool(health and health.healthy), pos_ne_m=pos, yaw_rad=yaw,
             scan=self._scan, estimator_reason=health.reason if health else "not initialised",
-            vel_ne_m_s=vel, velocity_error_ne_m_s=verr)
-        d = self.shield.filter(fwd, rate, situation)
+            vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
+            sigma_position_m=est.sigma_position_m if est_ok else None)
+        d = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(d, situation)
         return send_fwd, send_right, d.yaw_rate_rad_s, d.interventions
 
@@ -686,8 +694,7 @@ class MavlinkNavEnv(gym.Env):
         pts = room.scenario.points_ne_m
         p = pts.shape[0]
         a = int(rng.integers(0, p))
-        b = int(rng.integers(0, p - 1))
-        b += b >= a
+        b = int(room.scenario.draw_goals(np.array([a]), rng)[0])
         yaw = float(rng.uniform(-math.pi, math.pi))
         a = int(opts.pop("start_index", a))
         b = int(opts.pop("goal_index", b))
@@ -744,16 +751,16 @@ class MavlinkNavEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if ep.get("done"):
             raise RuntimeError("the episode has ended: call reset() before stepping again")
-        fwd_cmd, rate_cmd = self.actions.to_setpoint(int(action))
+        fwd_cmd, right_cmd, rate_cmd = self.actions.to_frd(int(action))
         if self._hold:  # the planner has no route: hold where it is
-            fwd_cmd, rate_cmd = 0.0, 0.0
-        res = self._call(self._a_step(fwd_cmd, rate_cmd),
+            fwd_cmd, right_cmd, rate_cmd = 0.0, 0.0, 0.0
+        res = self._call(self._a_step(fwd_cmd, rate_cmd, right_cmd),
                          self.link_config.step_timeout_s + 10.0)
-        return self._finish_step(fwd_cmd, res)
+        return self._finish_step((fwd_cmd, right_cmd), res)
 
-    def _finish_step(self, fwd_cmd: float, res: dict[str, Any]):
+    def _finish_step(self, cmd_m_s: tuple[float, float], res: dict[str, Any]):
         """Observation, reward, terminated, truncated, info of a flown step (``_a_step``'s
-        result; ``fwd_cmd`` the table action's forward speed, m/s)."""
+        result; ``cmd_m_s`` the table action's body (forward, right) velocity, m/s)."""
         ep = self._episode
         assert ep is not None
         t = float(res["t_s"])
@@ -765,10 +772,12 @@ class MavlinkNavEnv(gym.Env):
         collided = bool(res["collided"])
         lost = bool(res["lost"])
         goal = distance <= ep["radius"] and not collided and not lost
+        speed, along = velocity_heading(np.array([heading]), np.array([cmd_m_s[0]]),
+                                        np.array([cmd_m_s[1]]))
         reward, terms = compute_rewards(
             self.reward_cfg, prev_distance_m=np.array([ep["prev_distance"]]),
-            distance_m=np.array([distance]), heading_rad=np.array([heading]),
-            speed_m_s=np.array([fwd_cmd]), reached_goal=np.array([goal]),
+            distance_m=np.array([distance]), heading_rad=along,
+            speed_m_s=speed, reached_goal=np.array([goal]),
             collided=np.array([collided]))
         ep["prev_distance"] = distance
         ep["steps"] += 1

@@ -261,13 +261,13 @@ class MavlinkVecEnv(VecEnv):
             out["dead"] = True
             return out
         loop = asyncio.get_running_loop()
-        fwd, rate = env.actions.to_setpoint(int(action))
+        fwd, right, rate = env.actions.to_frd(int(action))
         if env._hold:  # the env's planner has no route: hold, as MavlinkNavEnv.step does
-            fwd, rate = 0.0, 0.0
+            fwd, right, rate = 0.0, 0.0, 0.0
         t0 = loop.time()
         wait_s = env.link_config.step_timeout_s + 10.0
         try:
-            res = await asyncio.wait_for(env._a_step(fwd, rate), wait_s)
+            res = await asyncio.wait_for(env._a_step(fwd, rate, right), wait_s)
         except TimeoutError:
             out["failed"] = f"no answer within {wait_s:.1f} wall s"
             return out
@@ -275,7 +275,7 @@ class MavlinkVecEnv(VecEnv):
             out["failed"] = str(exc)
             return out
         out["late"] = bool(res["late"]) or loop.time() - t0 > self.vec.late_step_wall_s
-        out["step"] = env._finish_step(fwd, res)
+        out["step"] = env._finish_step((fwd, right), res)
         _, _, terminated, truncated, _ = out["step"]
         if terminated or truncated:
             try:

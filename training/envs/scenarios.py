@@ -3,7 +3,8 @@ scenarios it names.
 
 Syntax: a built-in name or a TOML path; ``procedural:SEED`` or ``procedural:FIRST-LAST``
 (generated rooms); ``procedural-building:SEED`` or ``procedural-building:FIRST-LAST``
-(generated buildings, :mod:`simvehicle.world.building`); ``NAME*K`` repeats an entry K times (so it gets K times the vehicle
+(generated buildings, :mod:`simvehicle.world.building`); ``door:W`` (the door benchmark,
+:mod:`simvehicle.world.door`: one door W m wide); ``NAME*K`` repeats an entry K times (so it gets K times the vehicle
 slots); comma-joined lists make one pool: ``"paper-room*16,procedural:0-47"``.
 """
 
@@ -21,8 +22,16 @@ from simvehicle.world import (
     generate_room,
     load_scenario,
 )
+from simvehicle.world.door import door_scenario, parse_door
 
 MAX_PROCEDURAL_SEED = 2**24  # sim control carries seeds as float32: exact below 2^24
+
+
+class DoorWidth(NamedTuple):
+    """A :func:`parse_spec` entry naming the door benchmark room ``door:W``."""
+
+    width_m: float
+    points_seed: int = 0
 
 
 class BuildingSeed(NamedTuple):
@@ -31,7 +40,7 @@ class BuildingSeed(NamedTuple):
     seed: int
 
 
-Entry = str | int | BuildingSeed
+Entry = str | int | BuildingSeed | DoorWidth
 
 
 def parse_spec(spec: str) -> tuple[Entry, ...]:
@@ -48,6 +57,8 @@ def parse_spec(spec: str) -> tuple[Entry, ...]:
         if k < 1:
             raise ScenarioError(f"bad repetition in {spec!r}: COUNT must be >= 1")
         return parse_spec(name) * k
+    if spec.startswith("door:"):
+        return (DoorWidth(*parse_door(spec)),)
     for prefix in ("procedural:", "procedural-building:"):
         if spec.startswith(prefix):
             seeds = _seed_range(spec, prefix)
@@ -72,6 +83,8 @@ def _seed_range(spec: str, prefix: str) -> tuple[int, ...]:
 @lru_cache(maxsize=4096)
 def scenario_of(entry: Entry) -> Scenario:
     """The scenario of one :func:`parse_spec` entry (generated rooms are cached)."""
+    if isinstance(entry, DoorWidth):
+        return door_scenario(entry.width_m, entry.points_seed)
     if isinstance(entry, BuildingSeed):
         return generate_building(entry.seed, BuildingConfig())
     if isinstance(entry, int):
