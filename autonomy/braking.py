@@ -74,6 +74,11 @@ class BrakingConfig:
     no_data_travel_m: how far it may move into them otherwise.
     guide_angle_rad: a cut setpoint may slide up to this far to either side (CP_GUIDE_ANG,
         PX4's default 30 deg); 0: never.
+    yaw_tau_s, yaw_acc_max_rad_s2: the yaw rate follows the asked one through a first-order
+        lag with limited yaw acceleration (the fit to PX4 SIH: 0.486 s, 0.379 rad/s^2), from
+        the vehicle's present yaw rate when the state has one; a body-frame velocity
+        setpoint turns with the body as it yaws (PX4 rotates each streamed body setpoint by
+        the yaw it has then).
     drift_tau_s: the estimated drift (minus the autopilot's velocity error) decays with this
         correlation time along the prediction, the error's own (docs/estimator.md). Paths
         are checked with and without it, so a drift away from an obstacle is never relied on.
@@ -96,10 +101,13 @@ class BrakingConfig:
     no_data_travel_m: float = 0.1
     guide_angle_rad: float = math.radians(GUIDE_ANGLE_DEG)
     drift_tau_s: float = 2.5
+    yaw_tau_s: float = 0.486
+    yaw_acc_max_rad_s2: float = 0.379
 
     def __post_init__(self) -> None:
         for name in ("min_distance_m", "decision_period_s", "response_tau_s", "accel_max_m_s2",
-                     "jerk_max_m_s3", "response_margin", "horizon_s", "step_s", "drift_tau_s"):
+                     "jerk_max_m_s3", "response_margin", "horizon_s", "step_s", "drift_tau_s", "yaw_tau_s",
+                     "yaw_acc_max_rad_s2"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BrakingConfig.{name} must be a positive number, got {v!r}")
@@ -184,12 +192,15 @@ class ScanArcs:
 class ResponseState:
     """Body-frame (N, 2) [forward, right] state of N vehicles at the decision time:
     velocity (m/s), thrust acceleration and controller integral (m/s^2), and the drift
-    (m/s) added to every setpoint (minus the autopilot's velocity error; zeros if unknown)."""
+    (m/s) added to every setpoint (minus the autopilot's velocity error; zeros if unknown);
+    ``yaw_rate_rad_s`` (N,) the present yaw rate (+ clockwise; None: the asked rate is
+    taken as reached at once)."""
 
     vel_m_s: np.ndarray
     thrust_m_s2: np.ndarray
     integral_m_s2: np.ndarray
     drift_m_s: np.ndarray
+    yaw_rate_rad_s: np.ndarray | None = None
 
     @classmethod
     def steady(cls, vel_m_s: np.ndarray, setpoint_m_s: np.ndarray, config: BrakingConfig,
@@ -204,7 +215,8 @@ class ResponseState:
 
     def take(self, rows: np.ndarray) -> ResponseState:
         return ResponseState(self.vel_m_s[rows], self.thrust_m_s2[rows],
-                             self.integral_m_s2[rows], self.drift_m_s[rows])
+                             self.integral_m_s2[rows], self.drift_m_s[rows],
+                             None if self.yaw_rate_rad_s is None else self.yaw_rate_rad_s[rows])
 
 
 def step_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndarray, dt: float,
@@ -258,6 +270,10 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
 
     v, thr, integ = rows(state.vel_m_s), rows(state.thrust_m_s2), rows(state.integral_m_s2)
     drift = rows(state.drift_m_s)
+    r_now = rate[:, None] if state.yaw_rate_rad_s is None else np.broadcast_to(
+        np.asarray(state.yaw_rate_rad_s, dtype=np.float64).reshape(-1), (n,))[:, None].copy()
+    psi = np.zeros((n, 1))
+    acc = cfg.yaw_acc_max_rad_s2 * dt
     p = np.zeros((n, c, 2))
     out = np.empty((n, c, steps + 1, 2))
     out[:, :, 0] = 0.0
@@ -266,8 +282,12 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
     decay = math.exp(-dt / cfg.drift_tau_s)
     for k in range(steps):
         drift = drift * decay
+        r_next = r_now + np.clip((rate[:, None] - r_now) * (dt / cfg.yaw_tau_s), -acc, acc)
+        mid = psi + 0.25 * (r_now + r_next) * dt
+        psi = psi + 0.5 * (r_now + r_next) * dt
+        r_now = r_next
         if k < hold:
-            heading = rate[:, None] * (k + 0.5) * dt + offs
+            heading = mid + offs
             direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
             sp = speeds[..., None] * direction + drift
         else:
@@ -355,7 +375,7 @@ def _clearance_both(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, 
     clear = clearance_m(paths, arcs, within + float(extra.max(initial=0.0)), extra)
     if np.any(state.drift_m_s != 0.0):
         calm = ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
-                             np.zeros_like(state.drift_m_s))
+                             np.zeros_like(state.drift_m_s), state.yaw_rate_rad_s)
         p2, s2 = predict_paths(speeds, rate, calm, config, offsets, with_speed=True)
         e2 = _speed_margin(s2, config)
         clear = np.minimum(clear, clearance_m(p2, arcs, within + float(e2.max(initial=0.0)),

@@ -65,8 +65,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags; every default in the help text is read from :class:`FlyConfig`."""
     d = FlyConfig()
     parser.add_argument("bundle", nargs="?",
-                        help="policy bundle directory, 'default' or 'building' (else [policy] "
-                             "bundle of --config)")
+                        help="policy bundle directory, 'default', 'building' or 'holonomic' "
+                             "(else [policy] bundle of --config)")
     parser.add_argument("--config", type=Path, metavar="FILE",
                         help="TOML runtime config (see deploy/runtime.example.toml); "
                              "command-line flags override it")
@@ -149,9 +149,11 @@ def check_goals_in_fence(goals: list[tuple[float, float]], safety) -> None:
 
 
 def resolve_bundle(name: str) -> Path:
-    """``default`` (the paper-room policy) or ``building`` (the local controller trained
-    for the navigation layer) name the bundles shipped in the repository; else a path."""
-    if name in ("default", "building"):
+    """``default`` (the paper-room policy), ``building`` (the paper's table trained as the
+    navigation layer's local controller) or ``holonomic`` (the multicopter's local
+    controller: sideways, backwards, fast turns) name the bundles shipped in the
+    repository; else a path."""
+    if name in ("default", "building", "holonomic"):
         path = DEFAULT_BUNDLE.parent / name
         if not path.is_dir():
             raise PolicyBundleError(

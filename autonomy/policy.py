@@ -168,6 +168,12 @@ class BundleSpec:
     activation: str
     raw: dict[str, Any]
 
+    @property
+    def lidar_rays_per_beam(self) -> int:
+        """Rays per beam of the lidar the bundle was trained with (1 when the spec predates
+        the field): the simulated sensor a fast evaluation gives it."""
+        return int((self.raw.get("lidar") or {}).get("rays_per_beam", 1))
+
     @classmethod
     def from_json(cls, raw: dict[str, Any], source: str = "spec.json") -> BundleSpec:
         if raw.get("format") != BUNDLE_FORMAT:

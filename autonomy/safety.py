@@ -221,7 +221,9 @@ class SafetyInput:
     drifts by minus it); or, from a simulator, the exact body-frame ``response`` state; or a
     precomputed ``braking`` verdict (forward m/s, limited_by, clearance m, right m/s, slide
     rad) from a batched :func:`autonomy.braking.admissible_speeds`. ``sigma_position_m``:
-    the estimator's 1-sigma position uncertainty (m), which widens the shield's margin."""
+    the estimator's 1-sigma position uncertainty (m), which widens the shield's margin.
+    ``yaw_rate_rad_s``: the estimated yaw rate (+ clockwise): the prediction turns the
+    body-frame setpoint from it towards the asked rate through the yaw response."""
 
     t_s: float
     telemetry_age_s: float
@@ -235,6 +237,7 @@ class SafetyInput:
     response: ResponseState | None = None
     braking: tuple[float, str, float, float, float] | None = None
     sigma_position_m: float | None = None
+    yaw_rate_rad_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -383,8 +386,10 @@ class SafetyShield:
             thr, integ = steady.thrust_m_s2[0], steady.integral_m_s2[0]
         c, sn = math.cos(yaw), math.sin(yaw)
         to_body = np.array([[c, sn], [-sn, c]])
+        rate = None if s.yaw_rate_rad_s is None or not math.isfinite(s.yaw_rate_rad_s) \
+            else np.array([float(s.yaw_rate_rad_s)])
         return ResponseState((to_body @ v)[None], (to_body @ thr)[None], (to_body @ integ)[None],
-                             (to_body @ drift)[None])
+                             (to_body @ drift)[None], rate)
 
     def _margin_m(self, s: SafetyInput) -> float:
         """The estimate's share of the margin: sigma_gain x its position sigma (m)."""

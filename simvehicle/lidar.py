@@ -67,6 +67,12 @@ class LidarConfig:
       in the MAVLink views (``cast`` itself returns the exact geometric distance).
     noise_std_m: standard deviation of additive gaussian range noise (0 = exact).
     dropout_prob: probability that a beam returns nothing usable (``np.nan``).
+    rays_per_beam: rays cast evenly across each beam's sector (360 / num_beams wide); the
+      beam reports the nearest of them, as a dense 2-D lidar binned into sectors does (the
+      OBSTACLE_DISTANCE convention: the nearest obstacle in each sector). 1 = one ray at
+      the sector's centre: thin obstacles between rays stay unseen (a 0.3 m pillar beyond
+      1.7 m with 36 beams); 3 with 36 beams = a ray every 3.3 deg (that pillar seen from
+      5.2 m, far enough to brake from 2 m/s; `uavnav sim`'s default).
     """
 
     num_beams: int = 36
@@ -74,8 +80,13 @@ class LidarConfig:
     min_range_m: float = 0.1
     noise_std_m: float = 0.0
     dropout_prob: float = 0.0
+    rays_per_beam: int = 1
 
     def __post_init__(self) -> None:
+        if isinstance(self.rays_per_beam, bool) or not isinstance(
+                self.rays_per_beam, int | np.integer) or not 1 <= self.rays_per_beam <= 64:
+            raise ValueError(f"LidarConfig.rays_per_beam must be an int in [1, 64], got "
+                             f"{self.rays_per_beam!r}")
         if isinstance(self.num_beams, bool) or not isinstance(self.num_beams, int | np.integer):
             raise TypeError(
                 f"LidarConfig.num_beams must be an int, got {type(self.num_beams).__name__}"
@@ -133,6 +144,22 @@ def _beam_trig(num_beams: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for a in (angles, cos_a, sin_a):
         a.flags.writeable = False
     return angles, cos_a, sin_a
+
+
+@functools.lru_cache(maxsize=32)
+def _ray_trig(num_beams: int, rays_per_beam: int) -> tuple[np.ndarray, np.ndarray]:
+    """(cos, sin) of every ray, beam-major: beam j's rays spread evenly over its sector
+    ``[2 pi (j - 1/2) / B, 2 pi (j + 1/2) / B)``, each at the centre of an equal part."""
+    if rays_per_beam == 1:
+        _, c, s = _beam_trig(num_beams)
+        return c, s
+    width = 2.0 * np.pi / num_beams
+    offsets = ((np.arange(rays_per_beam) + 0.5) / rays_per_beam - 0.5) * width
+    angles = (2.0 * np.pi * np.arange(num_beams) / num_beams)[:, None] + offsets[None, :]
+    c, s = np.cos(angles.reshape(-1)), np.sin(angles.reshape(-1))
+    c.flags.writeable = False
+    s.flags.writeable = False
+    return c, s
 
 
 def beam_angles_rad(num_beams: int) -> np.ndarray:
@@ -383,8 +410,8 @@ def cast(
       (one normal per beam), then dropouts (one uniform per beam), so one seed gives one
       scan.
 
-    Each element is the exact distance to the first surface hit (room wall, box, cylinder)
-    when it is ``<= max_range_m``, ``np.inf`` when nothing lies within the maximum range,
+    Each element is the exact distance to the first surface hit (room wall, box, cylinder;
+    with ``rays_per_beam`` > 1 the nearest over the beam's rays) when it is ``<= max_range_m``, ``np.inf`` when nothing lies within the maximum range,
     and ``np.nan`` for a dropout. With noise, a noisy return is clipped at 0 and becomes
     ``np.inf`` when it lands beyond ``max_range_m``: finite values always lie in
     ``[0, max_range_m]``.
@@ -399,7 +426,7 @@ def cast(
             "rng=np.random.default_rng(seed) so scans are reproducible"
         )
     pos, yaw = _check_pose(pos_ne_m, yaw_rad)
-    _, cos_a, sin_a = _beam_trig(int(config.num_beams))
+    cos_a, sin_a = _ray_trig(int(config.num_beams), int(config.rays_per_beam))
     cy, sy = np.cos(yaw), np.sin(yaw)
     ws = _workspace((cos_a.shape[0], pos.shape[0]))
     # Direction of beam j of vehicle i: world angle yaw_i + a_j. Layout (beam, vehicle).
@@ -423,7 +450,10 @@ def cast(
                 _cylinder_ranges_stacked(geometry, pn, pe, dn, de, ranges_bn)
             else:
                 _cylinder_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
-        ranges = ranges_bn.T.copy()  # (N, B), never a view of the scratch arrays
+        ranges = ranges_bn.T.copy()  # (N, B * rays), never a view of the scratch arrays
+        if config.rays_per_beam > 1:  # each beam: the nearest of its rays
+            ranges = ranges.reshape(pos.shape[0], config.num_beams, config.rays_per_beam
+                                    ).min(axis=2)
         # Beyond max range -> inf: r / 1 = r, r / 0 = inf (r > max > 0).
         np.divide(ranges, ranges <= config.max_range_m, out=ranges)
     outside = geometry.wall_distance(pos) < 0.0

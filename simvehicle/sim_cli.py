@@ -65,6 +65,7 @@ class SimSettings:
     instances: int = 1
     seed: int = 0
     lidar_beams: int = 36
+    lidar_rays_per_beam: int = 3
     system_id_base: int = 1
     sim_control: bool = False
     home: tuple[float, float, float] = PX4_SITL_HOME
@@ -97,6 +98,10 @@ class SimSettings:
             raise ValueError(f"instances must be an int in 1..64, got {self.instances!r}")
         if not (isinstance(self.lidar_beams, int) and self.lidar_beams >= 1):
             raise ValueError(f"lidar beams must be an int >= 1, got {self.lidar_beams!r}")
+        if not (isinstance(self.lidar_rays_per_beam, int)
+                and 1 <= self.lidar_rays_per_beam <= 64):
+            raise ValueError(f"lidar rays per beam must be an int in 1..64, got "
+                             f"{self.lidar_rays_per_beam!r}")
         top = self.system_id_base + self.instances - 1
         if not (1 <= self.system_id_base and top <= 254):
             raise ValueError(
@@ -256,6 +261,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="random seed; instance i uses S + i (default 0)")
     p.add_argument("--lidar-beams", type=int, default=36, metavar="B",
                    help="lidar beams over 360 deg (default 36)")
+    p.add_argument("--lidar-rays-per-beam", type=int, default=3, metavar="K",
+                   help="rays cast across each beam's sector, the beam reporting the nearest "
+                        "(default 3: a ray every 3.3 deg with 36 beams, as a dense 2-D lidar "
+                        "binned into OBSTACLE_DISTANCE sectors; 1: one ray per beam)")
     p.add_argument("--signing-key", metavar="HEX",
                    help="MAVLink 2 signing secret (64 hex digits): outgoing frames are "
                         "signed, unsigned or badly signed incoming ones are ignored")
@@ -387,6 +396,7 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         instances=args.instances,
         seed=args.seed,
         lidar_beams=args.lidar_beams,
+        lidar_rays_per_beam=args.lidar_rays_per_beam,
         system_id_base=args.sysid_base,
         sim_control=args.sim_control,
         home=args.home,
@@ -462,7 +472,8 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         home_lon_deg=lon,
         home_alt_m=alt,
         sim_control=settings.sim_control,
-        lidar=LidarConfig(num_beams=settings.lidar_beams),
+        lidar=LidarConfig(num_beams=settings.lidar_beams,
+                          rays_per_beam=settings.lidar_rays_per_beam),
         links=(LINK_API, LINK_GCS) if ep.ports.gcs_enabled else (LINK_API,),
         # MAVSDK retries after 0.5 wall seconds, i.e. 0.5 F simulated seconds apart.
         command_retry_window_s=max(3.0, 2.0 * ep.speed_factor),

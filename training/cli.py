@@ -252,7 +252,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _resolve_bundle(name: str) -> str:
-    """``default`` / ``building``: the bundled policies; anything else a bundle path."""
+    """``default`` / ``building`` / ``holonomic``: the bundled policies; else a bundle path."""
     from training.bundled import BUNDLED, bundled_path
 
     if name in BUNDLED:
@@ -377,7 +377,8 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="evaluate a policy bundle (fast simulation or over MAVLink)")
-    e.add_argument("bundle", help="bundle directory, or `default` / `building` for a bundled policy")
+    e.add_argument("bundle",
+                   help="bundle directory, or `default` / `building` / `holonomic` (bundled)")
     e.add_argument("--scenario", default="paper-room",
                    help="built-in name, TOML file, procedural:A-B or procedural-building:A-B")
     e.add_argument("--mode", choices=["fast", "mavlink"], default="fast",
@@ -544,7 +545,8 @@ def _export(args: argparse.Namespace) -> int:
 def _add_export(sub: argparse._SubParsersAction) -> None:
     x = sub.add_parser("export", help="export a policy bundle for a companion computer "
                        "(ONNX model, spec, SHA256SUMS)")
-    x.add_argument("bundle", help="bundle directory, or `default` / `building` for a bundled policy")
+    x.add_argument("bundle",
+                   help="bundle directory, or `default` / `building` / `holonomic` (bundled)")
     x.add_argument("--out", required=True, type=Path, metavar="DIR",
                    help="new (or empty) directory for the exported bundle")
     x.add_argument("--force", action="store_true",

@@ -136,17 +136,19 @@ class _FastShield:
         sim = self.sim
         n = sim.num_envs
         v, thr, integ = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
+        rate = np.zeros(n)
         for _, idx, phys in sim.groups:
             st = phys.state
             v[idx], thr[idx], integ[idx] = (st.vel_ned_m_s[:, :2], st.thrust_acc_ne_m_s2,
                                             st.vel_int_ne_m_s2)
+            rate[idx] = st.yaw_rate_rad_s
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
 
         def body(a: np.ndarray) -> np.ndarray:  # NE -> body [forward, right]
             return np.concatenate([c * a[:, :1] + s * a[:, 1:], -s * a[:, :1] + c * a[:, 1:]],
                                   axis=1)
 
-        return ResponseState(body(v), body(thr), body(integ), np.zeros((n, 2)))
+        return ResponseState(body(v), body(thr), body(integ), np.zeros((n, 2)), rate)
 
     def filter(self, actions: np.ndarray, active: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -288,7 +290,9 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     (a grid search per new start/goal pair, ~0.05 s each; ``uavnav eval`` asks for it)."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
-    config = replace(config, actions=policy.spec.actions)  # the bundle's action space
+    # the bundle's action space and lidar
+    config = replace(config, actions=policy.spec.actions,
+                     lidar_rays_per_beam=policy.spec.lidar_rays_per_beam)
     n = min(num_envs, episodes)
     # every room of the pool is flown (slots go round-robin over the rooms), not only the
     # first window a training run would fly
@@ -509,7 +513,9 @@ def evaluate_mavlink(policy: Policy, config: NavEnvConfig, episodes: int = 20, s
 
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
-    config = replace(config, actions=policy.spec.actions)  # the bundle's action space
+    # the bundle's action space and lidar
+    config = replace(config, actions=policy.spec.actions,
+                     lidar_rays_per_beam=policy.spec.lidar_rays_per_beam)
     link = link if link is not None else MavlinkEnvConfig()
     outcomes: list[str] = []
     times: list[float] = []

@@ -55,6 +55,8 @@ class Preset:
     subgoal_lookahead_m: tuple[float, float] = (4.0, 4.0)
     # the action space every env of the preset flies and its bundle carries
     actions: ActionSpace = PAPER_ACTIONS
+    # rays per lidar beam in the fast env (the beam reports the nearest; the bundle records it)
+    lidar_rays_per_beam: int = 1
 
 
 PAPER_PRESET = Preset(
@@ -114,13 +116,16 @@ HOLONOMIC_PRESET = replace(
     BUILDING_PRESET,
     name="holonomic",
     actions=HOLONOMIC_ACTIONS,
+    lidar_rays_per_beam=3,
     curriculum=Curriculum((
         *FAST_PRESET.curriculum.stages,
         Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=250, subgoals="route"),
     )),
     description="the building preset's curriculum for a multicopter: the holonomic action "
     "table (16 body-frame directions x 0.5/1/2 m/s and hover, x -1/0/1 rad/s), its last "
-    "stage also flying the door benchmark's rooms (0.8-1.0 m doors)",
+    "stage also flying the door benchmark's rooms (0.8-1.0 m doors); a dense lidar (3 rays per "
+    "10 deg beam, the nearest reported: what `uavnav sim` and a real 2-D lidar give), so that "
+    "thin obstacles are seen from far enough to brake from 2 m/s",
 )
 
 PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET, HOLONOMIC_PRESET)}

@@ -38,7 +38,8 @@ class SimProcessConfig:
     scenario: built-in name, TOML path, ``procedural:SEED`` or ``procedural-building:SEED``
     (``uavnav sim --scenario``).
     speed_factor: simulated seconds per wall second. seed: the simulator's random seed.
-    lidar_beams: lidar beams over 360 deg. sim_control: accept MAV_CMD_USER_1..5 (episode
+    lidar_beams: lidar beams over 360 deg; lidar_rays_per_beam: rays per beam (the beam
+    reports the nearest). sim_control: accept MAV_CMD_USER_1..5 (episode
     resets). extra_args: more ``uavnav sim`` options, passed as they are.
     """
 
@@ -46,6 +47,7 @@ class SimProcessConfig:
     speed_factor: float = 10.0
     seed: int = 0
     lidar_beams: int = 36
+    lidar_rays_per_beam: int = 3
     sim_control: bool = True
     extra_args: tuple[str, ...] = ()
 
@@ -63,7 +65,8 @@ class SimProcessConfig:
         """The simulator's command line for these ports."""
         cmd = [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", "first", "--scenario", self.scenario,
                "--speed-factor", repr(float(self.speed_factor)), "--seed", str(int(self.seed)),
-               "--lidar-beams", str(self.lidar_beams), "--no-gcs",
+               "--lidar-beams", str(self.lidar_beams),
+               "--lidar-rays-per-beam", str(int(self.lidar_rays_per_beam)), "--no-gcs",
                "--port-api-remote", str(api_port), "--port-api-local", str(local_port),
                "--exit-with-parent"]
         if self.sim_control:

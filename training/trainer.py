@@ -142,6 +142,7 @@ class Trainer:
         lo, hi = self.preset.subgoal_lookahead_m
         return NavEnvConfig(scenario=scenario, reward_model=self.config.reward_model,
                             actions=self.preset.actions,
+                            lidar_rays_per_beam=self.preset.lidar_rays_per_beam,
                             decision_period_s=self.preset.decision_period_s,
                             max_episode_steps=self.preset.max_episode_steps,
                             subgoal_lookahead_m=hi,
@@ -355,7 +356,8 @@ class Trainer:
             base = base.venv
         sim = base.sim
         return {"observation": sim.obs_spec.to_json(),
-                "lidar": {"num_beams": sim.lidar.num_beams, "max_range_m": sim.lidar.max_range_m}}
+                "lidar": {"num_beams": sim.lidar.num_beams, "max_range_m": sim.lidar.max_range_m,
+                          "rays_per_beam": sim.lidar.rays_per_beam}}
 
     def _training_extras(self) -> dict:
         """More ``training`` entries of the bundle's spec (mode-specific)."""

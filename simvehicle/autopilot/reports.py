@@ -17,6 +17,7 @@ the estimate is exact.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -137,7 +138,7 @@ class Reporter:
         cfg = self.lidar
         noise, drop = self.params.get("SIM_LIDAR_NOISE"), self.params.get("SIM_LIDAR_DROP")
         if noise != cfg.noise_std_m or drop != cfg.dropout_prob:
-            cfg = LidarConfig(cfg.num_beams, cfg.max_range_m, cfg.min_range_m, noise, drop)
+            cfg = replace(cfg, noise_std_m=noise, dropout_prob=drop)
         return cfg
 
     def scan(self, view: VehicleView) -> tuple[np.ndarray, LidarConfig]:

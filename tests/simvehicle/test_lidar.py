@@ -612,3 +612,23 @@ def test_distance_sensor_bad_arguments():
         to_distance_sensors(r, CFG, fov_deg=5.0)
     with pytest.raises(ValueError, match="fov_deg"):
         to_distance_sensors(r, CFG, fov_deg=0.0)
+
+
+def test_rays_per_beam_report_the_nearest_in_each_sector_and_see_thin_obstacles():
+    """A 0.3 m pillar 3 m ahead, between two of 36 beams' centre rays: one ray per beam
+    misses it, three per beam see it in the beam whose sector holds it."""
+    import math
+
+    from simvehicle.world.geometry import Cylinder, Geometry
+
+    bearing = math.radians(5.0)  # half way between beam 0 and beam 1
+    geo = Geometry(20.0, 20.0, (), (Cylinder(10.0 + 3.0 * math.cos(bearing),
+                                             10.0 + 3.0 * math.sin(bearing), 0.15),))
+    pos, yaw = np.array([[10.0, 10.0]]), np.zeros(1)
+    sparse = cast(geo, pos, yaw, LidarConfig(rays_per_beam=1))[0]
+    dense = cast(geo, pos, yaw, LidarConfig(rays_per_beam=3))[0]
+    assert sparse[0] > 5.0 and sparse[1] > 5.0  # the walls, 10 m away
+    assert dense[:2].min() == pytest.approx(2.85, abs=0.05) and dense.shape == (36,)
+    assert (dense <= sparse + 1e-9).all()  # never farther than the centre ray
+    with pytest.raises(ValueError, match="rays_per_beam"):
+        LidarConfig(rays_per_beam=0)

@@ -1,6 +1,7 @@
 """The bundled policies: ``default`` (the paper-room reproduction; ``uavnav eval default``,
-``uavnav demo``) and ``building`` (the local controller for the navigation layer, trained by
-the ``building`` preset)."""
+``uavnav demo``), ``building`` (the local controller for the navigation layer, trained by
+the ``building`` preset) and ``holonomic`` (the multicopter's local controller, trained by
+the ``holonomic`` preset: body-frame velocities in 16 directions up to 2 m/s)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ def default_bundle_path() -> Path:
     return Path(str(resources.files("training.bundled").joinpath("default")))
 
 
-BUNDLED = ("default", "building")
+BUNDLED = ("default", "building", "holonomic")
 
 
 def bundled_path(name: str) -> Path:

@@ -32,6 +32,8 @@ class NavEnvConfig:
       ``subgoal_lookahead_min_m`` (None = the lookahead): each episode draws its lookahead
       uniformly from [min, subgoal_lookahead_m], so the policy also meets the close
       subgoals a planner gives in narrow passages.
+    lidar_rays_per_beam: rays cast across each beam's sector, the beam reporting the nearest
+      (``simvehicle.lidar.LidarConfig.rays_per_beam``); a bundle's spec names its own.
     actions: the action space (:mod:`autonomy.actions`): the paper's 15-action table or the
       multicopter's holonomic table; a bundle's spec names its own.
     """
@@ -42,6 +44,7 @@ class NavEnvConfig:
     lidar_range_m: float = 10.0
     lidar_noise_std_m: float = 0.0
     lidar_dropout_prob: float = 0.0
+    lidar_rays_per_beam: int = 1
     decision_period_s: float = 0.5
     goal_radius_m: float | None = None
     max_episode_steps: int = 300

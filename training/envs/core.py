@@ -62,7 +62,8 @@ class BatchedNavSim:
         self.reward_cfg = RewardConfig(model=config.reward_model)
         self.lidar = LidarConfig(num_beams=config.lidar_beams, max_range_m=config.lidar_range_m,
                                  noise_std_m=config.lidar_noise_std_m,
-                                 dropout_prob=config.lidar_dropout_prob)
+                                 dropout_prob=config.lidar_dropout_prob,
+                                 rays_per_beam=config.lidar_rays_per_beam)
         self.obs_spec = ObservationSpec(num_beams=config.lidar_beams,
                                         max_range_m=config.lidar_range_m)
         self.rng = np.random.default_rng()

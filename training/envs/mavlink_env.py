@@ -387,6 +387,7 @@ class MavlinkNavEnv(gym.Env):
             self._sim = SimProcess(SimProcessConfig(
                 scenario=self.rooms[0].spec, speed_factor=lc.speed_factor, seed=lc.sim_seed,
                 lidar_beams=self.config.lidar_beams,
+                lidar_rays_per_beam=self.config.lidar_rays_per_beam,
                 extra_args=stream_rate_args(lc.requested_stream_rates())), log_path=lc.sim_log)
             self._sim.start(lc.connect_timeout_s)
             url = self._sim.url
@@ -629,7 +630,8 @@ class MavlinkNavEnv(gym.Env):
             estimator_healthy=bool(health and health.healthy), pos_ne_m=pos, yaw_rad=yaw,
             scan=self._scan, estimator_reason=health.reason if health else "not initialised",
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
-            sigma_position_m=est.sigma_position_m if est_ok else None)
+            sigma_position_m=est.sigma_position_m if est_ok else None,
+            yaw_rate_rad_s=est.yaw_rate_rad_s if est_ok else None)
         d = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(d, situation)
         return send_fwd, send_right, d.yaw_rate_rad_s, d.interventions

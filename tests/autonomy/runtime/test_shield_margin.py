@@ -90,11 +90,16 @@ def test_the_estimate_sigma_widens_the_margin():
     assert nan.forward_m_s == calm.forward_m_s  # an unknown sigma adds nothing
 
 
-@pytest.mark.parametrize("width_m, passes", [(0.9, True), (0.8, True), (0.65, False)])
-def test_slow_centred_flight_through_a_door(width_m, passes):
+@pytest.mark.parametrize("width_m, speed_m_s, passes", [
+    (0.9, 0.25, True), (0.8, 0.25, True), (0.65, 0.25, False),
+    # the docs' table: centred, at most (W / 2 - 0.35 m) / 0.1 s
+    (0.9, 0.8, True), (0.9, 1.3, False), (1.0, 1.3, True), (0.8, 0.4, True), (0.8, 0.8, False),
+])
+def test_centred_flight_through_a_door(width_m, speed_m_s, passes):
     """The vehicle centred in a door's plane (jambs at +-width/2 to the sides, the wall
-    beyond them): 0.25 m/s forward through it is allowed for 2 r + 0.2 m and wider, not for
-    a door narrower than 2 x min_distance_m."""
+    beyond them), flying through at ``speed_m_s``: allowed at the asked speed below
+    (W / 2 - min_distance_m) / clearance_per_speed_s, cut above; nothing passes a door
+    narrower than 2 x min_distance_m."""
     d = np.full(72, FREE_CM, dtype=np.uint16)
     b = np.radians(5.0 * np.arange(72))
     half = width_m / 2.0
@@ -110,5 +115,47 @@ def test_slow_centred_flight_through_a_door(width_m, passes):
             d[k] = int(round(r * 100))
     scan = RangeScan(d, 5.0, 0.0, 1000.0, 10.0)
     out = SafetyShield(SafetyConfig(guide_angle_deg=0.0)).filter(
-        0.25, 0.0, situation(scan, vel_ne_m_s=(0.25, 0.0), sigma_position_m=0.0))
-    assert (out.forward_m_s > 0.0) == passes, out
+        speed_m_s, 0.0, situation(scan, vel_ne_m_s=(speed_m_s, 0.0), sigma_position_m=0.0))
+    assert (out.forward_m_s == speed_m_s) == passes, out
+
+
+@pytest.mark.parametrize("before, asked", [((0.0, 2.0, 0.0), (0.0, 2.0, 1.0)),
+                                           ((2.0, 0.0, 0.0), (0.0, 2.0, 1.0)),
+                                           ((0.0, 2.0, 1.0), (-1.4, 1.4, -1.0)),
+                                           ((1.4, 1.4, 1.0), (0.0, 0.0, 1.0))])
+def test_prediction_follows_the_physics_sideways_and_while_yawing(before, asked):
+    """From the physics' own state (velocity, controller, yaw rate), a body-frame setpoint
+    in any direction with a yaw rate held 0.6 s then braking: every point the physics
+    flies lies within 10 cm of the predicted path (the yaw rate's lag and acceleration limit
+    are predicted, not taken as reached at once)."""
+    from simvehicle.physics.config import DynamicsConfig
+    from simvehicle.physics.dynamics import step_dynamics
+    from simvehicle.physics.state import VehicleState
+
+    fitted = DynamicsConfig()
+
+    def fly(state, sp, seconds):
+        track = []
+        for _ in range(int(round(seconds / 0.01))):
+            state = step_dynamics(state, np.array([[sp[0], sp[1], 0.0, sp[2]]]), 0.01, fitted)
+            track.append(state.pos_ned_m[0, :2].copy())
+        return state, np.array(track)
+
+    z = np.zeros((1, 3))
+    state, _ = fly(VehicleState(z, z.copy(), z.copy(), np.zeros(1), np.zeros(1)), before, 1.5)
+    start, yaw = state.pos_ned_m[0, :2].copy(), float(state.yaw_rad[0])
+    to_body = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])
+    rs = ResponseState((to_body @ state.vel_ned_m_s[0, :2])[None],
+                       (to_body @ state.thrust_acc_ne_m_s2[0])[None],
+                       (to_body @ state.vel_int_ne_m_s2[0])[None], np.zeros((1, 2)),
+                       state.yaw_rate_rad_s.copy())
+    cfg = BrakingConfig()
+    from autonomy.braking import predict_paths
+
+    path = predict_paths(np.array([[math.hypot(asked[0], asked[1])]]), np.array([asked[2]]), rs,
+                         cfg, np.array([[math.atan2(asked[1], asked[0])]]))[0, 0]
+    state, hold = fly(state, asked, 0.6)
+    _, brake = fly(state, (0.0, 0.0, 0.0), 3.0)
+    flown = (np.r_[hold, brake] - start) @ to_body.T
+    worst = max(float(np.hypot(*(path - q).T).min()) for q in flown[::5])
+    assert worst < 0.1, worst
