@@ -194,13 +194,16 @@ class ResponseState:
     velocity (m/s), thrust acceleration and controller integral (m/s^2), and the drift
     (m/s) added to every setpoint (minus the autopilot's velocity error; zeros if unknown);
     ``yaw_rate_rad_s`` (N,) the present yaw rate (+ clockwise; None: the asked rate is
-    taken as reached at once)."""
+    taken as reached at once); ``setpoint_m_s`` (N, 2) the body setpoint being flown, which
+    stays in force for ``delay_s`` until the new one takes effect (None: the new one from
+    the start; PX4 SITL shows a new setpoint 0.02-0.07 s after the decision)."""
 
     vel_m_s: np.ndarray
     thrust_m_s2: np.ndarray
     integral_m_s2: np.ndarray
     drift_m_s: np.ndarray
     yaw_rate_rad_s: np.ndarray | None = None
+    setpoint_m_s: np.ndarray | None = None
 
     @classmethod
     def steady(cls, vel_m_s: np.ndarray, setpoint_m_s: np.ndarray, config: BrakingConfig,
@@ -211,12 +214,14 @@ class ResponseState:
         sp = np.atleast_2d(np.asarray(setpoint_m_s, dtype=np.float64))
         thrust = config.response_drag_1_s * v
         drift = np.zeros_like(v) if drift_m_s is None else np.atleast_2d(drift_m_s)
-        return cls(v, thrust, thrust - (sp + drift - v) / config.response_tau_s, drift)
+        return cls(v, thrust, thrust - (sp + drift - v) / config.response_tau_s, drift,
+                   setpoint_m_s=sp)
 
     def take(self, rows: np.ndarray) -> ResponseState:
         return ResponseState(self.vel_m_s[rows], self.thrust_m_s2[rows],
                              self.integral_m_s2[rows], self.drift_m_s[rows],
-                             None if self.yaw_rate_rad_s is None else self.yaw_rate_rad_s[rows])
+                             None if self.yaw_rate_rad_s is None else self.yaw_rate_rad_s[rows],
+                             None if self.setpoint_m_s is None else self.setpoint_m_s[rows])
 
 
 def step_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndarray, dt: float,
@@ -268,6 +273,10 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
     def rows(x: np.ndarray) -> np.ndarray:
         return np.repeat(np.asarray(x, dtype=np.float64)[:, None, :], c, axis=1)
 
+    # the setpoint being flown stays until the new one takes effect (delay_s)
+    prior = None if state.setpoint_m_s is None else rows(state.setpoint_m_s)
+    late = 0 if prior is None else int(round(cfg.delay_s / dt))
+
     v, thr, integ = rows(state.vel_m_s), rows(state.thrust_m_s2), rows(state.integral_m_s2)
     drift = rows(state.drift_m_s)
     r_now = rate[:, None] if state.yaw_rate_rad_s is None else np.broadcast_to(
@@ -286,7 +295,11 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
         mid = psi + 0.25 * (r_now + r_next) * dt
         psi = psi + 0.5 * (r_now + r_next) * dt
         r_now = r_next
-        if k < hold:
+        if k < late:
+            c_, s_ = np.cos(mid)[..., None], np.sin(mid)[..., None]
+            sp = np.concatenate([c_ * prior[..., :1] - s_ * prior[..., 1:],
+                                 s_ * prior[..., :1] + c_ * prior[..., 1:]], axis=-1) + drift
+        elif k < hold:
             heading = mid + offs
             direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
             sp = speeds[..., None] * direction + drift
@@ -375,7 +388,8 @@ def _clearance_both(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, 
     clear = clearance_m(paths, arcs, within + float(extra.max(initial=0.0)), extra)
     if np.any(state.drift_m_s != 0.0):
         calm = ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
-                             np.zeros_like(state.drift_m_s), state.yaw_rate_rad_s)
+                             np.zeros_like(state.drift_m_s), state.yaw_rate_rad_s,
+                             state.setpoint_m_s)
         p2, s2 = predict_paths(speeds, rate, calm, config, offsets, with_speed=True)
         e2 = _speed_margin(s2, config)
         clear = np.minimum(clear, clearance_m(p2, arcs, within + float(e2.max(initial=0.0)),

@@ -388,8 +388,9 @@ class SafetyShield:
         to_body = np.array([[c, sn], [-sn, c]])
         rate = None if s.yaw_rate_rad_s is None or not math.isfinite(s.yaw_rate_rad_s) \
             else np.array([float(s.yaw_rate_rad_s)])
+        flown = None if last is None else (to_body @ last[4])[None]
         return ResponseState((to_body @ v)[None], (to_body @ thr)[None], (to_body @ integ)[None],
-                             (to_body @ drift)[None], rate)
+                             (to_body @ drift)[None], rate, flown)
 
     def _margin_m(self, s: SafetyInput) -> float:
         """The estimate's share of the margin: sigma_gain x its position sigma (m)."""

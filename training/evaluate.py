@@ -148,7 +148,9 @@ class _FastShield:
             return np.concatenate([c * a[:, :1] + s * a[:, 1:], -s * a[:, :1] + c * a[:, 1:]],
                                   axis=1)
 
-        return ResponseState(body(v), body(thr), body(integ), np.zeros((n, 2)), rate)
+        # the setpoint each slot flies now (body frame; it stays for the shield's delay)
+        return ResponseState(body(v), body(thr), body(integ), np.zeros((n, 2)), rate,
+                             sim._setpoints[:, :2].copy())
 
     def filter(self, actions: np.ndarray, active: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

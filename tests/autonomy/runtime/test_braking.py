@@ -101,7 +101,7 @@ def test_a_batch_gives_each_vehicle_its_own_verdict():
     cfg = BrakingConfig()
     d = np.full((3, 72), 1001, dtype=np.uint16)
     d[0, 0] = 400
-    d[1, 0] = 90
+    d[1, 0] = 60
     arcs = ScanArcs.from_scans(d, 5.0, 0.0, 1000.0, cfg)
     state = ResponseState.steady(np.zeros((3, 2)), np.zeros((3, 2)), cfg)
     v = admissible_speeds(np.ones(3), np.zeros(3), arcs, state, cfg)
