@@ -376,7 +376,7 @@ def _speed_margin(speed: np.ndarray, config: BrakingConfig) -> np.ndarray:
     return extra
 
 
-def _clearance_both(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
+def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
                     config: BrakingConfig, offsets: np.ndarray | None = None,
                     within_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(paths with the drift, their speed margins, clearance (N, C)): the smaller of the
@@ -436,7 +436,7 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
     within = float(min_d[near].max())
     speeds = asked[near, None] * fractions[None, :]
     offs = np.repeat(dirn[near, None], fractions.size, axis=1)
-    paths, extra, clear = _clearance_both(speeds, r, st, sub, cfg, offs, within)
+    paths, extra, clear = clearance_with_drift(speeds, r, st, sub, cfg, offs, within)
     # already closer than min_distance_m to something: a path may not come closer than now
     start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, within)[:, 0]
     need = np.minimum(min_d[near], start - 0.01)[:, None]
@@ -455,7 +455,7 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
         c_ang = np.repeat(angles, fractions.size)
         c_frac = np.tile(fractions, angles.size)
         sp2 = asked[near[cut], None] * c_frac[None, :]
-        _, _, clear2 = _clearance_both(sp2, r[cut], st.take(cut), sub.take(cut), cfg,
+        _, _, clear2 = clearance_with_drift(sp2, r[cut], st.take(cut), sub.take(cut), cfg,
                                        dirn[near[cut], None] + c_ang[None, :], within)
         gain = np.where(clear2 >= need[cut], sp2 * np.cos(c_ang)[None, :], -1.0)
         pick = gain.argmax(axis=1)

@@ -27,7 +27,8 @@ only away from what the scan shows (the hold backoff below):
   ``range_timeout_s`` (every sector then counts as without data), is what limits it. The
   yaw rate is kept (turning in place moves nothing, so a stop never deadlocks). When even
   braking now comes too close, the vehicle backs away from what is inside
-  ``hold_clearance_m`` as the hold does (``obstacle_backoff``);
+  ``hold_clearance_m`` as the hold does (``obstacle_backoff``), at the speed the braking
+  prediction admits along that way out (none: it stays);
 * **geofence** — forward speed -> 0 when flying ``geofence_lookahead_s`` ahead would leave
   the room rectangle ``[north_min_m + margin, north_max_m - margin] x [east_min_m + margin,
   east_max_m - margin]`` (local NED, metres) and the move does not bring the vehicle back
@@ -54,6 +55,7 @@ from autonomy.braking import (
     ResponseState,
     ScanArcs,
     admissible_speeds,
+    clearance_with_drift,
     propagate_response,
 )
 from autonomy.observation import UINT16_UNKNOWN
@@ -334,9 +336,18 @@ class SafetyShield:
             if fwd == 0.0 and right == 0.0 and clear < self._min_distance_m(s):
                 backoff = self._backoff(s)
                 if backoff is not None:
-                    fwd, right, why = backoff
-                    rate = 0.0
-                    found.append(("obstacle_backoff", why))
+                    # the way out goes through the braking prediction too: backing away
+                    # from one jamb of a door must not fly into the other; when no speed
+                    # along it is admissible (a drift carries the vehicle on), it is flown
+                    # where its path keeps at least the clearance of stopping
+                    b_fwd, _, _, b_right, _ = self._braking(backoff[0], backoff[1], 0.0, s)
+                    if math.hypot(b_fwd, b_right) <= 0.0 and \
+                            self._path_clearance_m(backoff[0], backoff[1], s) >= clear:
+                        b_fwd, b_right = backoff[0], backoff[1]
+                    if math.hypot(b_fwd, b_right) > 0.0:
+                        fwd, right = b_fwd, b_right
+                        rate = 0.0
+                        found.append(("obstacle_backoff", backoff[2]))
             if cfg.has_geofence and s.pos_ne_m is not None and s.yaw_rad is not None \
                     and (fwd != 0.0 or right != 0.0):
                 why = self._geofence(fwd, right, s.pos_ne_m, s.yaw_rad)
@@ -402,19 +413,42 @@ class SafetyShield:
     def _min_distance_m(self, s: SafetyInput) -> float:
         return self.config.min_distance_m + self._margin_m(s)
 
-    def _braking(self, fwd: float, right: float, rate: float, s: SafetyInput
-                 ) -> tuple[float, str, float, float, float]:
+    def _arcs(self, s: SafetyInput) -> ScanArcs:
+        """The scan's obstacle arcs, seen from where the vehicle is at the decision (it flew
+        the estimated velocity and turned at the estimated yaw rate since the scan);
+        ``self._observed`` must hold the response state."""
         cfg = self.config
         scan = s.scan
         stale = scan is None or s.t_s - scan.t_s > cfg.range_timeout_s
         if scan is None:
-            arcs = ScanArcs.from_scans(np.full(72, UINT16_UNKNOWN), 5.0, 0.0, 1000.0,
+            return ScanArcs.from_scans(np.full(72, UINT16_UNKNOWN), 5.0, 0.0, 1000.0,
                                        cfg.braking, stale=True)
-        else:
-            arcs = ScanArcs.from_scans(scan.distances_cm, scan.increment_deg,
-                                       scan.angle_offset_deg, scan.max_distance_cm,
-                                       cfg.braking, stale=stale)
+        arcs = ScanArcs.from_scans(scan.distances_cm, scan.increment_deg,
+                                   scan.angle_offset_deg, scan.max_distance_cm,
+                                   cfg.braking, stale=stale)
+        age = 0.0 if stale else s.t_s - scan.t_s
+        if s.response is None and 0.0 < age and self._observed is not None:
+            travelled = self._observed.vel_m_s[0] * age
+            turned = 0.0 if s.yaw_rate_rad_s is None or not math.isfinite(s.yaw_rate_rad_s) \
+                else float(s.yaw_rate_rad_s) * age
+            arcs = arcs.moved(np.array([travelled[0]]), np.array([travelled[1]]),
+                              np.array([turned]))
+        return arcs
+
+    def _path_clearance_m(self, fwd: float, right: float, s: SafetyInput) -> float:
+        """Clearance (m, beyond the speed margin) of exactly the setpoint (forward, right)
+        held, no yaw, then braking, on the decision's scan."""
         self._observed = self._response(s)
+        _, _, clear = clearance_with_drift(np.array([[math.hypot(fwd, right)]]), np.zeros(1),
+                                      self._observed, self._arcs(s), self.config.braking,
+                                      np.array([[math.atan2(right, fwd)]]))
+        return float(clear[0, 0])
+
+    def _braking(self, fwd: float, right: float, rate: float, s: SafetyInput
+                 ) -> tuple[float, str, float, float, float]:
+        cfg = self.config
+        self._observed = self._response(s)
+        arcs = self._arcs(s)
         v = admissible_speeds(np.array([math.hypot(fwd, right)]), np.array([rate]), arcs,
                               self._observed, cfg.braking,
                               direction_rad=np.array([math.atan2(right, fwd)]),
