@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle import lidar
 from simvehicle.bridge import MAV_COMP_ID_OBSTACLE_AVOIDANCE, parse_udp_url
+from simvehicle.sim_cli import SimSettings
 from simvehicle.world import load_scenario
 
 from .conftest import free_udp_base, make_settings
@@ -51,7 +52,7 @@ def test_bridge_publishes_the_virtual_room_and_reports_virtual_collisions(sim_fa
         od = c.wait("OBSTACLE_DISTANCE", from_bridge)
         pos = c.local_position()
         att = c.attitude()
-        cfg = lidar.LidarConfig()
+        cfg = lidar.LidarConfig(rays_per_beam=SimSettings().lidar_rays_per_beam)
         room = load_scenario("paper-room")
         ranges = lidar.cast(room.geometry, np.array([[pos.x + ORIGIN[0], pos.y + ORIGIN[1]]]),
                             np.array([att.yaw]), cfg)

@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from simvehicle import lidar
 from simvehicle.autopilot import EstimateErrorConfig
 from simvehicle.endpoint import SigningConfig
+from simvehicle.sim_cli import SimSettings
 from simvehicle.world import load_scenario
 
 from .mavclient import (
@@ -188,7 +189,7 @@ def test_range_messages_match_the_lidar_at_the_reported_pose(sim_factory, client
         if m.time_boot_ms >= t_ms:
             ds[m.orientation] = m
 
-    cfg = lidar.LidarConfig()
+    cfg = lidar.LidarConfig(rays_per_beam=SimSettings().lidar_rays_per_beam)  # the sim's
     geo = load_scenario("paper-room").geometry
     ranges = lidar.cast(geo, np.array([[pos.x, pos.y]]), np.array([att.yaw]), cfg)
     expect = lidar.to_obstacle_distance(ranges, cfg)
