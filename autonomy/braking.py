@@ -379,18 +379,28 @@ def _speed_margin(speed: np.ndarray, config: BrakingConfig) -> np.ndarray:
 def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
                     config: BrakingConfig, offsets: np.ndarray | None = None,
                     within_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(paths with the drift, their speed margins, clearance (N, C)): the smaller of the
-    paths' clearances with and without the estimated drift, so that a drift is counted only
-    where it hurts; each less the speed margin of its points."""
+    """(paths with the drift, their speed margins, clearance (N, C)): the smallest of the
+    paths' clearances with and without the estimated drift (a drift is counted only where it
+    hurts) and, when the asked yaw rate differs from the present one, with the fitted yaw
+    response and with the asked rate reached at once; each less the speed margin of its
+    points."""
     within = config.min_distance_m if within_m is None else within_m
     paths, speed = predict_paths(speeds, rate, state, config, offsets, with_speed=True)
     extra = _speed_margin(speed, config)
     clear = clearance_m(paths, arcs, within + float(extra.max(initial=0.0)), extra)
+    variants = []
     if np.any(state.drift_m_s != 0.0):
-        calm = ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
-                             np.zeros_like(state.drift_m_s), state.yaw_rate_rad_s,
-                             state.setpoint_m_s)
-        p2, s2 = predict_paths(speeds, rate, calm, config, offsets, with_speed=True)
+        variants.append(ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
+                                      np.zeros_like(state.drift_m_s), state.yaw_rate_rad_s,
+                                      state.setpoint_m_s))
+    if state.yaw_rate_rad_s is not None and np.any(
+            np.abs(np.asarray(rate).reshape(-1) - state.yaw_rate_rad_s) > 0.05):
+        # the yaw response brackets: as fitted (lag, limited acceleration) and the asked
+        # rate at once (a real PX4 turns faster than the SIH fit); the worse path counts
+        variants.append(ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
+                                      state.drift_m_s, None, state.setpoint_m_s))
+    for other in variants:
+        p2, s2 = predict_paths(speeds, rate, other, config, offsets, with_speed=True)
         e2 = _speed_margin(s2, config)
         clear = np.minimum(clear, clearance_m(p2, arcs, within + float(e2.max(initial=0.0)),
                                               e2))

@@ -93,7 +93,11 @@ class EstimatorConfig:
     """Noise model, gating and health limits. Standard deviations, not variances.
 
     accel_psd_m2_s3: power spectral density of the white acceleration per horizontal axis.
-    yaw_accel_psd_rad2_s3: same for the yaw acceleration.
+    yaw_accel_psd_rad2_s3: same for the yaw acceleration. 1.0: a multicopter switches its
+        yaw rate by 1 rad/s within a few tenths of a second; at 0.01 (enough for the paper's
+        2/12 rad/s table) a PX4 SITL flight of the holonomic bundle had 473 of 3,225
+        ATTITUDE updates rejected by the gate and 40 % of its decisions in an estimator
+        hold; 0.3 and above: none (the two shared flights: none at either value).
     *_std_*: default measurement noise (used unless a message carries its own variance).
     gate_probability: chi-square probability of the NIS gate (0.999 keeps 99.9 % of good data).
     max_consecutive_rejections: rejections in a row of one kind that trigger a re-init.
@@ -122,7 +126,7 @@ class EstimatorConfig:
     """
 
     accel_psd_m2_s3: float = 0.1
-    yaw_accel_psd_rad2_s3: float = 0.01
+    yaw_accel_psd_rad2_s3: float = 1.0
     position_std_m: float = 0.1
     velocity_std_m_s: float = 0.1
     yaw_std_rad: float = 0.03

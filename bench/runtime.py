@@ -1,10 +1,11 @@
 """Benchmark of the policy runtime flying the simulated vehicle over MAVLink/UDP.
 
-    python bench/runtime.py --json [--backend pymavlink|mavsdk] [--duration 20]
+    python bench/runtime.py --json [--backend pymavlink|mavsdk] [--duration 20] [--bundle B]
 
 Starts ``python -m simvehicle.sim_cli`` (empty-room, speed factor 1 = real time) as a
 subprocess on free loopback ports, then in this process connects a link, arms, takes off
-and flies the bundled policy (``training/bundled/default``) around a 4-goal tour for
+and flies a bundled policy (``--bundle``: ``default``, ``building`` or ``holonomic``, each
+with its own action table, through the same runtime loop and shield) around a 4-goal tour for
 ``--duration`` vehicle seconds (the flight then ends with status "timeout").
 
 Measured during the offboard phase only:
@@ -42,14 +43,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from autonomy.actions import PAPER_ACTIONS  # noqa: E402
 from autonomy.link import BACKENDS, open_link  # noqa: E402
 from autonomy.observation import ObservationSpec  # noqa: E402
 from autonomy.policy import Policy  # noqa: E402
 from autonomy.runtime import PolicyRuntime, RuntimeConfig  # noqa: E402
 from autonomy.safety import SafetyConfig, SafetyShield  # noqa: E402
 
-BUNDLE = ROOT / "training" / "bundled" / "default"
+BUNDLED = ROOT / "training" / "bundled"
 TOUR_NE_M = [(8.0, 3.0), (8.0, 8.0), (3.0, 8.0), (3.0, 3.0)] * 10
 TARGETS = {"decision_latency_ms_p99": 5.0, "setpoint_jitter_ms_p99": 5.0, "cpu_percent": 10.0}
 
@@ -139,8 +139,9 @@ def _ms(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(np.asarray(values) * 1e3, q)), 3) if values else None
 
 
-async def fly(url: str, backend: str, duration_s: float) -> dict[str, Any]:
-    policy = Policy.load(BUNDLE, expect_observation=ObservationSpec(), expect_actions=PAPER_ACTIONS)
+async def fly(url: str, backend: str, duration_s: float, bundle: str = "default"
+              ) -> dict[str, Any]:
+    policy = Policy.load(BUNDLED / bundle, expect_observation=ObservationSpec())
     link = open_link(url, backend)
     await link.connect(15.0)
     try:
@@ -175,7 +176,7 @@ async def fly(url: str, backend: str, duration_s: float) -> dict[str, Any]:
         "cpu_percent": round(100.0 * cpu / wall, 2),
         "setpoint_stream_wait_ms_p50": _ms(probe.stream_waits_s, 50),
         "setpoint_stream_wait_ms_p99": _ms(probe.stream_waits_s, 99),
-        "backend": backend, "decisions": len(probe.latencies_s),
+        "backend": backend, "bundle": bundle, "decisions": len(probe.latencies_s),
         "offboard_wall_s": round(wall, 2), "flight_status": result.status,
         "goals_reached": result.goals_reached, "interventions": result.interventions,
         "nominal_setpoint_rate_hz": round(1.0 / period_s, 2) if period_s else 20.0,
@@ -189,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", choices=BACKENDS, default="pymavlink")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="vehicle seconds of offboard flight (default 60: 121 decisions)")
+    parser.add_argument("--bundle", choices=("default", "building", "holonomic"),
+                        default="default", help="the bundled policy to fly")
     args = parser.parse_args(argv)
     remote, local = _free_ports()
     sim = subprocess.Popen(
@@ -197,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
          "--port-api-local", str(local)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        out = asyncio.run(fly(f"udpin://127.0.0.1:{remote}", args.backend, args.duration))
+        out = asyncio.run(fly(f"udpin://127.0.0.1:{remote}", args.backend, args.duration,
+                              args.bundle))
     finally:
         sim.terminate()
         try:
