@@ -224,6 +224,11 @@ class StateEstimate:
         return np.sqrt(np.clip(np.diag(self.P), 0.0, None))
 
     @property
+    def sigma_velocity_m_s(self) -> float:
+        """Largest 1-sigma horizontal velocity error (sqrt of the top eigenvalue)."""
+        return float(math.sqrt(max(0.0, float(np.linalg.eigvalsh(self.P[2:4, 2:4])[-1]))))
+
+    @property
     def sigma_position_m(self) -> float:
         """Largest 1-sigma horizontal position error (sqrt of the top eigenvalue)."""
         return float(math.sqrt(max(0.0, float(np.linalg.eigvalsh(self.P[:2, :2])[-1]))))

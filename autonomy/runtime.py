@@ -466,7 +466,7 @@ class PolicyRuntime:
         est_ok = self.estimator.initialised
         health = self.estimator.health(t) if est_ok else None
         healthy = bool(health and health.healthy)
-        pos = yaw = vel = verr = sigma = yaw_rate = None
+        pos = yaw = vel = verr = sigma = yaw_rate = sigma_v = None
         record: dict[str, Any] = {"t_s": t, "wall_s": time.time(), "goal_index": self._goal_index}
         obs = None
         action = None
@@ -477,6 +477,7 @@ class PolicyRuntime:
             pos, yaw = (float(est.x[0]), float(est.x[1])), est.yaw_rad
             vel = (float(est.x[2]), float(est.x[3]))
             sigma = float(est.sigma_position_m)
+            sigma_v = est.sigma_velocity_m_s
             yaw_rate = est.yaw_rate_rad_s
             if est.velocity_error_ne_m_s is not None:
                 verr = (float(est.velocity_error_ne_m_s[0]), float(est.velocity_error_ne_m_s[1]))
@@ -485,6 +486,7 @@ class PolicyRuntime:
                 "north_m": pos[0], "east_m": pos[1], "v_north_m_s": float(est.x[2]),
                 "v_east_m_s": float(est.x[3]), "yaw_rad": yaw,
                 "yaw_rate_rad_s": est.yaw_rate_rad_s, "sigma_position_m": est.sigma_position_m,
+                "sigma_velocity_m_s": est.sigma_velocity_m_s,
             }
             goal = self.goals[self._goal_index]
             dist = float(distance_to_goal_m(np.array(pos), np.array(goal))[0])
@@ -524,7 +526,7 @@ class PolicyRuntime:
             pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
             estimator_reason=health.reason if health is not None else "not initialised",
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
-            sigma_position_m=sigma, yaw_rate_rad_s=yaw_rate)
+            sigma_position_m=sigma, yaw_rate_rad_s=yaw_rate, sigma_velocity_m_s=sigma_v)
         decision = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(decision, situation)
         down = self.altitude.down_m_s(*reported_z(self.link.latest("LOCAL_POSITION_NED"),

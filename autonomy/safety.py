@@ -80,6 +80,8 @@ class SafetyConfig:
     has their meaning: min_distance_m = vehicle radius + surface clearance, centre to
     obstacle at rest; clearance_per_speed_s = more centre distance per m/s of predicted
     speed; sigma_gain = more centre distance per metre of the estimate's position sigma;
+    sigma_velocity_s = more centre distance per m/s of the estimate's velocity sigma (an
+    unknown velocity error moves the vehicle that far before the next scan can tell);
     shield_delay_s = scan latency + transport; decision_period_s = how long a setpoint is
     held, set by the runtime from the bundle; response_* / jerk / accel = the vehicle's
     velocity response, defaults fitted to PX4 SIH). compensate_velocity_error_m_s: the setpoint
@@ -95,6 +97,7 @@ class SafetyConfig:
     min_distance_m: float = BrakingConfig.min_distance_m
     clearance_per_speed_s: float = BrakingConfig.clearance_per_speed_s
     sigma_gain: float = 1.0
+    sigma_velocity_s: float = 0.5
     shield_delay_s: float = BrakingConfig.delay_s
     decision_period_s: float = BrakingConfig.decision_period_s
     response_tau_s: float = BrakingConfig.response_tau_s
@@ -136,7 +139,8 @@ class SafetyConfig:
         if not (math.isfinite(self.geofence_margin_m) and self.geofence_margin_m >= 0):
             raise ValueError("SafetyConfig.geofence_margin_m must be >= 0")
         for name, hi in (("hold_clearance_m", 2.0), ("hold_backoff_gain_per_s", 4.0),
-                         ("hold_backoff_m_s", 2.0), ("sigma_gain", 5.0)):
+                         ("hold_backoff_m_s", 2.0), ("sigma_gain", 5.0),
+                         ("sigma_velocity_s", 5.0)):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0 <= v <= hi):
                 raise ValueError(f"SafetyConfig.{name} must be a number in [0, {hi:g}], got {v!r}")
@@ -223,7 +227,8 @@ class SafetyInput:
     drifts by minus it); or, from a simulator, the exact body-frame ``response`` state; or a
     precomputed ``braking`` verdict (forward m/s, limited_by, clearance m, right m/s, slide
     rad) from a batched :func:`autonomy.braking.admissible_speeds`. ``sigma_position_m``:
-    the estimator's 1-sigma position uncertainty (m), which widens the shield's margin.
+    the estimator's 1-sigma position uncertainty (m), and ``sigma_velocity_m_s`` its
+    velocity uncertainty (m/s): both widen the shield's margin.
     ``yaw_rate_rad_s``: the estimated yaw rate (+ clockwise): the prediction turns the
     body-frame setpoint from it towards the asked rate through the yaw response."""
 
@@ -240,6 +245,7 @@ class SafetyInput:
     braking: tuple[float, str, float, float, float] | None = None
     sigma_position_m: float | None = None
     yaw_rate_rad_s: float | None = None
+    sigma_velocity_m_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -404,11 +410,14 @@ class SafetyShield:
                              (to_body @ drift)[None], rate, flown)
 
     def _margin_m(self, s: SafetyInput) -> float:
-        """The estimate's share of the margin: sigma_gain x its position sigma (m)."""
-        sigma = s.sigma_position_m
-        if sigma is None or not math.isfinite(sigma) or sigma <= 0:
-            return 0.0
-        return self.config.sigma_gain * float(sigma)
+        """The estimate's share of the margin (m): sigma_gain x its position sigma plus
+        sigma_velocity_s x its velocity sigma (unknown or non-finite: nothing)."""
+        out = 0.0
+        for sigma, gain in ((s.sigma_position_m, self.config.sigma_gain),
+                            (s.sigma_velocity_m_s, self.config.sigma_velocity_s)):
+            if sigma is not None and math.isfinite(sigma) and sigma > 0:
+                out += gain * float(sigma)
+        return out
 
     def _min_distance_m(self, s: SafetyInput) -> float:
         return self.config.min_distance_m + self._margin_m(s)

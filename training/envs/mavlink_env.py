@@ -631,7 +631,8 @@ class MavlinkNavEnv(gym.Env):
             scan=self._scan, estimator_reason=health.reason if health else "not initialised",
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
             sigma_position_m=est.sigma_position_m if est_ok else None,
-            yaw_rate_rad_s=est.yaw_rate_rad_s if est_ok else None)
+            yaw_rate_rad_s=est.yaw_rate_rad_s if est_ok else None,
+            sigma_velocity_m_s=est.sigma_velocity_m_s if est_ok else None)
         d = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(d, situation)
         return send_fwd, send_right, d.yaw_rate_rad_s, d.interventions

@@ -159,3 +159,10 @@ def test_prediction_follows_the_physics_sideways_and_while_yawing(before, asked)
     flown = (np.r_[hold, brake] - start) @ to_body.T
     worst = max(float(np.hypot(*(path - q).T).min()) for q in flown[::5])
     assert worst < 0.1, worst
+
+
+def test_the_estimate_velocity_sigma_widens_the_margin():
+    scan = wall_scan(0.0, 120)
+    calm = SafetyShield().filter(1.0, 0.0, situation(scan))
+    unsure = SafetyShield().filter(1.0, 0.0, situation(scan, sigma_velocity_m_s=1.0))
+    assert unsure.forward_m_s < calm.forward_m_s
