@@ -75,7 +75,7 @@ def test_bundle_spec_records_training(learned):
     assert spec["decision_period_s"] == 0.5
     assert spec["training"]["preset"] == "fast" and spec["training"]["seed"] == 0
     assert spec["training"]["command"].startswith("uavnav train --preset fast")
-    assert spec["lidar"] == {"num_beams": 36, "max_range_m": 10.0}
+    assert spec["lidar"] == {"num_beams": 36, "max_range_m": 10.0, "rays_per_beam": 1}
 
 
 def test_mismatching_bundle_is_refused(learned, tmp_path):
