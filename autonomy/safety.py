@@ -446,8 +446,10 @@ class SafetyShield:
 
     def _path_clearance_m(self, fwd: float, right: float, s: SafetyInput) -> float:
         """Clearance (m, beyond the speed margin) of exactly the setpoint (forward, right)
-        held, no yaw, then braking, on the decision's scan."""
-        self._observed = self._response(s)
+        held, no yaw, then braking, on the decision's scan (after :meth:`_braking`, whose
+        response state it reuses)."""
+        if self._observed is None:
+            self._observed = self._response(s)
         _, _, clear = clearance_with_drift(np.array([[math.hypot(fwd, right)]]), np.zeros(1),
                                       self._observed, self._arcs(s), self.config.braking,
                                       np.array([[math.atan2(right, fwd)]]))

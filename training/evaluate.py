@@ -15,9 +15,11 @@ Both return the same :class:`EvalResult`, so the two can be compared. Both take 
 ``shield`` (``autonomy.safety.SafetyConfig``): every setpoint then goes through
 ``autonomy.safety.SafetyShield`` as in flight, and the result counts the interventions by
 name (``interventions``) and the episodes with at least one (``episodes_with_intervention``).
-In the fast evaluation the shield reads the forward sector of each vehicle's
-OBSTACLE_DISTANCE view (the same 72-sector message the runtime receives, at the true pose)
-and a stopped setpoint is flown as the action with forward speed 0 and the same yaw rate.
+In the fast evaluation the shield reads each vehicle's OBSTACLE_DISTANCE view (the same
+72-sector message the runtime receives, at the true pose) and the exact controller state of
+the physics; what it lets through (a cut, a slide, a backoff: a body-frame velocity and yaw
+rate) is what the vehicle flies. The result also carries ``time_efficiency`` and the share
+of decisions turning in place, overall and per layout.
 """
 
 from __future__ import annotations
