@@ -36,6 +36,7 @@ from autonomy.policy import Policy, PolicyBundleError, choose_backend
 from autonomy.runtime import TLOG, GoalError, PolicyRuntime, RuntimeConfig
 from autonomy.safety import SafetyShield
 
+FLIGHT_MCAP = "flight.mcap"
 DEFAULT_BUNDLE = Path(__file__).resolve().parents[1] / "training" / "bundled" / "default"
 
 
@@ -113,6 +114,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--png", type=Path, metavar="FILE",
                         help="after the flight, draw the map, the planned path and the "
                              "trajectory here (with the planner)")
+    parser.add_argument("--mcap", metavar="FILE|off",
+                        help="record the flight in Foxglove's schemas to this MCAP file "
+                             "(default: flight.mcap in the --log directory; off: none; "
+                             "docs/recording.md)")
+    parser.add_argument("--view", type=int, nargs="?", const=8765, metavar="PORT",
+                        help="serve the live view (Foxglove WebSocket protocol) on this port "
+                             "(default 8765 when given without one); open it in Foxglove or "
+                             "Lichtblick: ws://HOST:PORT")
+    parser.add_argument("--view-host", default="127.0.0.1", metavar="ADDR",
+                        help="address the live view binds to (default 127.0.0.1, this machine "
+                             "only; 0.0.0.0 lets other machines connect)")
+    parser.add_argument("--layout", type=Path, metavar="FILE",
+                        help="a drawing of the floor for the recording (JSON: size_ne_m, "
+                             "boxes, cylinders; docs/recording.md)")
 
 
 def load_goals(args: argparse.Namespace) -> list[tuple[float, float]]:
@@ -188,6 +203,47 @@ def _cancel_on_signals(task: asyncio.Task) -> None:
             pass
 
 
+def mcap_path(args: argparse.Namespace) -> Path | None:
+    """The MCAP file to write: ``--mcap FILE``, none for ``--mcap off``, else flight.mcap in
+    the ``--log`` directory (none without one)."""
+    mcap = getattr(args, "mcap", None)
+    if mcap is not None:
+        return None if mcap == "off" else Path(mcap)
+    return args.log / FLIGHT_MCAP if getattr(args, "log", None) is not None else None
+
+
+def read_layout(path: Path | None) -> dict | None:
+    """A ``--layout`` JSON drawing (see :func:`autonomy.recording.messages.layout_scene`)."""
+    if path is None:
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--layout {path}: cannot read: {exc}") from None
+    if not isinstance(data, dict) or not set(data) <= {"size_ne_m", "boxes", "cylinders"}:
+        raise ValueError(f"--layout {path}: expected an object with size_ne_m [N, E], boxes "
+                         "[[n, e, size_n, size_e, yaw_deg], ...] and cylinders [[n, e, r], ...]")
+    for key, width in (("boxes", (4, 5)), ("cylinders", (3,))):
+        for k, item in enumerate(data.get(key, [])):
+            if not (isinstance(item, list) and len(item) in width
+                    and all(isinstance(v, int | float) and math.isfinite(v) for v in item)):
+                raise ValueError(f"--layout {path}: {key}[{k}] = {item!r} is not a list of "
+                                 f"{' or '.join(map(str, width))} finite numbers")
+    return data
+
+
+def make_recorder(args: argparse.Namespace, goals):
+    """The flight's recorder (None when neither an MCAP file nor a live view is asked)."""
+    path, port = mcap_path(args), getattr(args, "view", None)
+    if path is None and port is None:
+        return None
+    from autonomy.recording import Recorder, RecorderConfig
+
+    return Recorder(RecorderConfig(mcap_path=path, view_port=port,
+                                   view_host=getattr(args, "view_host", "127.0.0.1")),
+                    goals_ne_m=goals, layout=getattr(args, "layout_drawing", None))
+
+
 def make_navigator(args: argparse.Namespace) -> Navigator | None:
     """The navigation layer of a merged ``args`` (None with ``--planner off``); the
     geofence, when given, also bounds the planner (no routes round a building's outside)."""
@@ -206,6 +262,24 @@ async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float,
     task = asyncio.current_task()
     if task is not None:
         _cancel_on_signals(task)
+    try:
+        recorder = make_recorder(args, goals)
+    except ValueError as exc:
+        print(f"uavnav fly: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return await _fly(args, policy, goals, recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
+            if recorder.config.mcap_path is not None:
+                print(f"uavnav fly: recorded {sum(recorder.counts.values())} messages to "
+                      f"{recorder.config.mcap_path}"
+                      + (f" ({recorder.dropped} dropped)" if recorder.dropped else ""))
+
+
+async def _fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float, float]],
+               recorder) -> int:
     key = bytes.fromhex(args.signing_key) if args.signing_key else None
     tlog = args.log / TLOG if args.log is not None else None
     link = open_link(args.connect, args.backend, signing_key=key, tlog_path=tlog)
@@ -219,8 +293,11 @@ async def fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float,
               file=sys.stderr)
         return 130
     navigator = make_navigator(args)
+    if recorder is not None and recorder.view_url is not None:
+        print(f"uavnav fly: live view on {recorder.view_url} (Foxglove / Lichtblick: open "
+              "connection, Foxglove WebSocket)", flush=True)
     runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log,
-                            navigator=navigator)
+                            navigator=navigator, recorder=recorder)
     try:
         result = await runtime.run(takeoff=args.takeoff, land_at_end=args.land_at_end)
         print(f"uavnav fly: {result.status}: {result.goals_reached}/{len(goals)} goals, "
@@ -257,6 +334,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--signing-key must be 64 hex digits (32 bytes)")
         check_url(args.connect, args.backend)
         check_goals_in_fence(goals, args.safety)
+        args.layout_drawing = read_layout(args.layout) if getattr(args, "layout", None) \
+            else getattr(args, "layout_drawing", None)
         bundle = resolve_bundle(args.bundle)
         inference, why = choose_backend(args.inference, bundle)
         policy = Policy.load(bundle, expect_observation=ObservationSpec(),

@@ -169,10 +169,13 @@ class ReplayReport:
     nis: dict[str, dict[str, float]]
     decisions: dict[str, Any]
     series: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+    records: list[dict[str, Any]] = field(repr=False, default_factory=list)
+    """the replayed runtime's flight-log records (decisions and events), as it logs them"""
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
         out.pop("series")
+        out.pop("records")
         return out
 
     def summary(self) -> str:
@@ -387,6 +390,7 @@ def replay(
         errors=errors, nis=_nis_stats(results), decisions=_compare(decision_log, runtime),
         series={k: np.asarray(v) for k, v in series.items()}
         | {"gated": np.asarray(gated_t), "reset": np.asarray(reset_t)},
+        records=runtime.records if runtime is not None else [],
     )
 
 

@@ -45,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allow-truncated", action="store_true",
                         help="take a damaged record as the end of the log instead of an error")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    parser.add_argument("--mcap", type=Path, metavar="FILE",
+                        help="write the replayed flight in Foxglove's schemas to this MCAP "
+                             "file (scan, estimate, setpoints, shield; the flight log's plan and "
+                             "maps when there is one; docs/recording.md)")
     parser.add_argument("--png", type=Path, metavar="FILE",
                         help="plot the estimate against the autopilot's, with rejection times")
 
@@ -57,6 +61,17 @@ def _finite(obj):
     if isinstance(obj, list | tuple):
         return [_finite(v) for v in obj]
     return obj
+
+
+def with_flight_plan(records: list[dict], flight: list[dict]) -> list[dict]:
+    """The replay's records with what the flown runtime knew that a replay does not
+    recompute: the planner's state of each decision (matched by vehicle time) and its map
+    snapshots, in time order."""
+    plans = {r["t_s"]: r["planner"] for r in flight if "event" not in r and "planner" in r}
+    maps = [r for r in flight if r.get("event") == "planner map"]
+    out = [dict(r, planner=plans[r["t_s"]]) if "event" not in r and r.get("t_s") in plans
+           else r for r in records]
+    return sorted(out + maps, key=lambda r: r.get("t_s") or 0.0)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,6 +102,11 @@ def run(args: argparse.Namespace) -> int:
               f"{len(tlog.messages)} messages before it", file=sys.stderr)
     if args.png is not None:
         plot_replay(report, args.png)
+    if args.mcap is not None:
+        from autonomy.recording import record_flight_log
+
+        counts = record_flight_log(with_flight_plan(report.records, flight or []), args.mcap)
+        print(f"recording: {args.mcap} ({sum(counts.values())} messages)")
     if args.json:
         print(json.dumps(_finite(report.to_json()), indent=1))
     else:

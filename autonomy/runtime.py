@@ -28,8 +28,11 @@ every ``map_log_period_s`` an event record "planner map" carries the map
 (:meth:`autonomy.navigation.Navigator.snapshot`).
 
 Logs (``log_dir``): ``flight.jsonl``, one JSON object per decision (vehicle time, estimate,
-observation, action, policy setpoint, flown setpoint, safety action and interventions) plus
-event records (``"event"`` key); the link records ``telemetry.tlog`` (all received MAVLink).
+the scan decided on, observation, action, policy setpoint, flown setpoint, safety action and
+interventions) plus event records (``"event"`` key); the link records ``telemetry.tlog``
+(all received MAVLink). A ``recorder`` (:class:`autonomy.recording.Recorder`: MCAP, live
+view) is handed every record and, with a planner, the map every ``map_period_s``; it queues
+them and returns, so the loop never waits for it.
 """
 
 from __future__ import annotations
@@ -181,8 +184,9 @@ class PolicyRuntime:
                  shield: SafetyShield | None = None, config: RuntimeConfig | None = None,
                  estimator: VehicleEstimator | None = None,
                  log_dir: str | Path | None = None,
-                 navigator: Navigator | None = None) -> None:
+                 navigator: Navigator | None = None, recorder: Any = None) -> None:
         self.link = link
+        self.recorder = recorder  # autonomy.recording.Recorder: hears every record, never waits
         self.navigator = navigator
         self._map_logged_s = -math.inf
         self.trajectory: list[tuple[float, float]] = []  # estimated [north, east] per decision
@@ -224,6 +228,8 @@ class PolicyRuntime:
         if self._log is not None:
             self._log.write(json.dumps(record, default=_json_default) + "\n")
             self._log.flush()  # a crash or kill must not lose the flight log
+        if self.recorder is not None:
+            self.recorder.record(record)
 
     def event(self, text: str, **fields: Any) -> None:
         log.info("%s", text)
@@ -535,6 +541,12 @@ class PolicyRuntime:
         self.link.set_velocity_body(send_fwd, send_right, down, decision.yaw_rate_rad_s)
         record["sent_m_s"] = [send_fwd, send_right]
         record["down_m_s"] = down
+        if self._scan is not None:
+            sc = self._scan
+            record["scan"] = {"t_s": sc.t_s, "increment_deg": sc.increment_deg,
+                              "angle_offset_deg": sc.angle_offset_deg,
+                              "max_distance_cm": sc.max_distance_cm,
+                              "distances_cm": np.asarray(sc.distances_cm).tolist()}
         self.decisions += 1
         record.update({
             "observation": None if obs is None else [float(v) for v in obs],
@@ -565,6 +577,10 @@ class PolicyRuntime:
             self.event("planner: stalled, blocked the cells ahead and replanned",
                        goal_index=self._goal_index)
         record["planner"] = rec
+        if self.recorder is not None and self.recorder.wants_map(t):
+            g = nav.grid
+            self.recorder.map_state(t, g.log_odds, g.origin_ne_m, g.res, g.config.free_below,
+                                    g.config.occupied_above)
         if t - self._map_logged_s >= self.config.map_log_period_s:
             self._map_logged_s = t
             self._write({"event": "planner map", "t_s": t, "map": nav.snapshot()})

@@ -491,6 +491,10 @@ def _fly(args: argparse.Namespace) -> int:
             return 2
         if args.geofence is None:
             args.geofence = (0.0, plan.size_n_m, 0.0, plan.size_e_m)
+        if args.layout is None:  # the recording draws the plan
+            from training.envs.scenarios import layout_drawing
+
+            args.layout_drawing = layout_drawing(plan)
     return fly_cli.run(args)
 
 

@@ -10,6 +10,7 @@ slots); comma-joined lists make one pool: ``"paper-room*16,procedural:0-47"``.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -96,3 +97,14 @@ def scenario_of(entry: Entry) -> Scenario:
 def resolve_scenarios(spec: str) -> tuple[Scenario, ...]:
     """``"paper-room"`` -> (paper-room,); ``"procedural:100-163"`` -> 64 generated rooms."""
     return tuple(scenario_of(e) for e in parse_spec(spec))
+
+
+def layout_drawing(scenario: Scenario) -> dict:
+    """The room as the recorder draws it (``uavnav fly --layout``'s JSON, local NED m:
+    ``size_ne_m``, ``boxes`` [[centre N, centre E, size N, size E, yaw deg]], ``cylinders``
+    [[centre N, centre E, radius]])."""
+    return {"size_ne_m": [scenario.size_n_m, scenario.size_e_m],
+            "boxes": [[b.center_n_m, b.center_e_m, b.size_n_m, b.size_e_m,
+                       math.degrees(b.yaw_rad)]
+                      for b in scenario.boxes],
+            "cylinders": [[c.center_n_m, c.center_e_m, c.radius_m] for c in scenario.cylinders]}

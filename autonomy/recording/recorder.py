@@ -1,0 +1,357 @@
+"""One recorder of what the vehicle saw and decided: an MCAP file and/or a live view.
+
+:class:`Recorder` takes the runtime's flight-log records (:mod:`autonomy.runtime`) and the
+online map's state, turns them into Foxglove messages (:mod:`autonomy.recording.messages`)
+and logs them to the sinks of its own Foxglove SDK context: an MCAP file
+(``RecorderConfig.mcap_path``) and/or a Foxglove WebSocket server (``view_port``; protocol
+``foxglove.sdk.v1``), which Foxglove and Lichtblick connect to. ``uavnav fly``, ``uavnav
+replay``, ``uavnav eval`` and ``uavnav demo`` all record through it.
+
+The decision loop never waits for it: :meth:`Recorder.record` and :meth:`Recorder.map_state`
+put the item in a bounded queue and return; a background thread converts and logs. A full
+queue drops the item and counts it (``dropped``). A viewer that cannot keep up loses the
+oldest messages in the SDK's per-client backlog (``message_backlog_size``), never the loop's
+time. ``threaded=False`` converts in the caller (offline conversion of a flight log).
+
+Channels (topic: schema, frame; counts per decision record that has an estimate):
+
+=================  ==============================  ===================================
+/tf                foxglove.FrameTransforms        map -> local_ned -> base_link; 1
+/scan              foxglove.LaserScan, base_link   the decision's scan; 1 when it had one
+/vehicle           foxglove.SceneUpdate            the vehicle, velocity sent, 2 sigma; 1
+/estimate          JSON (ESTIMATE_SCHEMA)          the estimate with its sigmas; 1
+/setpoint          JSON (SETPOINT_SCHEMA)          asked and sent, speed, clearance; 1 per
+                                                   decision record (also without estimate)
+/plan              foxglove.SceneUpdate, local_ned path, subgoal, goals; 1 with a planner
+/shield            foxglove.Log                    each decision the shield changed
+/shield/markers    foxglove.SceneUpdate            the same, as a label over the vehicle
+/map               foxglove.Grid, local_ned        the online map, every ``map_period_s``
+/events            foxglove.Log                    every event record of the flight log
+/layout            foxglove.SceneUpdate            the floor drawing, when one is given
+=================  ==============================  ===================================
+
+Every message is stamped on the vehicle clock (the record's ``t_s``); log times never go
+backwards (an event stamped a little before the decision just logged takes its time).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from autonomy.recording import messages as m
+
+log = logging.getLogger("uavnav.recording")
+
+ESTIMATE_SCHEMA: dict[str, Any] = {
+    "title": "uavnav.Estimate",
+    "description": "the runtime's estimate, local NED: m, m/s, rad (yaw clockwise from north)",
+    "type": "object",
+    "properties": {k: {"type": "number"} for k in (
+        "t_s", "north_m", "east_m", "v_north_m_s", "v_east_m_s", "speed_m_s", "yaw_rad",
+        "yaw_rate_rad_s", "sigma_position_m", "sigma_velocity_m_s", "goal_distance_m")},
+}
+_FRD = {"type": "object", "properties": {k: {"type": "number"} for k in (
+    "forward_m_s", "right_m_s", "yaw_rate_rad_s")}}
+SETPOINT_SCHEMA: dict[str, Any] = {
+    "title": "uavnav.Setpoint",
+    "description": "one decision: the policy's setpoint (asked) and what was sent (body FRD, "
+                   "m/s, rad/s clockwise), the shield's action, the nearest range of the scan",
+    "type": "object",
+    "properties": {
+        "t_s": {"type": "number"}, "action": {"type": ["integer", "null"]},
+        "asked": _FRD, "sent": _FRD,
+        "speed_asked_m_s": {"type": "number"}, "speed_sent_m_s": {"type": "number"},
+        "clearance_m": {"type": ["number", "null"]},
+        "safety_action": {"type": "string"},
+        "interventions": {"type": "array", "items": {"type": "string"}},
+        "goal_index": {"type": "integer"},
+    },
+}
+
+_WARNING_EVENTS = ("unreachable", "lost", "failsafe", "stall", "timeout", "hold", "collision")
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """mcap_path: write an MCAP file here (None: none). view_port: serve the live view on
+    this TCP port (None: no server; 0: any free port, see :attr:`Recorder.view_url`) bound to
+    ``view_host`` (loopback by default). map_period_s: vehicle seconds between two maps.
+    layout_period_s: the layout is sent again this often (a viewer that joins late gets it).
+    queue_size: items waiting for the thread before one is dropped. backlog_size: messages
+    the live server buffers per client (the oldest goes first). threaded: False converts in
+    the caller (offline)."""
+
+    mcap_path: Path | str | None = None
+    view_port: int | None = None
+    view_host: str = "127.0.0.1"
+    map_period_s: float = 1.0
+    layout_period_s: float = 5.0
+    queue_size: int = 1024
+    backlog_size: int = 1024
+    threaded: bool = True
+    vehicle_radius_m: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.mcap_path is None and self.view_port is None:
+            raise ValueError("RecorderConfig needs an mcap_path, a view_port or both")
+        if self.view_port is not None and not (0 <= int(self.view_port) <= 65535):
+            raise ValueError(f"RecorderConfig.view_port {self.view_port} is not a TCP port "
+                             "(0-65535; 0 = any free port)")
+        for name in ("map_period_s", "layout_period_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"RecorderConfig.{name} must be > 0, got {v}")
+        if self.queue_size < 1 or self.backlog_size < 1:
+            raise ValueError("RecorderConfig.queue_size and backlog_size must be >= 1")
+
+
+_STOP = object()
+
+
+class Recorder:
+    """See the module docstring. ``goals_ne_m`` are drawn until an ``offboard started``
+    event names them; ``layout`` (see :func:`messages.layout_scene`) is the floor's drawing.
+    Use as a context manager, or call :meth:`close`: it drains the queue and finishes the
+    MCAP file."""
+
+    def __init__(self, config: RecorderConfig, goals_ne_m=(), layout: dict | None = None
+                 ) -> None:
+        import foxglove
+        from foxglove import channels as ch
+
+        self.config = config
+        self._ctx = foxglove.Context()
+        self._writer = None
+        self._server = None
+        self.counts: Counter[str] = Counter()
+        self.dropped = 0
+        if config.mcap_path is not None:
+            path = Path(config.mcap_path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx)
+        if config.view_port is not None:
+            try:
+                self._server = foxglove.start_server(
+                    name="uavnav", host=config.view_host, port=int(config.view_port),
+                    context=self._ctx, message_backlog_size=config.backlog_size)
+            except Exception as exc:  # the SDK raises its own error type for a busy port
+                if self._writer is not None:
+                    self._writer.close()
+                raise ValueError(f"cannot serve the live view on {config.view_host}:"
+                                 f"{config.view_port}: {exc}; pick another port (--view "
+                                 "PORT)") from None
+        c = self._ctx
+        self._ch = {
+            "/tf": ch.FrameTransformsChannel("/tf", context=c),
+            "/scan": ch.LaserScanChannel("/scan", context=c),
+            "/vehicle": ch.SceneUpdateChannel("/vehicle", context=c),
+            "/plan": ch.SceneUpdateChannel("/plan", context=c),
+            "/map": ch.GridChannel("/map", context=c),
+            "/shield": ch.LogChannel("/shield", context=c),
+            "/shield/markers": ch.SceneUpdateChannel("/shield/markers", context=c),
+            "/events": ch.LogChannel("/events", context=c),
+            "/layout": ch.SceneUpdateChannel("/layout", context=c),
+            "/estimate": foxglove.Channel("/estimate", schema=ESTIMATE_SCHEMA, context=c),
+            "/setpoint": foxglove.Channel("/setpoint", schema=SETPOINT_SCHEMA, context=c),
+        }
+        self._goals = [list(map(float, g)) for g in goals_ne_m]
+        self._goal_index = 0
+        self._layout = layout
+        self._layout_sent_s = -math.inf
+        self._path: list | None = None
+        self._last_ns = 0
+        self._map_due_s = -math.inf
+        self._closed = False
+        self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        if config.threaded:
+            self._queue = queue.Queue(maxsize=config.queue_size)
+            self._thread = threading.Thread(target=self._work, name="uavnav-recorder",
+                                            daemon=True)
+            self._thread.start()
+
+    # ------------------------------------------------------------ the loop's side
+    @property
+    def view_url(self) -> str | None:
+        """ws://HOST:PORT of the live view (None without one)."""
+        if self._server is None:
+            return None
+        return f"ws://{self.config.view_host}:{self._server.port}"
+
+    def record(self, record: dict[str, Any]) -> None:
+        """A flight-log record (decision or event); returns at once."""
+        self._put(("record", record))
+
+    def wants_map(self, t_s: float) -> bool:
+        """True when a map is due at vehicle time ``t_s`` (every ``map_period_s``)."""
+        return t_s >= self._map_due_s
+
+    def map_state(self, t_s: float, log_odds: np.ndarray, origin_ne_m, resolution_m: float,
+                  free_below: float, occupied_above: float) -> None:
+        """The online map at ``t_s``: its log-odds grid (rows north, columns east; copied
+        here, the classification into cells happens on the recorder's thread)."""
+        self._map_due_s = t_s + self.config.map_period_s
+        self._put(("map", (t_s, np.array(log_odds, copy=True), np.array(origin_ne_m,
+                                                                          dtype=float),
+                           float(resolution_m), float(free_below), float(occupied_above))))
+
+    def map_snapshot(self, t_s: float, snapshot: dict[str, Any]) -> None:
+        """A flight log's ``planner map`` snapshot (:meth:`Navigator.snapshot`)."""
+        self._map_due_s = t_s + self.config.map_period_s
+        self._put(("snapshot", (t_s, snapshot)))
+
+    def _put(self, item) -> None:
+        if self._closed:
+            raise RuntimeError("the recorder is closed")
+        if self._queue is None:
+            self._handle(item)
+            return
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def close(self) -> None:
+        """Drain the queue, stop the live server and finish the MCAP file."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            assert self._queue is not None
+            self._queue.put(_STOP)
+            self._thread.join()
+        if self._writer is not None:
+            self._writer.close()
+        if self._server is not None:
+            self._server.stop()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ the thread's side
+    def _work(self) -> None:
+        assert self._queue is not None
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            try:
+                self._handle(item)
+            except Exception:  # a bad record must not end the recording
+                log.exception("recorder: could not record %s", item[0])
+
+    def _log(self, topic: str, msg: Any, t_s: float) -> None:
+        ns = max(int(round(max(t_s, 0.0) * 1e9)), self._last_ns)
+        self._last_ns = ns
+        self._ch[topic].log(msg, log_time=ns)
+        self.counts[topic] += 1
+
+    def _handle(self, item) -> None:
+        kind, payload = item
+        if kind == "record":
+            if "event" in payload:
+                self._event(payload)
+            else:
+                self._decision(payload)
+        elif kind == "map":
+            t_s, lo, origin, res, free_below, occupied_above = payload
+            cells = m.occupancy_cells(lo, free_below, occupied_above)
+            self._log("/map", m.grid(t_s, cells, origin, res), t_s)
+        elif kind == "snapshot":
+            t_s, snap = payload
+            self._log("/map", m.grid(t_s, m.snapshot_cells(snap), snap["origin_ne_m"],
+                                     float(snap["resolution_m"])), t_s)
+
+    def _t(self, rec: dict[str, Any]) -> float:
+        t = rec.get("t_s")
+        return float(t) if isinstance(t, int | float) and math.isfinite(t) else self._last_ns / 1e9
+
+    def _event(self, rec: dict[str, Any]) -> None:
+        t = self._t(rec)
+        text = str(rec["event"])
+        if text == "planner map" and isinstance(rec.get("map"), dict):
+            return  # the map is recorded through map_state / map_snapshot at its own rate
+        if rec.get("goals_ne_m"):
+            self._goals = [list(map(float, g)) for g in rec["goals_ne_m"]]
+        level = "warning" if any(w in text for w in _WARNING_EVENTS) else "info"
+        self._log("/events", m.log(t, text, level), t)
+
+    def _decision(self, rec: dict[str, Any]) -> None:
+        t = self._t(rec)
+        self._goal_index = int(rec.get("goal_index", self._goal_index))
+        if self._layout is not None and t - self._layout_sent_s >= self.config.layout_period_s:
+            self._layout_sent_s = t
+            self._log("/layout", m.layout_scene(t, self._layout), t)
+        est = rec.get("estimate")
+        asked = list(rec.get("policy_setpoint") or [])  # [forward, yaw rate(, right)]
+        asked += [0.0] * (3 - len(asked))  # logs before the holonomic table had no right
+        sp = rec.get("setpoint") or [0.0, 0.0]
+        sent_fr = rec.get("sent_m_s") or [sp[0], rec.get("right_m_s") or 0.0]
+        sent = (float(sent_fr[0]), float(sent_fr[1]), float(sp[1]))
+        scan = rec.get("scan")
+        if est is not None:
+            self._log("/tf", m.frames(t, est), t)
+            self._log("/vehicle", m.vehicle(t, est, sent, self.config.vehicle_radius_m), t)
+            self._log("/estimate", {
+                "t_s": t, **{k: float(v) for k, v in est.items() if v is not None},
+                "speed_m_s": math.hypot(est["v_north_m_s"], est["v_east_m_s"]),
+                "goal_distance_m": float(rec.get("goal_distance_m") or 0.0)}, t)
+        if scan is not None:
+            self._log("/scan", m.laser_scan(scan), t)
+        clearance = None
+        if scan is not None:
+            r = np.array(m.scan_ranges_m(scan))
+            r = r[np.isfinite(r)]
+            clearance = float(r.min()) if r.size else None
+        self._log("/setpoint", {
+            "t_s": t, "action": rec.get("action"),
+            "asked": {"forward_m_s": float(asked[0]), "right_m_s": float(asked[2]),
+                      "yaw_rate_rad_s": float(asked[1])},
+            "sent": {"forward_m_s": sent[0], "right_m_s": sent[1], "yaw_rate_rad_s": sent[2]},
+            "speed_asked_m_s": math.hypot(asked[0], asked[2]),
+            "speed_sent_m_s": math.hypot(sent[0], sent[1]),
+            "clearance_m": clearance, "safety_action": str(rec.get("safety_action", "")),
+            "interventions": list(rec.get("interventions") or []),
+            "goal_index": self._goal_index}, t)
+        planner = rec.get("planner")
+        if planner is not None:
+            if planner.get("path_ne_m"):
+                self._path = planner["path_ne_m"]
+            if planner.get("status") not in (None, "path"):
+                self._path = None if planner.get("subgoal_ne_m") is None else self._path
+            self._log("/plan", m.plan(t, self._path, planner.get("subgoal_ne_m"), self._goals,
+                                      self._goal_index), t)
+        inter = list(rec.get("interventions") or [])
+        if inter:
+            reasons = [str(r) for r in rec.get("reasons") or []]
+            self._log("/shield", m.log(t, f"{rec.get('safety_action')}: {', '.join(inter)}"
+                                       + (f" ({'; '.join(reasons)})" if reasons else ""),
+                                       "warning", "shield"), t)
+            self._log("/shield/markers", m.shield_marker(t, inter, reasons), t)
+
+
+def record_flight_log(records: list[dict[str, Any]], mcap_path: Path | str,
+                      layout: dict | None = None, map_period_s: float = 1.0) -> Counter[str]:
+    """Write a flight log's records (decisions, events and its ``planner map`` snapshots)
+    to an MCAP file; returns the messages written per topic."""
+    rec = Recorder(RecorderConfig(mcap_path=mcap_path, threaded=False,
+                                  map_period_s=map_period_s), layout=layout)
+    with rec:
+        for r in records:
+            if r.get("event") == "planner map" and isinstance(r.get("map"), dict):
+                rec.map_snapshot(float(r["t_s"]), r["map"])
+            else:
+                rec.record(r)
+    return rec.counts
