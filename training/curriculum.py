@@ -137,6 +137,10 @@ class CurriculumState:
     def from_json(cls, curriculum: Curriculum, d: dict) -> CurriculumState:
         st = cls(curriculum, d["stage_index"], d["iteration_in_stage"], d["finished"])
         st._recent.extend(d["recent"])
+        last = curriculum.stages[-1]
+        if (st.finished and st.stage_index == len(curriculum.stages) - 1
+                and last.iterations is not None and st.iteration_in_stage < last.iterations):
+            st.finished = False  # the last stage was made longer: the run goes on in it
         return st
 
 

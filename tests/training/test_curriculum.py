@@ -62,3 +62,20 @@ def test_state_round_trip_for_resume():
 def test_stage_needs_a_length():
     with pytest.raises(ValueError, match="iterations"):
         Stage("x", "empty-room")
+
+
+def test_a_finished_run_resumes_when_its_last_stage_is_made_longer():
+    short = Curriculum((Stage("a", "empty-room", iterations=2), Stage("b", "paper-room",
+                                                                     iterations=2)))
+    st = CurriculumState(short)
+    for _ in range(4):
+        st.record(0.5)
+    assert st.finished
+    longer = Curriculum((short.stages[0], Stage("b", "paper-room", iterations=5)))
+    again = CurriculumState.from_json(longer, st.to_json())
+    assert not again.finished and again.stage_index == 1 and again.iteration_in_stage == 2
+    for _ in range(3):
+        again.record(0.5)
+    assert again.finished
+    # the same length: still finished
+    assert CurriculumState.from_json(short, st.to_json()).finished
