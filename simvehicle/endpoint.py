@@ -581,6 +581,7 @@ class VehicleEndpoint:
         self.system_id = system_id
         self.component_id = component_id
         self.on_event = on_event
+        self.on_sent: Callable[[list[tuple[str | None, Any]]], None] | None = None  # a view
         self.links: dict[str, UdpLink] = {}
         self.clock: SimClock | None = None
         self.timer_guard_hits = 0
@@ -693,6 +694,8 @@ class VehicleEndpoint:
                 self.on_event(self.instance, t, line)
 
     def _send(self, out: list[tuple[str | None, Any]]) -> None:
+        if self.on_sent is not None:
+            self.on_sent(out)
         links = self.links
         for link_name, msg in out:
             if link_name is None:

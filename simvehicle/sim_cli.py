@@ -83,6 +83,9 @@ class SimSettings:
     # other MAVLink components beside each vehicle (simvehicle.components) and a second route
     components: tuple[str, ...] = ()
     duplicate_route: bool = False
+    # the live view of instance 0 (simvehicle.view): TCP port (None: off) and bind address
+    view_port: int | None = None
+    view_host: str = "127.0.0.1"
 
     def spawn_of(self, instance: int) -> SpawnSpec:
         return self.spawn[min(instance, len(self.spawn) - 1)]
@@ -240,6 +243,16 @@ def _stream_rate(text: str) -> tuple[str, float]:
     return name.strip().upper(), rate
 
 
+def _port_or_zero(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a TCP port (0-65535; 0 = any free)")
+    return v
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``uavnav sim`` options to ``parser``."""
     p = parser
@@ -309,6 +322,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--max-lag", type=_positive, default=0.1, metavar="SECONDS",
                    help="wall seconds the simulation may fall behind before its clock slips "
                         "(runs slower than asked instead of skipping time; default 0.1)")
+    p.add_argument("--view", type=_port_or_zero, nargs="?", const=8766, default=None,
+                   metavar="PORT",
+                   help="serve the live view of instance 0 (true pose, scan, room) over the "
+                   "Foxglove WebSocket protocol on this TCP port (default 8766 when given "
+                   "without one); docs/recording.md")
+    p.add_argument("--view-host", default="127.0.0.1", metavar="ADDR",
+                   help="address the live view binds to (default 127.0.0.1)")
     ports = p.add_argument_group("ports (PX4 SITL layout by default)")
     ports.add_argument("--port-api-local", type=_port, default=14580, metavar="PORT",
                        help="local API port of instance 0 (default 14580)")
@@ -412,6 +432,8 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         stream_rates_hz=tuple(args.stream_rate or ()),
         components=tuple(args.component or ()),
         duplicate_route=args.duplicate_route,
+        view_port=getattr(args, "view", None),
+        view_host=getattr(args, "view_host", "127.0.0.1"),
     )
 
 
@@ -628,6 +650,23 @@ async def serve(
             extras = await open_components(settings, runners)
             for extra in extras:
                 log(extra.describe())
+            if settings.view_port is not None:
+                from simvehicle.view import SimView
+
+                view = SimView(runners[0], settings.view_port, settings.view_host)
+                runners[0].on_sent = view.sent
+                if on_event is not None:
+                    sink = on_event
+
+                    def on_event_viewed(i: int, t: float, line: str) -> None:
+                        sink(i, t, line)
+                        if i == 0:
+                            view.event(t, line)
+
+                    runners[0].on_event = on_event_viewed
+                extras.append(view)
+                log(f"uavnav sim: live view of instance 0 on {view.url} (Foxglove / "
+                    "Lichtblick: open connection, Foxglove WebSocket)")
         if on_ready is not None:
             on_ready(runners)
         if settings.duration_s is not None:

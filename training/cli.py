@@ -276,6 +276,13 @@ def _eval(args: argparse.Namespace) -> int:
     logging.getLogger("uavnav.safety").setLevel(logging.WARNING if args.verbose else logging.ERROR)
     episodes = args.episodes if args.episodes is not None else (
         1000 if args.mode == "fast" else 50)
+    if args.mcap and args.mode != "fast":
+        print("error: --mcap records episodes of the fast evaluation; to record a flight over "
+              "MAVLink, fly it with `uavnav fly --mcap FILE`", file=sys.stderr)
+        return 2
+    if args.mcap_episodes < 1:
+        print(f"error: --mcap-episodes must be >= 1, got {args.mcap_episodes}", file=sys.stderr)
+        return 2
     if args.fence == "room" and args.mode != "fast":
         print("error: --fence room is a fast-mode option (the in-the-loop evaluation's planner "
               "runs without a fence); drop it or use --mode fast", file=sys.stderr)
@@ -300,10 +307,15 @@ def _eval(args: argparse.Namespace) -> int:
                                   decision_period_s=spec.decision_period_s) if on else None
             planner = NavigatorConfig() if plan_on else None
             keep = 12 if args.png and (plan_on, on) == combos[-1] else 0
+            record = args.mcap if (plan_on, on) == combos[-1] else None
             if args.mode == "fast":
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
                                keep_trajectories=keep, progress=not args.no_progress, shield=shield,
-                               planner=planner, spl=True, fence=args.fence == "room")
+                               planner=planner, spl=True, fence=args.fence == "room",
+                               record_dir=record, record_episodes=args.mcap_episodes)
+                if record is not None:
+                    print(f"recorded episodes 0-{min(args.mcap_episodes, episodes) - 1} to "
+                          f"{record}/episode-K.mcap", file=sys.stderr)
             else:
                 from training.envs.mavlink_env import MavlinkEnvConfig
 
@@ -404,6 +416,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                         "slower than the speed factor asks still decides on time")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.add_argument("--png", help="write a top view of some evaluation trajectories")
+    e.add_argument("--mcap", metavar="DIR",
+                   help="fast mode: record the first episodes as DIR/episode-K.mcap in "
+                   "Foxglove's schemas (docs/recording.md); with --shield/--planner both, "
+                   "those of the last combination")
+    e.add_argument("--mcap-episodes", type=int, default=3, metavar="K",
+                   help="how many episodes --mcap records (default 3)")
     e.add_argument("-v", "--verbose", action="store_true",
                    help="log every start of a shield intervention to stderr")
     e.add_argument("--no-progress", action="store_true",

@@ -5,7 +5,8 @@ By default the simulated vehicle runs as `uavnav sim` in the background and the 
 runtime flies it over real UDP, exactly as it would fly PX4 SITL; ``--fast`` flies the same
 tour in the batched training simulation instead.
 
-Goals are flown in order from where the previous leg ended, several of them behind
+Each flight is also recorded in Foxglove's schemas (``flight.mcap``, with the room drawn:
+docs/recording.md). Goals are flown in order from where the previous leg ended, several of them behind
 obstacles. Over MAVLink the runtime flies with its navigation layer (online map + global
 planner, as ``uavnav fly`` does by default); a second flight in ``cross-wall`` (a wall across
 the room, one 2 m door 17 m off the straight line) goes from (5, 5) to (25, 5) behind the
@@ -148,7 +149,9 @@ def run_mavlink_demo(bundle: str, out_dir: str, speed_factor: float = 10.0,
                             title=f"demo over MAVLink: {reached}/{len(DEMO_GOALS_NE_M)} goals")
     print(f"goal rate {reached}/{len(DEMO_GOALS_NE_M)} = {reached / len(DEMO_GOALS_NE_M):.0%} "
           f"(wall {time.perf_counter() - t0:.1f} s at {speed_factor:g}x)")
-    print(f"wrote {png}, {out / 'flight.jsonl'} and {out / 'telemetry.tlog'}")
+    print(f"wrote {png}, {out / 'flight.jsonl'}, {out / 'telemetry.tlog'} and "
+          f"{out / 'flight.mcap'} (open it in Foxglove or Lichtblick with the layout "
+          "docs/recording-layout.json)")
     door = out / "door"
     print(f"\nthrough a door: {DOOR_SCENARIO}, from {DOOR_START_NE_M} to {DOOR_GOAL_NE_M} "
           "behind the wall, with the planner")
@@ -178,6 +181,10 @@ def _fly_in_sim(bundle: str, out: Path, scenario: str, spawn: str, goals, speed_
     from autonomy import fly_cli
 
     out.mkdir(parents=True, exist_ok=True)
+    from training.envs.scenarios import layout_drawing, resolve_scenarios
+
+    layout = out / "layout.json"  # the room, drawn in the recording (flight.mcap)
+    layout.write_text(json.dumps(layout_drawing(resolve_scenarios(scenario)[0])))
     api = _free_udp_port()
     sim = subprocess.Popen(
         [sys.executable, "-m", "simvehicle.sim_cli", "--spawn", spawn, "--scenario", scenario,
@@ -188,7 +195,7 @@ def _fly_in_sim(bundle: str, out: Path, scenario: str, spawn: str, goals, speed_
         parser = argparse.ArgumentParser()
         fly_cli.add_arguments(parser)
         argv = [bundle, "--connect", f"udpin://127.0.0.1:{api}", "--takeoff",
-                "--log", str(out), "--connect-timeout", "20", *extra]
+                "--log", str(out), "--connect-timeout", "20", "--layout", str(layout), *extra]
         for n, e in goals:
             argv += ["--goal", f"{n:g},{e:g}"]
         return fly_cli.run(parser.parse_args(argv))

@@ -28,6 +28,7 @@ import logging
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -238,6 +239,7 @@ class _FastPlanner:
         self.nav = BatchedNavigator(config, sim.num_envs)
         self.timeout_s = float(unreachable_timeout_s)
         self.hold = np.zeros(sim.num_envs, dtype=bool)
+        self.subgoal_ne_m = np.zeros((sim.num_envs, 2))  # of the last observe (N, E) m
         self.cost_s: list[float] = []
 
     def reset(self, slots: np.ndarray) -> None:
@@ -265,6 +267,7 @@ class _FastPlanner:
                 self.hold[i] = True
             else:
                 sub[i] = d.subgoal_ne_m
+        self.subgoal_ne_m = sub
         return sim.observe_toward(sub)
 
     def given_up(self) -> np.ndarray:
@@ -286,12 +289,15 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
              num_envs: int = 100, keep_trajectories: int = 0, progress: bool = False,
              shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0,
              planner: NavigatorConfig | None = None, spl: bool = False,
-             fence: bool = False) -> EvalResult:
+             fence: bool = False, record_dir: str | Path | None = None,
+             record_episodes: int = 3) -> EvalResult:
     """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
     with every setpoint filtered by a safety shield of ``shield`` when given, and the
     policy flying to the subgoals of the navigation layer when ``planner`` is given.
     ``spl``: also measure SPL against the shortest collision-free path on the true map
-    (a grid search per new start/goal pair, ~0.05 s each; ``uavnav eval`` asks for it)."""
+    (a grid search per new start/goal pair, ~0.05 s each; ``uavnav eval`` asks for it).
+    ``record_dir``: write the first ``record_episodes`` episodes there as MCAP files
+    (:mod:`training.eval_recording`)."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     # the bundle's action space and lidar
@@ -324,6 +330,11 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     kept: list[np.ndarray] = []
     goals: list[np.ndarray] = []
     motion = _MotionShares(n)
+    recordings = None
+    if record_dir is not None:
+        from training.eval_recording import EvalRecordings
+
+        recordings = EvalRecordings(record_dir, record_episodes, sim, config.decision_period_s)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -338,7 +349,10 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         if plan is not None and plan.hold.any():
             setpoints = np.full((n, 3), np.nan) if setpoints is None else setpoints
             setpoints[plan.hold] = 0.0  # no route: hold where it is
-        motion.count(sim.actions.frd_table[np.asarray(actions).reshape(-1)], setpoints, active)
+        asked = sim.actions.frd_table[np.asarray(actions).reshape(-1)]
+        motion.count(asked, setpoints, active)
+        if recordings is not None:
+            recordings.decision(sim, plan, asked, setpoints, hit if guard is not None else None)
         out = sim.step(actions, setpoints)
         pos, _ = sim.true_pose()
         gave_up = plan.given_up() & ~out.terminated if plan is not None else np.zeros(n, bool)
@@ -351,6 +365,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             outcomes.append(reason)
             kinds.append(layout_kind(sim.scenarios[int(sim.slot_room[i])]))
             motion.end(i, kinds[-1])
+            if recordings is not None:
+                recordings.end(i, float(sim.steps[i] * config.decision_period_s), reason)
             if reason == "goal":
                 times.append(out.episode_length[i] * config.decision_period_s)
                 straight = float(np.hypot(*(sim.start_ne_m[i] - sim.goal_ne_m[i])))
@@ -385,6 +401,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         obs = out.obs if plan is None else plan.observe(active)
     if bar is not None:
         bar.close()
+    if recordings is not None:
+        recordings.close()
     # the shortest paths room by room (each room's free grid is built once), kept in
     # episode order
     spl_terms = [0.0] * len(spl_episodes)

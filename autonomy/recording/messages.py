@@ -63,8 +63,9 @@ FRAME_BODY = "base_link"
 UNKNOWN_CM = 65535
 """OBSTACLE_DISTANCE: no reading in this sector (MAVLink UINT16_MAX)."""
 
-OCCUPANCY_UNKNOWN, OCCUPANCY_FREE, OCCUPANCY_OCCUPIED = -1, 0, 100
-"""Grid cell values (int8), ROS OccupancyGrid's convention, which viewers colour as a map."""
+OCCUPANCY_FREE, OCCUPANCY_UNKNOWN, OCCUPANCY_OCCUPIED = 0, 50, 100
+"""Grid cell values (int8 ``occupancy``): free, unknown, occupied as a grey scale, so that a
+viewer's two-colour gradient (white at 0 -> black at 100) shows unknown space grey."""
 
 VEHICLE_RADIUS_M = 0.3
 
@@ -130,7 +131,8 @@ def laser_scan(scan: dict[str, Any]) -> LaserScan:
 
 def occupancy_cells(log_odds: np.ndarray, free_below: float, occupied_above: float
                     ) -> np.ndarray:
-    """int8 cells (rows north, columns east) of a log-odds grid: -1 / 0 / 100."""
+    """int8 cells (rows north, columns east) of a log-odds grid: 0 free, 50 unknown, 100
+    occupied."""
     cells = np.full(log_odds.shape, OCCUPANCY_UNKNOWN, dtype=np.int8)
     cells[log_odds < free_below] = OCCUPANCY_FREE
     cells[log_odds > occupied_above] = OCCUPANCY_OCCUPIED
@@ -139,10 +141,12 @@ def occupancy_cells(log_odds: np.ndarray, free_below: float, occupied_above: flo
 
 def snapshot_cells(snapshot: dict[str, Any]) -> np.ndarray:
     """The cells of a flight log's ``planner map`` snapshot as :func:`occupancy_cells` gives
-    them (its -1 / 0 / 1 -> -1 / 0 / 100)."""
+    them (its -1 unknown / 0 free / 1 occupied)."""
     raw = np.frombuffer(base64.b64decode(snapshot["cells_b64"]), dtype=np.int8)
-    cells = raw.reshape(snapshot["shape"]).copy()
-    cells[cells == 1] = OCCUPANCY_OCCUPIED
+    raw = raw.reshape(snapshot["shape"])
+    cells = np.full(raw.shape, OCCUPANCY_UNKNOWN, dtype=np.int8)
+    cells[raw == 0] = OCCUPANCY_FREE
+    cells[raw == 1] = OCCUPANCY_OCCUPIED
     return cells
 
 

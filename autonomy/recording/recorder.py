@@ -8,10 +8,12 @@ and logs them to the sinks of its own Foxglove SDK context: an MCAP file
 replay``, ``uavnav eval`` and ``uavnav demo`` all record through it.
 
 The decision loop never waits for it: :meth:`Recorder.record` and :meth:`Recorder.map_state`
-put the item in a bounded queue and return; a background thread converts and logs. A full
-queue drops the item and counts it (``dropped``). A viewer that cannot keep up loses the
-oldest messages in the SDK's per-client backlog (``message_backlog_size``), never the loop's
-time. ``threaded=False`` converts in the caller (offline conversion of a flight log).
+put the item in a bounded queue to a worker PROCESS and return; the worker converts and
+logs. A thread would not do: its conversion holds Python's GIL, and the loop's next step
+waited for it for milliseconds (bench/recording.py). A full queue drops the item and counts
+it (``dropped``). A viewer that cannot keep up loses the oldest messages in the SDK's
+per-client backlog (``message_backlog_size``), never the loop's time. ``worker="inline"``
+converts in the caller (offline conversion of a flight log).
 
 Channels (topic: schema, frame; counts per decision record that has an estimate):
 
@@ -38,9 +40,8 @@ from __future__ import annotations
 
 import logging
 import math
-import queue
 import threading
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -86,19 +87,22 @@ class RecorderConfig:
     this TCP port (None: no server; 0: any free port, see :attr:`Recorder.view_url`) bound to
     ``view_host`` (loopback by default). map_period_s: vehicle seconds between two maps.
     layout_period_s: the layout is sent again this often (a viewer that joins late gets it).
-    queue_size: items waiting for the thread before one is dropped. backlog_size: messages
-    the live server buffers per client (the oldest goes first). threaded: False converts in
-    the caller (offline)."""
+    queue_size: items waiting for the worker before one is dropped. backlog_size: messages
+    the live server buffers per client (the oldest goes first). worker: "process" converts
+    and writes in a child process (the loop only hands over the item: no contention for
+    Python's GIL), "inline" in the caller (offline conversion, tests).
+    start_timeout_s: wall seconds the worker may take to open its sinks."""
 
     mcap_path: Path | str | None = None
     view_port: int | None = None
     view_host: str = "127.0.0.1"
     map_period_s: float = 1.0
     layout_period_s: float = 5.0
-    queue_size: int = 1024
+    queue_size: int = 256
     backlog_size: int = 1024
-    threaded: bool = True
+    worker: str = "process"
     vehicle_radius_m: float = 0.3
+    start_timeout_s: float = 30.0
 
     def __post_init__(self) -> None:
         if self.mcap_path is None and self.view_port is None:
@@ -106,25 +110,176 @@ class RecorderConfig:
         if self.view_port is not None and not (0 <= int(self.view_port) <= 65535):
             raise ValueError(f"RecorderConfig.view_port {self.view_port} is not a TCP port "
                              "(0-65535; 0 = any free port)")
-        for name in ("map_period_s", "layout_period_s"):
+        for name in ("map_period_s", "layout_period_s", "start_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"RecorderConfig.{name} must be > 0, got {v}")
         if self.queue_size < 1 or self.backlog_size < 1:
             raise ValueError("RecorderConfig.queue_size and backlog_size must be >= 1")
-
-
-_STOP = object()
+        if self.worker not in ("process", "inline"):
+            raise ValueError(f"RecorderConfig.worker must be 'process' or 'inline', got "
+                             f"{self.worker!r}")
 
 
 class Recorder:
     """See the module docstring. ``goals_ne_m`` are drawn until an ``offboard started``
     event names them; ``layout`` (see :func:`messages.layout_scene`) is the floor's drawing.
     Use as a context manager, or call :meth:`close`: it drains the queue and finishes the
-    MCAP file."""
+    MCAP file. A sink that cannot be opened (a busy port, an unwritable path) raises
+    ValueError here, before the flight."""
 
     def __init__(self, config: RecorderConfig, goals_ne_m=(), layout: dict | None = None
                  ) -> None:
+        self.config = config
+        self.counts: Counter[str] = Counter()
+        self.dropped = 0
+        self._map_due_s = -math.inf
+        self._closed = False
+        self._port: int | None = None
+        goals = [list(map(float, g)) for g in goals_ne_m]
+        self._inline: _Writer | None = None
+        self._proc = None
+        if config.worker == "inline":
+            self._inline = _Writer(config, goals, layout)
+            self._port = self._inline.port
+            return
+        import subprocess
+        import sys
+
+        from autonomy.recording.worker import read_frame, write_frame
+
+        self._proc = subprocess.Popen([sys.executable, "-m", "autonomy.recording.worker"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._pending: deque = deque()
+        self._wake = threading.Condition()
+        self._done: dict[str, int] | None = None
+        write_frame(self._proc.stdin, (config, goals, layout))
+        reply: list = []
+        reader = threading.Thread(target=lambda: reply.append(read_frame(self._proc.stdout)),
+                                  daemon=True)
+        reader.start()
+        reader.join(config.start_timeout_s)
+        if not reply or reply[0] is None:
+            self._proc.kill()
+            self._proc.wait()
+            raise ValueError("the recorder's worker did not start within "
+                             f"{config.start_timeout_s:g} s" if not reply else
+                             "the recorder's worker exited at start (see its error above)")
+        kind, value = reply[0]
+        if kind == "error":
+            self._proc.wait(10)
+            raise ValueError(value)
+        self._port = value
+        self._feeder = threading.Thread(target=self._feed, name="uavnav-recorder-feed",
+                                        daemon=True)
+        self._feeder.start()
+
+    # ------------------------------------------------------------ the loop's side
+    @property
+    def view_url(self) -> str | None:
+        """ws://HOST:PORT of the live view (None without one)."""
+        if self._port is None:
+            return None
+        return f"ws://{self.config.view_host}:{self._port}"
+
+    def record(self, record: dict[str, Any]) -> None:
+        """A flight-log record (decision or event); returns at once."""
+        self._put(("record", record))
+
+    def wants_map(self, t_s: float) -> bool:
+        """True when a map is due at vehicle time ``t_s`` (every ``map_period_s``)."""
+        return t_s >= self._map_due_s
+
+    def map_state(self, t_s: float, log_odds: np.ndarray, origin_ne_m, resolution_m: float,
+                  free_below: float, occupied_above: float) -> None:
+        """The online map at ``t_s``: its log-odds grid (rows north, columns east; copied
+        here, classified into cells by the worker)."""
+        self._map_due_s = t_s + self.config.map_period_s
+        self._put(("map", (t_s, np.array(log_odds, copy=True), np.array(origin_ne_m,
+                                                                          dtype=float),
+                           float(resolution_m), float(free_below), float(occupied_above))))
+
+    def map_snapshot(self, t_s: float, snapshot: dict[str, Any]) -> None:
+        """A flight log's ``planner map`` snapshot (:meth:`Navigator.snapshot`)."""
+        self._map_due_s = t_s + self.config.map_period_s
+        self._put(("snapshot", (t_s, snapshot)))
+
+    def _put(self, item) -> None:
+        if self._closed:
+            raise RuntimeError("the recorder is closed")
+        if self._inline is not None:
+            self._inline.handle(item)
+            return
+        with self._wake:
+            if len(self._pending) >= self.config.queue_size:
+                self.dropped += 1
+                return
+            self._pending.append(item)
+            self._wake.notify()
+
+    def _feed(self) -> None:
+        """The feeder thread: pickles items and writes them to the worker's stdin (the
+        write releases the GIL; a slow worker blocks this thread, never the loop)."""
+        from autonomy.recording.worker import write_frame
+
+        while True:
+            with self._wake:
+                while not self._pending:
+                    self._wake.wait()
+                item = self._pending.popleft()
+            try:
+                write_frame(self._proc.stdin, item)
+            except (BrokenPipeError, OSError):
+                log.error("recorder: the worker is gone; the rest of the flight is not recorded")
+                return
+            if item is None:
+                return
+
+    def close(self) -> None:
+        """Drain the queue, stop the live server and finish the MCAP file; the worker's
+        message counts per topic land in :attr:`counts`."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._inline is not None:
+            self.counts.update(self._inline.close())
+            return
+        from autonomy.recording.worker import read_frame
+
+        with self._wake:
+            self._pending.append(None)
+            self._wake.notify()
+        self._feeder.join(60)
+        try:
+            self._proc.stdin.close()
+        except OSError:
+            pass
+        reply: list = []
+        reader = threading.Thread(target=lambda: reply.append(read_frame(self._proc.stdout)),
+                                  daemon=True)
+        reader.start()
+        reader.join(60)
+        if reply and reply[0] is not None and reply[0][0] == "done":
+            self.counts.update(reply[0][1])
+        else:
+            log.error("recorder: the worker did not finish within 60 s; the MCAP file may "
+                      "be incomplete")
+        try:
+            self._proc.wait(10)
+        except Exception:
+            self._proc.kill()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _Writer:
+    """Converts items to messages and logs them to its Foxglove context's sinks."""
+
+    def __init__(self, config: RecorderConfig, goals: list, layout: dict | None) -> None:
         import foxglove
         from foxglove import channels as ch
 
@@ -133,11 +288,13 @@ class Recorder:
         self._writer = None
         self._server = None
         self.counts: Counter[str] = Counter()
-        self.dropped = 0
         if config.mcap_path is not None:
             path = Path(config.mcap_path)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self._writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                self._writer = foxglove.open_mcap(path, allow_overwrite=True, context=self._ctx)
+            except Exception as exc:
+                raise ValueError(f"cannot write the recording {path}: {exc}") from None
         if config.view_port is not None:
             try:
                 self._server = foxglove.start_server(
@@ -163,94 +320,23 @@ class Recorder:
             "/estimate": foxglove.Channel("/estimate", schema=ESTIMATE_SCHEMA, context=c),
             "/setpoint": foxglove.Channel("/setpoint", schema=SETPOINT_SCHEMA, context=c),
         }
-        self._goals = [list(map(float, g)) for g in goals_ne_m]
+        self._goals = goals
         self._goal_index = 0
         self._layout = layout
         self._layout_sent_s = -math.inf
         self._path: list | None = None
         self._last_ns = 0
-        self._map_due_s = -math.inf
-        self._closed = False
-        self._queue: queue.Queue | None = None
-        self._thread: threading.Thread | None = None
-        if config.threaded:
-            self._queue = queue.Queue(maxsize=config.queue_size)
-            self._thread = threading.Thread(target=self._work, name="uavnav-recorder",
-                                            daemon=True)
-            self._thread.start()
 
-    # ------------------------------------------------------------ the loop's side
     @property
-    def view_url(self) -> str | None:
-        """ws://HOST:PORT of the live view (None without one)."""
-        if self._server is None:
-            return None
-        return f"ws://{self.config.view_host}:{self._server.port}"
+    def port(self) -> int | None:
+        return None if self._server is None else int(self._server.port)
 
-    def record(self, record: dict[str, Any]) -> None:
-        """A flight-log record (decision or event); returns at once."""
-        self._put(("record", record))
-
-    def wants_map(self, t_s: float) -> bool:
-        """True when a map is due at vehicle time ``t_s`` (every ``map_period_s``)."""
-        return t_s >= self._map_due_s
-
-    def map_state(self, t_s: float, log_odds: np.ndarray, origin_ne_m, resolution_m: float,
-                  free_below: float, occupied_above: float) -> None:
-        """The online map at ``t_s``: its log-odds grid (rows north, columns east; copied
-        here, the classification into cells happens on the recorder's thread)."""
-        self._map_due_s = t_s + self.config.map_period_s
-        self._put(("map", (t_s, np.array(log_odds, copy=True), np.array(origin_ne_m,
-                                                                          dtype=float),
-                           float(resolution_m), float(free_below), float(occupied_above))))
-
-    def map_snapshot(self, t_s: float, snapshot: dict[str, Any]) -> None:
-        """A flight log's ``planner map`` snapshot (:meth:`Navigator.snapshot`)."""
-        self._map_due_s = t_s + self.config.map_period_s
-        self._put(("snapshot", (t_s, snapshot)))
-
-    def _put(self, item) -> None:
-        if self._closed:
-            raise RuntimeError("the recorder is closed")
-        if self._queue is None:
-            self._handle(item)
-            return
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:
-            self.dropped += 1
-
-    def close(self) -> None:
-        """Drain the queue, stop the live server and finish the MCAP file."""
-        if self._closed:
-            return
-        self._closed = True
-        if self._thread is not None:
-            assert self._queue is not None
-            self._queue.put(_STOP)
-            self._thread.join()
+    def close(self) -> Counter[str]:
         if self._writer is not None:
             self._writer.close()
         if self._server is not None:
             self._server.stop()
-
-    def __enter__(self) -> Recorder:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    # ------------------------------------------------------------ the thread's side
-    def _work(self) -> None:
-        assert self._queue is not None
-        while True:
-            item = self._queue.get()
-            if item is _STOP:
-                return
-            try:
-                self._handle(item)
-            except Exception:  # a bad record must not end the recording
-                log.exception("recorder: could not record %s", item[0])
+        return self.counts
 
     def _log(self, topic: str, msg: Any, t_s: float) -> None:
         ns = max(int(round(max(t_s, 0.0) * 1e9)), self._last_ns)
@@ -258,7 +344,7 @@ class Recorder:
         self._ch[topic].log(msg, log_time=ns)
         self.counts[topic] += 1
 
-    def _handle(self, item) -> None:
+    def handle(self, item) -> None:
         kind, payload = item
         if kind == "record":
             if "event" in payload:
@@ -346,7 +432,7 @@ def record_flight_log(records: list[dict[str, Any]], mcap_path: Path | str,
                       layout: dict | None = None, map_period_s: float = 1.0) -> Counter[str]:
     """Write a flight log's records (decisions, events and its ``planner map`` snapshots)
     to an MCAP file; returns the messages written per topic."""
-    rec = Recorder(RecorderConfig(mcap_path=mcap_path, threaded=False,
+    rec = Recorder(RecorderConfig(mcap_path=mcap_path, worker="inline",
                                   map_period_s=map_period_s), layout=layout)
     with rec:
         for r in records:

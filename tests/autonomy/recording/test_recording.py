@@ -18,13 +18,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
 
 from autonomy import fly_cli
 from autonomy.recording import Recorder, RecorderConfig, record_flight_log
 from autonomy.recording import messages as m
 from autonomy.runtime import FLIGHT_LOG
+from tests.autonomy.recording.reading import read_mcap
 from tests.autonomy.runtime.conftest import running_sim
 
 pytestmark = pytest.mark.timeout(150)
@@ -43,25 +42,6 @@ def _free_tcp_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def read_mcap(path: Path) -> tuple[dict[str, str], list[tuple[str, int, object]]]:
-    """(topic -> schema name, [(topic, log_time ns, decoded message)] in file order)."""
-    with path.open("rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        summary = reader.get_summary()
-        schemas = {c.topic: summary.schemas[c.schema_id].name
-                   for c in summary.channels.values()}
-        factory, decoders, out = DecoderFactory(), {}, []
-        for schema, channel, msg in reader.iter_messages(log_time_order=False):
-            if channel.message_encoding == "json":
-                decoded = json.loads(msg.data)
-            else:
-                if channel.id not in decoders:
-                    decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
-                decoded = decoders[channel.id](msg.data)
-            out.append((channel.topic, msg.log_time, decoded))
-    return schemas, out
 
 
 class LiveClient(threading.Thread):
@@ -208,33 +188,19 @@ def test_replay_of_a_px4_flight_writes_the_same_picture(tmp_path, capsys):
     assert schemas["/scan"] == "foxglove.LaserScan"
 
 
-class _Stalled(Recorder):
-    """A recorder whose thread blocks on its first item until released."""
-
-    def __init__(self, *a, **kw) -> None:
-        self.taken, self.release = threading.Event(), threading.Event()
-        super().__init__(*a, **kw)
-
-    def _handle(self, item) -> None:
-        if not self.taken.is_set():
-            self.taken.set()
-            self.release.wait(10)
-        super()._handle(item)
-
-
-def test_a_stalled_recorder_drops_and_counts_instead_of_blocking(tmp_path):
-    rec = _Stalled(RecorderConfig(mcap_path=tmp_path / "s.mcap", queue_size=2))
+def test_a_recorder_that_cannot_keep_up_drops_and_counts_instead_of_blocking(tmp_path):
+    rec = Recorder(RecorderConfig(mcap_path=tmp_path / "s.mcap", queue_size=1))
     decision = {"t_s": 1.0, "goal_index": 0, "setpoint": [0.0, 0.0]}
-    rec.record(decision)
-    assert rec.taken.wait(5)
     t0 = time.perf_counter()
-    for _ in range(5):
+    for _ in range(300):  # far faster than the worker converts them
         rec.record(decision)
-    assert time.perf_counter() - t0 < 1.0  # returned at once: nothing waits on the thread
-    assert rec.dropped == 3  # two waited in the queue
-    rec.release.set()
+    handed_over_s = time.perf_counter() - t0
     rec.close()
-    assert rec.counts["/setpoint"] == 3
+    assert rec.dropped > 0
+    assert rec.counts["/setpoint"] + rec.dropped == 300  # each one recorded or counted
+    assert handed_over_s < 1.0  # returned at once: nothing waited for the worker
+    _, msgs = read_mcap(tmp_path / "s.mcap")
+    assert sum(t == "/setpoint" for t, _, _ in msgs) == rec.counts["/setpoint"]
 
 
 def test_bad_recorder_input_is_refused_with_what_to_do(tmp_path, capsys):
@@ -254,3 +220,20 @@ def test_bad_recorder_input_is_refused_with_what_to_do(tmp_path, capsys):
     assert rc == 2 and "boxes[0]" in capsys.readouterr().err
     with pytest.raises(ValueError, match="needs an mcap_path, a view_port or both"):
         RecorderConfig()
+
+
+def test_the_simulator_serves_its_truth_on_the_same_channels():
+    port = _free_tcp_port()
+    client = LiveClient(port, ("/scan", "/tf", "/layout", "/vehicle"))
+    with running_sim("paper-room", "3,3,0", extra_args=("--view", str(port))):
+        client.start()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (
+                client.received["/scan"] >= 5 and client.received["/layout"] >= 1):
+            time.sleep(0.2)
+    client.join(timeout=40)
+    assert client.error is None
+    assert client.advertised["/scan"] == "foxglove.LaserScan"
+    assert client.advertised["/tf"] == "foxglove.FrameTransforms"
+    assert client.received["/scan"] >= 5 and client.received["/tf"] >= 5, client.received
+    assert client.received["/layout"] >= 1 and client.received["/vehicle"] >= 5
