@@ -12,6 +12,9 @@ Layout (every table and key optional; see ``deploy/runtime.example.toml``)::
     [log]         dir (path), per_flight (bool: a new UTC-stamped subdirectory per run)
     [navigation]  planner (bool: online map + global planner, the policy flies to its
                   subgoals; default true), lookahead_m, resolution_m
+    [recording]   mcap (bool: flight.mcap in the log directory; default true), view_port
+                  (TCP port of the live view; default none: off), view_host (bind address,
+                  default "127.0.0.1"); docs/recording.md
 
 Relative paths are resolved against the config file's directory. Unknown tables or keys
 are errors (a misspelt safety setting must not be silently ignored). Every error is a
@@ -67,6 +70,8 @@ class FlyConfig:
     log_dir: flight.jsonl and telemetry.tlog go here (None: no logs); with log_per_flight
     each run writes into a new ``YYYYmmddTHHMMSSZ`` subdirectory, so a restarted service
     never overwrites the log of the flight before.
+    record_mcap: write flight.mcap beside the logs; view_port / view_host: serve the live
+    view there (None: off). See :mod:`autonomy.recording`.
     """
 
     connect: str = DEFAULT_CONNECT
@@ -84,6 +89,9 @@ class FlyConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     log_dir: Path | None = None
     log_per_flight: bool = True
+    record_mcap: bool = True
+    view_port: int | None = None
+    view_host: str = "127.0.0.1"
     planner: bool = True
     navigation: NavigatorConfig = field(default_factory=NavigatorConfig)
     source: str = "defaults"
@@ -152,7 +160,7 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
                      base_dir: Path | None = None) -> FlyConfig:
     """Build a :class:`FlyConfig` from parsed TOML ``data`` (see the module docstring)."""
     base = base_dir if base_dir is not None else Path.cwd()
-    tables = ("connection", "policy", "mission", "safety", "log", "navigation")
+    tables = ("connection", "policy", "mission", "safety", "log", "navigation", "recording")
     unknown = sorted(set(data) - set(tables))
     if unknown:
         raise ConfigError(f"config {source}: unknown table or key {unknown[0]!r}; known "
@@ -165,6 +173,11 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
     saf = _Table(data, "safety", source, base, safety_keys)
     log = _Table(data, "log", source, base, ("dir", "per_flight"))
     nav = _Table(data, "navigation", source, base, ("planner", "lookahead_m", "resolution_m"))
+    rec = _Table(data, "recording", source, base, ("mcap", "view_port", "view_host"))
+    view_port = rec.raw.get("view_port")
+    if view_port is not None and (isinstance(view_port, bool) or not isinstance(view_port, int)
+                                  or not 0 <= view_port <= 65535):
+        raise rec.error("view_port", f"expected a TCP port (0-65535), got {view_port!r}")
 
     d = FlyConfig()
     url = conn.get("url", "str", d.connect)
@@ -193,6 +206,9 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
         log_per_flight=log.get("per_flight", "bool", d.log_per_flight),
         planner=nav.get("planner", "bool", d.planner),
         navigation=_navigation(nav, d.navigation),
+        record_mcap=rec.get("mcap", "bool", d.record_mcap),
+        view_port=view_port,
+        view_host=rec.get("view_host", "str", d.view_host),
         source=source,
     )
 
@@ -316,6 +332,12 @@ def merge_fly_args(args: argparse.Namespace, *, now: datetime | None = None
         safety = replace(safety, **over)
     except ValueError as exc:
         raise ConfigError(f"safety options: {exc}") from None
+    if getattr(out, "mcap", None) is None and not cfg.record_mcap:
+        out.mcap = "off"
+    if getattr(out, "view", None) is None:
+        out.view = cfg.view_port
+    if getattr(out, "view_host", None) is None:
+        out.view_host = cfg.view_host
     out.min_distance = safety.min_distance_m
     out.link_loss_action = safety.link_loss_action
     out.safety = safety

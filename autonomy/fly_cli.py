@@ -122,9 +122,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="serve the live view (Foxglove WebSocket protocol) on this port "
                              "(default 8765 when given without one); open it in Foxglove or "
                              "Lichtblick: ws://HOST:PORT")
-    parser.add_argument("--view-host", default="127.0.0.1", metavar="ADDR",
-                        help="address the live view binds to (default 127.0.0.1, this machine "
-                             "only; 0.0.0.0 lets other machines connect)")
+    parser.add_argument("--view-host", metavar="ADDR",
+                        help=f"address the live view binds to (default {d.view_host}, this "
+                             "machine only; 0.0.0.0 lets other machines connect)")
     parser.add_argument("--layout", type=Path, metavar="FILE",
                         help="a drawing of the floor for the recording (JSON: size_ne_m, "
                              "boxes, cylinders; docs/recording.md)")
@@ -240,7 +240,7 @@ def make_recorder(args: argparse.Namespace, goals):
     from autonomy.recording import Recorder, RecorderConfig
 
     return Recorder(RecorderConfig(mcap_path=path, view_port=port,
-                                   view_host=getattr(args, "view_host", "127.0.0.1")),
+                                   view_host=getattr(args, "view_host", None) or "127.0.0.1"),
                     goals_ne_m=goals, layout=getattr(args, "layout_drawing", None))
 
 

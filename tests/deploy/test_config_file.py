@@ -186,3 +186,27 @@ def test_the_geofence_bounds_the_planner_too():
     assert nav is not None and nav.fence_ne_m == (0.0, 30.0, -5.0, 25.0)
     assert make_navigator(merge_fly_args(_parse(["default"]))).fence_ne_m is None
     assert make_navigator(merge_fly_args(_parse(["default", "--planner", "off"]))) is None
+
+
+def test_the_recording_table_sets_the_mcap_file_and_the_live_view(tmp_path):
+    cfg = _write(tmp_path, """
+[log]
+dir = "logs"
+per_flight = false
+[recording]
+mcap = false
+view_port = 8790
+view_host = "0.0.0.0"
+""")
+    args = merge_fly_args(_parse(["--config", str(cfg), "default", "--goal", "1,1"]))
+    assert fly_cli.mcap_path(args) is None and args.view == 8790 and args.view_host == "0.0.0.0"
+    # flags override the file; without the table the MCAP file goes beside the logs
+    args = merge_fly_args(_parse(["--config", str(cfg), "default", "--goal", "1,1", "--mcap",
+                                  "x.mcap", "--view-host", "127.0.0.1"]))
+    assert fly_cli.mcap_path(args) == Path("x.mcap") and args.view_host == "127.0.0.1"
+    plain = _write(tmp_path, '[log]\ndir = "logs"\nper_flight = false\n')
+    args = merge_fly_args(_parse(["--config", str(plain), "default", "--goal", "1,1"]))
+    assert fly_cli.mcap_path(args) == tmp_path / "logs" / "flight.mcap" and args.view is None
+    bad = _write(tmp_path, "[recording]\nview_port = 70000\n")
+    with pytest.raises(ConfigError, match=r"\[recording\] view_port: expected a TCP port"):
+        load_fly_config(bad)

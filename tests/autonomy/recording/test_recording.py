@@ -237,3 +237,29 @@ def test_the_simulator_serves_its_truth_on_the_same_channels():
     assert client.advertised["/tf"] == "foxglove.FrameTransforms"
     assert client.received["/scan"] >= 5 and client.received["/tf"] >= 5, client.received
     assert client.received["/layout"] >= 1 and client.received["/vehicle"] >= 5
+
+
+def test_the_shipped_viewer_layout_is_the_generated_one_and_names_recorded_topics(tmp_path):
+    from autonomy.recording import layout as lay
+    from autonomy.recording.recorder import _Writer
+
+    shipped = (REPO / "docs" / "recording-layout.json").read_text()
+    assert shipped == lay.layout_json(), "regenerate: python -m autonomy.recording.layout"
+    data = json.loads(shipped)
+    ids = set(data["configById"])
+    tree = data["layout"]
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(
+            node["second"])
+
+    assert set(leaves(tree)) == ids  # every panel is placed, none is missing
+    with Recorder(RecorderConfig(mcap_path=tmp_path / "x.mcap", worker="inline")) as rec:
+        assert isinstance(rec._inline, _Writer)
+        topics = set(rec._inline._ch)
+    (tmp_path / "x.mcap").unlink()
+    three_d = data["configById"][lay.THREE_D]
+    assert set(three_d["topics"]) <= topics
+    plot_topics = {p["value"].split(".")[0] for p in data["configById"][lay.PLOT]["paths"]}
+    assert plot_topics <= topics
+    assert {data["configById"][k]["topicToRender"] for k in (lay.EVENTS, lay.SHIELD)} <= topics
