@@ -106,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
         from autonomy.recording import record_flight_log
 
         counts = record_flight_log(with_flight_plan(report.records, flight or []), args.mcap)
-        print(f"recording: {args.mcap} ({sum(counts.values())} messages)")
+        print(f"recording: {args.mcap} ({sum(counts.values())} messages)",
+              file=sys.stderr if args.json else sys.stdout)  # --json: stdout stays JSON
     if args.json:
         print(json.dumps(_finite(report.to_json()), indent=1))
     else:

@@ -1,6 +1,7 @@
 """Benchmark of the policy runtime flying the simulated vehicle over MAVLink/UDP.
 
     python bench/runtime.py --json [--backend pymavlink|mavsdk] [--duration 20] [--bundle B]
+                            [--record]
 
 Starts ``python -m simvehicle.sim_cli`` (empty-room, speed factor 1 = real time) as a
 subprocess on free loopback ports, then in this process connects a link, arms, takes off
@@ -19,6 +20,11 @@ Measured during the offboard phase only:
 * ``setpoint_rate_hz``: setpoint messages per wall second; ``setpoint_jitter_ms_p99``: p99
   of |inter-send interval - nominal period|. Measured at each send by the pymavlink
   stream; MAVSDK sends from its own thread and does not report it (null for mavsdk).
+* ``recording`` (with ``--record``: the recorder of ``uavnav fly --log DIR --view``, an MCAP
+  file and the live server without a viewer): ``record_call_us_p50`` / ``_p99``, the time
+  the loop spends handing each record over (the worker process converts and writes), and
+  the messages written. Run once without and once with it to see what recording costs the
+  latency, the jitter and this process's CPU.
 * ``cpu_percent``: CPU time of this process (all threads: asyncio loop, MAVSDK, torch)
   over wall time, in % of one core. The simulator runs in its own process and is excluded.
 
@@ -34,6 +40,7 @@ import json
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -139,15 +146,31 @@ def _ms(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(np.asarray(values) * 1e3, q)), 3) if values else None
 
 
-async def fly(url: str, backend: str, duration_s: float, bundle: str = "default"
-              ) -> dict[str, Any]:
+async def fly(url: str, backend: str, duration_s: float, bundle: str = "default",
+              record: Path | None = None) -> dict[str, Any]:
     policy = Policy.load(BUNDLED / bundle, expect_observation=ObservationSpec())
+    recorder = None
+    record_calls: list[float] = []
+    if record is not None:  # the recorder as `uavnav fly --log DIR --view` has it
+        from autonomy.recording import Recorder, RecorderConfig
+
+        recorder = Recorder(RecorderConfig(mcap_path=record, view_port=0),
+                            goals_ne_m=TOUR_NE_M)
+        inner = recorder.record
+
+        def timed_record(rec: dict) -> None:
+            t0 = time.perf_counter()
+            inner(rec)
+            record_calls.append(time.perf_counter() - t0)
+
+        recorder.record = timed_record  # type: ignore[method-assign]
     link = open_link(url, backend)
     await link.connect(15.0)
     try:
         runtime = PolicyRuntime(link, policy, TOUR_NE_M,
                                 shield=SafetyShield(SafetyConfig.for_room(30.0, 30.0)),
-                                config=RuntimeConfig(max_flight_s=duration_s))
+                                config=RuntimeConfig(max_flight_s=duration_s),
+                                recorder=recorder)
         probe = Probe(link, runtime)
         marks: dict[str, float] = {}
         event = runtime.event
@@ -165,6 +188,8 @@ async def fly(url: str, backend: str, duration_s: float, bundle: str = "default"
         cpu = time.process_time() - marks["cpu"]
     finally:
         await link.close()
+        if recorder is not None:
+            recorder.close()
     intervals = np.diff(probe.sends) if len(probe.sends) > 1 else np.array([])
     period_s = getattr(link, "setpoint_period_s", None)
     return {
@@ -180,6 +205,10 @@ async def fly(url: str, backend: str, duration_s: float, bundle: str = "default"
         "offboard_wall_s": round(wall, 2), "flight_status": result.status,
         "goals_reached": result.goals_reached, "interventions": result.interventions,
         "nominal_setpoint_rate_hz": round(1.0 / period_s, 2) if period_s else 20.0,
+        "recording": None if recorder is None else {
+            "record_call_us_p50": round(float(np.percentile(record_calls, 50)) * 1e6, 1),
+            "record_call_us_p99": round(float(np.percentile(record_calls, 99)) * 1e6, 1),
+            "messages": sum(recorder.counts.values()), "dropped": recorder.dropped},
         "targets": TARGETS,
     }
 
@@ -192,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="vehicle seconds of offboard flight (default 60: 121 decisions)")
     parser.add_argument("--bundle", choices=("default", "building", "holonomic"),
                         default="default", help="the bundled policy to fly")
+    parser.add_argument("--record", action="store_true",
+                        help="fly with the recorder (an MCAP file and the live view, no "
+                             "viewer), as `uavnav fly --log DIR --view` does")
     args = parser.parse_args(argv)
     remote, local = _free_ports()
     sim = subprocess.Popen(
@@ -200,8 +232,9 @@ def main(argv: list[str] | None = None) -> int:
          "--port-api-local", str(local)],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        out = asyncio.run(fly(f"udpin://127.0.0.1:{remote}", args.backend, args.duration,
-                              args.bundle))
+        with tempfile.TemporaryDirectory() as tmp:
+            out = asyncio.run(fly(f"udpin://127.0.0.1:{remote}", args.backend, args.duration,
+                                  args.bundle, Path(tmp) / "f.mcap" if args.record else None))
     finally:
         sim.terminate()
         try:

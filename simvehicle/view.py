@@ -3,7 +3,7 @@
 Serves, for the first vehicle (instance 0), the channels of the runtime's recorder that the
 simulator knows, with the same names, schemas and frames (docs/recording.md), so the same
 viewer layout shows either: ``/tf`` (``map`` -> ``local_ned`` -> ``base_link`` at the TRUE
-pose, in the room frame), ``/scan`` (each OBSTACLE_DISTANCE the vehicle sends, as a
+pose, in the room frame, and ``map`` -> ``vehicle_enu``, the vehicle with the map's axes), ``/scan`` (each OBSTACLE_DISTANCE the vehicle sends, as a
 LaserScan in ``base_link``), ``/vehicle`` (the vehicle's disc), ``/layout`` (the room's walls
 and obstacles, every 5 s) and ``/events`` (the simulator's event lines). Stamps: the
 vehicle's clock (``time_boot_ms``).
@@ -96,7 +96,10 @@ class SimView:
             FrameTransform(timestamp=ts, parent_frame_id="local_ned", child_frame_id="base_link",
                            translation=Vector3(x=float(n), y=float(e), z=0.0),
                            rotation=Quaternion(x=0, y=0, z=math.sin(yaw / 2),
-                                               w=math.cos(yaw / 2)))]), log_time=ns)
+                                               w=math.cos(yaw / 2))),
+            FrameTransform(timestamp=ts, parent_frame_id="map", child_frame_id="vehicle_enu",
+                           translation=Vector3(x=float(e), y=float(n), z=0.0),
+                           rotation=Quaternion(x=0, y=0, z=0, w=1))]), log_time=ns)
         inc = float(getattr(msg, "increment_f", 0.0) or msg.increment)
         ranges = []
         for d in msg.distances:

@@ -14,7 +14,14 @@ import json
 import sys
 from typing import Any
 
-from autonomy.recording.messages import FRAME_BODY, FRAME_MAP, OCCUPANCY_FREE, OCCUPANCY_OCCUPIED
+from autonomy.recording.messages import (
+    FRAME_BODY,
+    FRAME_FOLLOW,
+    FRAME_MAP,
+    FRAME_NED,
+    OCCUPANCY_FREE,
+    OCCUPANCY_OCCUPIED,
+)
 
 THREE_D = "3D!uavnav"
 PLOT = "Plot!uavnav-speed"
@@ -34,16 +41,21 @@ def layout() -> dict[str, Any]:
                         "target": [0, 0, 0], "targetOffset": [0, 0, 0],
                         "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.5,
                         "far": 5000},
-        "followTf": FRAME_BODY,
+        # the display frame follows the vehicle with the map's axes (top view, north up):
+        # following base_link would turn the view with the body, and FRD's z points down
+        "followTf": FRAME_FOLLOW,
         "followMode": "follow-position",
-        "scene": {"backgroundColor": "#1e1e24", "labelScaleFactor": 1},
-        "transforms": {"showLabel": False, "frame": FRAME_MAP},
+        "scene": {"backgroundColor": "#1e1e24", "labelScaleFactor": 1,
+                  "transforms": {"showLabel": False}},
+        "transforms": {f"frame:{f}": {"visible": False}
+                       for f in (FRAME_MAP, FRAME_NED, FRAME_BODY, FRAME_FOLLOW)},
         "topics": {
             "/map": {"visible": True, "colorField": "occupancy", "colorMode": "gradient",
                      "gradient": ["#ffffffff", "#000000ff"], "minValue": OCCUPANCY_FREE,
                      "maxValue": OCCUPANCY_OCCUPIED, "frameLocked": True},
-            "/scan": {"visible": True, "pointSize": 5, "colorMode": "flat",
-                      "flatColor": "#ff3030ff", "decayTime": 0},
+            # a flat colour needs a colour field too, else the viewer picks a colour map
+            "/scan": {"visible": True, "pointSize": 5, "colorField": "range",
+                      "colorMode": "flat", "flatColor": "#ff3030ff", "decayTime": 0},
             "/plan": {"visible": True}, "/vehicle": {"visible": True},
             "/shield/markers": {"visible": True}, "/layout": {"visible": True},
         },

@@ -17,6 +17,8 @@ Frames (right-handed; the SDK's FrameTransform, parent -> child):
   yaw (yaw about ``local_ned`` z, so clockwise from north seen from above). The scan is in it:
   a LaserScan angle turns about FRD z, i.e. clockwise from forward seen from above, exactly
   OBSTACLE_DISTANCE's angles.
+* ``vehicle_enu``: at the vehicle, axes of ``map`` (a viewer follows it without turning or
+  turning upside down with the body).
 
 The flight is planar (the estimator is): everything lies at z = 0.
 """
@@ -59,6 +61,10 @@ from foxglove.messages import (
 FRAME_MAP = "map"
 FRAME_NED = "local_ned"
 FRAME_BODY = "base_link"
+FRAME_FOLLOW = "vehicle_enu"
+MAP_DEPTH_M = 0.05
+"""The map is drawn this far below the flight plane (``local_ned`` z down), so the scan's
+points and the plan lie on top of it."""
 
 UNKNOWN_CM = 65535
 """OBSTACLE_DISTANCE: no reading in this sector (MAVLink UINT16_MAX)."""
@@ -97,7 +103,8 @@ def _rgba(r: float, g: float, b: float, a: float = 1.0) -> Color:
 
 
 def frames(t_s: float, estimate: dict[str, Any] | None) -> FrameTransforms:
-    """``map`` -> ``local_ned`` always, ``local_ned`` -> ``base_link`` with an estimate."""
+    """``map`` -> ``local_ned`` always; ``local_ned`` -> ``base_link`` and ``map`` ->
+    ``vehicle_enu`` with an estimate."""
     ts = stamp(t_s)
     out = [FrameTransform(timestamp=ts, parent_frame_id=FRAME_MAP, child_frame_id=FRAME_NED,
                           translation=Vector3(x=0.0, y=0.0, z=0.0), rotation=NED_IN_MAP)]
@@ -106,6 +113,10 @@ def frames(t_s: float, estimate: dict[str, Any] | None) -> FrameTransforms:
             timestamp=ts, parent_frame_id=FRAME_NED, child_frame_id=FRAME_BODY,
             translation=Vector3(x=float(estimate["north_m"]), y=float(estimate["east_m"]), z=0.0),
             rotation=yaw_quaternion(float(estimate["yaw_rad"]))))
+        out.append(FrameTransform(
+            timestamp=ts, parent_frame_id=FRAME_MAP, child_frame_id=FRAME_FOLLOW,
+            translation=Vector3(x=float(estimate["east_m"]), y=float(estimate["north_m"]),
+                                z=0.0), rotation=_IDENTITY))
     return FrameTransforms(transforms=out)
 
 
@@ -157,7 +168,8 @@ def grid(t_s: float, cells: np.ndarray, origin_ne_m, resolution_m: float) -> Gri
     data = np.ascontiguousarray(np.asarray(cells, dtype=np.int8).T)
     rows, cols = data.shape
     return Grid(timestamp=stamp(t_s), frame_id=FRAME_NED,
-                pose=_pose(float(origin_ne_m[0]), float(origin_ne_m[1])),
+                pose=Pose(position=Vector3(x=float(origin_ne_m[0]), y=float(origin_ne_m[1]),
+                                           z=MAP_DEPTH_M), orientation=_IDENTITY),
                 column_count=cols, cell_size=Vector2(x=resolution_m, y=resolution_m),
                 row_stride=cols, cell_stride=1,
                 fields=[PackedElementField(name="occupancy", offset=0,
@@ -217,8 +229,9 @@ def vehicle(t_s: float, estimate: dict[str, Any], sent_frd: tuple[float, float, 
 
 def shield_marker(t_s: float, interventions: list[str], reasons: list[str],
                   lifetime_s: float = 1.0) -> SceneUpdate:
-    """A label over the vehicle naming the shield's interventions, shown ``lifetime_s``."""
-    text = ", ".join(interventions) + (f": {'; '.join(reasons)}" if reasons else "")
+    """A label over the vehicle naming the shield's interventions, shown ``lifetime_s`` (the
+    reasons, long sentences, are in the ``/shield`` log)."""
+    text = ", ".join(interventions)
     return SceneUpdate(entities=[SceneEntity(
         timestamp=stamp(t_s), frame_id=FRAME_BODY, id="shield",
         lifetime=Duration(sec=int(lifetime_s), nsec=int((lifetime_s % 1) * 1e9)),

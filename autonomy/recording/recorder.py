@@ -68,10 +68,10 @@ SETPOINT_SCHEMA: dict[str, Any] = {
                    "m/s, rad/s clockwise), the shield's action, the nearest range of the scan",
     "type": "object",
     "properties": {
-        "t_s": {"type": "number"}, "action": {"type": ["integer", "null"]},
+        "t_s": {"type": "number"}, "action": {"type": "integer"},
         "asked": _FRD, "sent": _FRD,
         "speed_asked_m_s": {"type": "number"}, "speed_sent_m_s": {"type": "number"},
-        "clearance_m": {"type": ["number", "null"]},
+        "clearance_m": {"type": "number"},
         "safety_action": {"type": "string"},
         "interventions": {"type": "array", "items": {"type": "string"}},
         "goal_index": {"type": "integer"},
@@ -401,16 +401,22 @@ class _Writer:
             r = np.array(m.scan_ranges_m(scan))
             r = r[np.isfinite(r)]
             clearance = float(r.min()) if r.size else None
-        self._log("/setpoint", {
-            "t_s": t, "action": rec.get("action"),
+        setpoint = {
+            "t_s": t,
             "asked": {"forward_m_s": float(asked[0]), "right_m_s": float(asked[2]),
                       "yaw_rate_rad_s": float(asked[1])},
             "sent": {"forward_m_s": sent[0], "right_m_s": sent[1], "yaw_rate_rad_s": sent[2]},
             "speed_asked_m_s": math.hypot(asked[0], asked[2]),
             "speed_sent_m_s": math.hypot(sent[0], sent[1]),
-            "clearance_m": clearance, "safety_action": str(rec.get("safety_action", "")),
+            "safety_action": str(rec.get("safety_action", "")),
             "interventions": list(rec.get("interventions") or []),
-            "goal_index": self._goal_index}, t)
+            "goal_index": self._goal_index}
+        # fields without a value are left out (viewers refuse "null" types in a schema)
+        if rec.get("action") is not None:
+            setpoint["action"] = int(rec["action"])
+        if clearance is not None:
+            setpoint["clearance_m"] = clearance
+        self._log("/setpoint", setpoint, t)
         planner = rec.get("planner")
         if planner is not None:
             if planner.get("path_ne_m"):
