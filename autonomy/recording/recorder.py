@@ -139,6 +139,7 @@ class Recorder:
         goals = [list(map(float, g)) for g in goals_ne_m]
         self._inline: _Writer | None = None
         self._proc = None
+        self._maps = None  # shared_map.MapWriter, made at the first map
         if config.worker == "inline":
             self._inline = _Writer(config, goals, layout)
             self._port = self._inline.port
@@ -192,12 +193,21 @@ class Recorder:
 
     def map_state(self, t_s: float, log_odds: np.ndarray, origin_ne_m, resolution_m: float,
                   free_below: float, occupied_above: float) -> None:
-        """The online map at ``t_s``: its log-odds grid (rows north, columns east; copied
-        here, classified into cells by the worker)."""
+        """The online map at ``t_s``: its log-odds grid (rows north, columns east), copied
+        into shared memory here (:mod:`autonomy.recording.shared_map`), classified into cells
+        by the worker."""
         self._map_due_s = t_s + self.config.map_period_s
-        self._put(("map", (t_s, np.array(log_odds, copy=True), np.array(origin_ne_m,
-                                                                          dtype=float),
-                           float(resolution_m), float(free_below), float(occupied_above))))
+        rest = (np.array(origin_ne_m, dtype=float), float(resolution_m), float(free_below),
+                float(occupied_above))
+        if self._inline is not None:
+            self._put(("map", (t_s, np.asarray(log_odds), *rest)))
+            return
+        if self._maps is None:
+            from autonomy.recording.shared_map import MapWriter
+
+            self._maps = MapWriter()
+        name, shape, seq = self._maps.write(log_odds)  # the cells go through shared memory
+        self._put(("map_shared", (t_s, name, shape, seq, *rest)))
 
     def map_snapshot(self, t_s: float, snapshot: dict[str, Any]) -> None:
         """A flight log's ``planner map`` snapshot (:meth:`Navigator.snapshot`)."""
@@ -268,6 +278,8 @@ class Recorder:
             self._proc.wait(10)
         except Exception:
             self._proc.kill()
+        if self._maps is not None:
+            self._maps.close()
 
     def __enter__(self) -> Recorder:
         return self
@@ -326,12 +338,16 @@ class _Writer:
         self._layout_sent_s = -math.inf
         self._path: list | None = None
         self._last_ns = 0
+        self._maps = None  # shared_map.MapReader, made at the first shared map
+        self.maps_dropped = 0
 
     @property
     def port(self) -> int | None:
         return None if self._server is None else int(self._server.port)
 
     def close(self) -> Counter[str]:
+        if self._maps is not None:
+            self._maps.close()
         if self._writer is not None:
             self._writer.close()
         if self._server is not None:
@@ -355,6 +371,18 @@ class _Writer:
             t_s, lo, origin, res, free_below, occupied_above = payload
             cells = m.occupancy_cells(lo, free_below, occupied_above)
             self._log("/map", m.grid(t_s, cells, origin, res), t_s)
+        elif kind == "map_shared":
+            t_s, name, shape, seq, origin, res, free_below, occupied_above = payload
+            if self._maps is None:
+                from autonomy.recording.shared_map import MapReader
+
+                self._maps = MapReader()
+            lo = self._maps.read(name, shape, seq)
+            if lo is None:  # overwritten by a newer map before it was read: that one comes
+                self.maps_dropped += 1
+                return
+            self._log("/map", m.grid(t_s, m.occupancy_cells(lo, free_below, occupied_above),
+                                     origin, res), t_s)
         elif kind == "snapshot":
             t_s, snap = payload
             self._log("/map", m.grid(t_s, m.snapshot_cells(snap), snap["origin_ne_m"],

@@ -263,3 +263,24 @@ def test_the_shipped_viewer_layout_is_the_generated_one_and_names_recorded_topic
     plot_topics = {p["value"].split(".")[0] for p in data["configById"][lay.PLOT]["paths"]}
     assert plot_topics <= topics
     assert {data["configById"][k]["topicToRender"] for k in (lay.EVENTS, lay.SHIELD)} <= topics
+
+
+def test_maps_go_through_shared_memory_and_a_torn_one_is_dropped():
+    from autonomy.recording.shared_map import MapReader, MapWriter
+
+    w, r = MapWriter(), MapReader()
+    try:
+        a = np.arange(12, dtype=np.float32).reshape(3, 4)
+        name, shape, seq = w.write(a)
+        assert np.array_equal(r.read(name, shape, seq), a)
+        # two more maps: the first segment is written again, its old map is gone
+        w.write(a + 1)
+        name3, _, seq3 = w.write(a + 2)
+        assert name3 == name and r.read(name, shape, seq) is None
+        assert np.array_equal(r.read(name3, shape, seq3), a + 2)
+        big = np.ones((50, 60), dtype=np.float32)  # the map grew: new segments
+        name4, shape4, seq4 = w.write(big)
+        assert name4 != name and np.array_equal(r.read(name4, shape4, seq4), big)
+    finally:
+        r.close()
+        w.close()
