@@ -559,6 +559,11 @@ class PolicyRuntime:
             "reasons": list(decision.reasons),
         })
         self._write(record)
+        nav = self.navigator
+        if nav is not None and self.recorder is not None and self.recorder.wants_map(t):
+            g = nav.grid  # after the setpoint went out: the copy never delays it
+            self.recorder.map_state(t, g.log_odds, g.origin_ne_m, g.res, g.config.free_below,
+                                    g.config.occupied_above)
         return False
 
     def _navigate(self, t: float, pos: tuple[float, float], yaw: float, sc: RangeScan,
@@ -577,10 +582,6 @@ class PolicyRuntime:
             self.event("planner: stalled, blocked the cells ahead and replanned",
                        goal_index=self._goal_index)
         record["planner"] = rec
-        if self.recorder is not None and self.recorder.wants_map(t):
-            g = nav.grid
-            self.recorder.map_state(t, g.log_odds, g.origin_ne_m, g.res, g.config.free_below,
-                                    g.config.occupied_above)
         if t - self._map_logged_s >= self.config.map_log_period_s:
             self._map_logged_s = t
             self._write({"event": "planner map", "t_s": t, "map": nav.snapshot()})

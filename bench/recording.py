@@ -1,9 +1,10 @@
 """Benchmark of the recorder (autonomy/recording): what it costs the decision loop.
 
-    python bench/recording.py --json [--decisions 600] [--rate-hz 50]
+    python bench/recording.py --json [--decisions 600] [--rate-hz 10]
 
 A loop hands the recorder ``--decisions`` decision records at ``--rate-hz`` (the runtime
-decides at 2 Hz; the default runs 25 times faster), each like a real one (a 72-sector scan,
+decides at 2 Hz; the default runs 5 times faster, so the worker is busy 5 times as often as
+in flight), each like a real one (a 72-sector scan,
 a 40-point path, the estimate), and the online map (a 400 x 400 log-odds grid) every second
 decision, in five cases:
 
@@ -176,7 +177,7 @@ def run_case(name: str, decisions: int, rate_hz: float, tmp: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--decisions", type=int, default=600)
-    ap.add_argument("--rate-hz", type=float, default=50.0)
+    ap.add_argument("--rate-hz", type=float, default=10.0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     cases = ("mcap", "live_absent", "live_fast", "live_slow", "mcap_and_live_slow")

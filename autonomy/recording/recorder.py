@@ -49,6 +49,9 @@ from typing import Any
 import numpy as np
 
 from autonomy.recording import messages as m
+from autonomy.recording.frames import encode_frame
+
+_END = encode_frame(None)  # the worker's end of input
 
 log = logging.getLogger("uavnav.recording")
 
@@ -147,7 +150,7 @@ class Recorder:
         import subprocess
         import sys
 
-        from autonomy.recording.worker import read_frame, write_frame
+        from autonomy.recording.frames import read_frame, write_frame
 
         self._proc = subprocess.Popen([sys.executable, "-m", "autonomy.recording.worker"],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
@@ -220,29 +223,32 @@ class Recorder:
         if self._inline is not None:
             self._inline.handle(item)
             return
+        if len(self._pending) >= self.config.queue_size:
+            self.dropped += 1
+            return
+        # pickled here, not on the feeder thread: a feeder that pickles holds the GIL the
+        # loop needs next; writing the bytes releases it
+        frame = encode_frame(item)
         with self._wake:
-            if len(self._pending) >= self.config.queue_size:
-                self.dropped += 1
-                return
-            self._pending.append(item)
+            self._pending.append(frame)
             self._wake.notify()
 
     def _feed(self) -> None:
-        """The feeder thread: pickles items and writes them to the worker's stdin (the
-        write releases the GIL; a slow worker blocks this thread, never the loop)."""
-        from autonomy.recording.worker import write_frame
-
+        """The feeder thread: writes the pickled items to the worker's stdin (the write
+        releases the GIL; a slow worker blocks this thread, never the loop)."""
+        stdin = self._proc.stdin
         while True:
             with self._wake:
                 while not self._pending:
                     self._wake.wait()
-                item = self._pending.popleft()
+                frame = self._pending.popleft()
             try:
-                write_frame(self._proc.stdin, item)
+                stdin.write(frame)
+                stdin.flush()
             except (BrokenPipeError, OSError):
                 log.error("recorder: the worker is gone; the rest of the flight is not recorded")
                 return
-            if item is None:
+            if frame is _END:
                 return
 
     def close(self) -> None:
@@ -254,10 +260,10 @@ class Recorder:
         if self._inline is not None:
             self.counts.update(self._inline.close())
             return
-        from autonomy.recording.worker import read_frame
+        from autonomy.recording.frames import read_frame
 
         with self._wake:
-            self._pending.append(None)
+            self._pending.append(_END)
             self._wake.notify()
         self._feeder.join(60)
         try:

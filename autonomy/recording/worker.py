@@ -14,39 +14,16 @@ needs the worker for that), so the worker ignores them.
 from __future__ import annotations
 
 import logging
-import pickle
 import signal
-import struct
 import sys
-from typing import Any, BinaryIO
 
 log = logging.getLogger("uavnav.recording")
-
-_LEN = struct.Struct("<I")
-
-
-def write_frame(stream: BinaryIO, obj: Any) -> None:
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.write(_LEN.pack(len(data)))
-    stream.write(data)
-    stream.flush()
-
-
-def read_frame(stream: BinaryIO) -> Any:
-    """The next object, or None at end of file."""
-    head = stream.read(_LEN.size)
-    if len(head) < _LEN.size:
-        return None
-    (n,) = _LEN.unpack(head)
-    data = stream.read(n)
-    if len(data) < n:
-        return None
-    return pickle.loads(data)
 
 
 def main() -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    from autonomy.recording.frames import read_frame, write_frame
     from autonomy.recording.recorder import _Writer
 
     inp, out = sys.stdin.buffer, sys.stdout.buffer
