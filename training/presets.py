@@ -119,7 +119,7 @@ HOLONOMIC_PRESET = replace(
     lidar_rays_per_beam=3,
     curriculum=Curriculum((
         *FAST_PRESET.curriculum.stages,
-        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=1000, subgoals="route"),
+        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=250, subgoals="route"),
     )),
     description="the building preset's curriculum for a multicopter: the holonomic action "
     "table (16 body-frame directions x 0.5/1/2 m/s and hover, x -1/0/1 rad/s), its last "

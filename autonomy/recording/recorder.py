@@ -41,6 +41,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,6 +53,16 @@ from autonomy.recording import messages as m
 from autonomy.recording.frames import encode_frame
 
 _END = encode_frame(None)  # the worker's end of input
+MAP_STALE_S = 0.2
+"""A map handed over this long ago (wall s) may already be updated by the next decision."""
+
+
+@dataclass(frozen=True)
+class _MapRef:
+    handed_s: float  # time.monotonic() at the hand-off
+    t_s: float
+    log_odds: np.ndarray  # the navigator's own array: read, not copied, by the loop
+    rest: tuple
 
 log = logging.getLogger("uavnav.recording")
 
@@ -196,21 +207,25 @@ class Recorder:
 
     def map_state(self, t_s: float, log_odds: np.ndarray, origin_ne_m, resolution_m: float,
                   free_below: float, occupied_above: float) -> None:
-        """The online map at ``t_s``: its log-odds grid (rows north, columns east), copied
-        into shared memory here (:mod:`autonomy.recording.shared_map`), classified into cells
-        by the worker."""
+        """The online map at ``t_s``: its log-odds grid (rows north, columns east). The
+        feeder thread copies it into shared memory (:mod:`autonomy.recording.shared_map`;
+        numpy releases the GIL for the copy) at once, well before the next decision updates
+        the map; the worker classifies the cells. A map the feeder reaches later than
+        ``MAP_STALE_S`` after the hand-off may be half updated: it is dropped (counted)."""
         self._map_due_s = t_s + self.config.map_period_s
         rest = (np.array(origin_ne_m, dtype=float), float(resolution_m), float(free_below),
                 float(occupied_above))
         if self._inline is not None:
             self._put(("map", (t_s, np.asarray(log_odds), *rest)))
             return
-        if self._maps is None:
-            from autonomy.recording.shared_map import MapWriter
-
-            self._maps = MapWriter()
-        name, shape, seq = self._maps.write(log_odds)  # the cells go through shared memory
-        self._put(("map_shared", (t_s, name, shape, seq, *rest)))
+        if self._closed:
+            raise RuntimeError("the recorder is closed")
+        if len(self._pending) >= self.config.queue_size:
+            self.dropped += 1
+            return
+        with self._wake:
+            self._pending.append(_MapRef(time.monotonic(), t_s, log_odds, rest))
+            self._wake.notify()
 
     def map_snapshot(self, t_s: float, snapshot: dict[str, Any]) -> None:
         """A flight log's ``planner map`` snapshot (:meth:`Navigator.snapshot`)."""
@@ -242,6 +257,10 @@ class Recorder:
                 while not self._pending:
                     self._wake.wait()
                 frame = self._pending.popleft()
+            if isinstance(frame, _MapRef):
+                frame = self._map_frame(frame)
+                if frame is None:
+                    continue
             try:
                 stdin.write(frame)
                 stdin.flush()
@@ -250,6 +269,18 @@ class Recorder:
                 return
             if frame is _END:
                 return
+
+    def _map_frame(self, ref: _MapRef) -> bytes | None:
+        """On the feeder thread: the map into shared memory, and the frame that names it."""
+        if time.monotonic() - ref.handed_s > MAP_STALE_S:
+            self.dropped += 1
+            return None
+        if self._maps is None:
+            from autonomy.recording.shared_map import MapWriter
+
+            self._maps = MapWriter()
+        name, shape, seq = self._maps.write(ref.log_odds)
+        return encode_frame(("map_shared", (ref.t_s, name, shape, seq, *ref.rest)))
 
     def close(self) -> None:
         """Drain the queue, stop the live server and finish the MCAP file; the worker's
