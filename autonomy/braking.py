@@ -385,25 +385,43 @@ def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseSt
     response and with the asked rate reached at once; each less the speed margin of its
     points."""
     within = config.min_distance_m if within_m is None else within_m
-    paths, speed = predict_paths(speeds, rate, state, config, offsets, with_speed=True)
-    extra = _speed_margin(speed, config)
-    clear = clearance_m(paths, arcs, within + float(extra.max(initial=0.0)), extra)
-    variants = []
+    n = state.vel_m_s.shape[0]
+    rate_n = np.broadcast_to(np.asarray(rate, dtype=np.float64).reshape(-1), (n,))
+    variants = [state]
     if np.any(state.drift_m_s != 0.0):
         variants.append(ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
                                       np.zeros_like(state.drift_m_s), state.yaw_rate_rad_s,
                                       state.setpoint_m_s))
     if state.yaw_rate_rad_s is not None and np.any(
-            np.abs(np.asarray(rate).reshape(-1) - state.yaw_rate_rad_s) > 0.05):
+            np.abs(rate_n - state.yaw_rate_rad_s) > 0.05):
         # the yaw response brackets: as fitted (lag, limited acceleration) and the asked
-        # rate at once (a real PX4 turns faster than the SIH fit); the worse path counts
+        # rate at once (a real PX4 turns faster than the SIH fit); the worse path counts.
+        # "At once" is a present rate equal to the asked one (the lag then has nothing to do)
         variants.append(ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
-                                      state.drift_m_s, None, state.setpoint_m_s))
-    for other in variants:
-        p2, s2 = predict_paths(speeds, rate, other, config, offsets, with_speed=True)
+                                      state.drift_m_s, rate_n.copy(), state.setpoint_m_s))
+    # every variant in one prediction (vehicles stacked): the prediction's time loop is the
+    # shield's cost, not the width of its arrays
+    k = len(variants)
+    stacked = ResponseState(*(None if any(getattr(v, f) is None for v in variants) else
+                              np.concatenate([np.asarray(getattr(v, f)) for v in variants])
+                              for f in ("vel_m_s", "thrust_m_s2", "integral_m_s2", "drift_m_s",
+                                        "yaw_rate_rad_s", "setpoint_m_s")))
+    sp = np.atleast_2d(np.asarray(speeds, dtype=np.float64))
+    offs = None if offsets is None else np.broadcast_to(np.asarray(offsets, dtype=np.float64),
+                                                        sp.shape)
+    all_paths, all_speed = predict_paths(
+        np.concatenate([sp] * k), np.concatenate([rate_n] * k), stacked, config,
+        None if offs is None else np.concatenate([offs] * k), with_speed=True)
+    clear = None
+    paths = extra = None
+    for j in range(k):
+        p2, s2 = all_paths[j * n:(j + 1) * n], all_speed[j * n:(j + 1) * n]
         e2 = _speed_margin(s2, config)
-        clear = np.minimum(clear, clearance_m(p2, arcs, within + float(e2.max(initial=0.0)),
-                                              e2))
+        c2 = clearance_m(p2, arcs, within + float(e2.max(initial=0.0)), e2)
+        if j == 0:
+            paths, extra, clear = p2, e2, c2
+        else:
+            clear = np.minimum(clear, c2)
     return paths, extra, clear
 
 
@@ -446,7 +464,22 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
     within = float(min_d[near].max())
     speeds = asked[near, None] * fractions[None, :]
     offs = np.repeat(dirn[near, None], fractions.size, axis=1)
-    paths, extra, clear = clearance_with_drift(speeds, r, st, sub, cfg, offs, within)
+    slides = cfg.guide_angle_rad > 0
+    if slides:
+        # the slide candidates in the same prediction (one time loop for all candidates):
+        # they are used only where the asked speed is cut, but predicting them costs less
+        # than a second loop
+        angles = np.array([0.5, -0.5, 1.0, -1.0]) * cfg.guide_angle_rad
+        c_ang = np.repeat(angles, fractions.size)
+        c_frac = np.tile(fractions, angles.size)
+        sp_all = np.concatenate([speeds, asked[near, None] * c_frac[None, :]], axis=1)
+        off_all = np.concatenate([offs, dirn[near, None] + c_ang[None, :]], axis=1)
+        paths, extra, clear_all = clearance_with_drift(sp_all, r, st, sub, cfg, off_all,
+                                                       within)
+        f = fractions.size
+        paths, extra, clear = paths[:, :f], extra[:, :f], clear_all[:, :f]
+    else:
+        paths, extra, clear = clearance_with_drift(speeds, r, st, sub, cfg, offs, within)
     # already closer than min_distance_m to something: a path may not come closer than now
     start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, within)[:, 0]
     need = np.minimum(min_d[near], start - 0.01)[:, None]
@@ -460,13 +493,9 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
     offset = np.zeros(near.size)
     best_clear = clear[np.arange(near.size), first_ok]
     cut = np.flatnonzero(first_ok > 0)
-    if cfg.guide_angle_rad > 0 and cut.size:
-        angles = np.array([0.5, -0.5, 1.0, -1.0]) * cfg.guide_angle_rad
-        c_ang = np.repeat(angles, fractions.size)
-        c_frac = np.tile(fractions, angles.size)
+    if slides and cut.size:
         sp2 = asked[near[cut], None] * c_frac[None, :]
-        _, _, clear2 = clearance_with_drift(sp2, r[cut], st.take(cut), sub.take(cut), cfg,
-                                       dirn[near[cut], None] + c_ang[None, :], within)
+        clear2 = clear_all[cut, f:]
         gain = np.where(clear2 >= need[cut], sp2 * np.cos(c_ang)[None, :], -1.0)
         pick = gain.argmax(axis=1)
         rows = np.arange(cut.size)
