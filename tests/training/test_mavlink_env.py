@@ -174,7 +174,10 @@ def test_lockstep_steps_fly_one_period_however_slow_the_agent(sim):
         # position report read after a step can be one report old, which moves a part of
         # one step into the next: bound single steps loosely and sums tightly
         assert max(moved) < 0.8 and sum(moved) < 6 * 0.5 + 0.1, moved
-        assert sum(moved[-3:]) > 0.75, moved  # and it did fly
+        # and it did fly (a frozen vehicle moves 0). From rest towards 1 m/s the last three
+        # steps cover 0.75-0.8 m alone; full-suite runs on 2 loaded cores read 0.73 m
+        # (0.21-0.27 m per step), so the bound is what "it flies" needs, not the physics
+        assert sum(moved[-3:]) > 0.45, moved
         # scans trimmed to lockstep_scan_rate_hz (2 Hz: one per 0.5 s step), not 10 Hz
         assert 6 <= len(scan_stamps) <= 2 * 6 + 1, scan_stamps
     finally:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
@@ -181,6 +181,7 @@ def test_interventions_are_counted_and_logged_once_per_streak(caplog):
 @given(fwd=st.sampled_from([0.0, 0.5, 1.0]), rate=st.floats(-0.2, 0.2),
        ahead=st.integers(0, 1200), n=st.floats(-2, 32), e=st.floats(-2, 32),
        yaw=st.floats(-math.pi, math.pi), age=st.floats(0, 2), healthy=st.booleans())
+@example(fwd=0.0, rate=0.0, ahead=0, n=0.0, e=0.0, yaw=0.0, age=0.0, healthy=True)
 def test_shield_never_adds_motion(fwd, rate, ahead, n, e, yaw, age, healthy):
     shield = SafetyShield(SafetyConfig.for_room(30.0, 30.0))
     d = shield.filter(fwd, rate, situation(scan=scan(ahead_cm=ahead), pos_ne_m=(n, e),
@@ -189,8 +190,13 @@ def test_shield_never_adds_motion(fwd, rate, ahead, n, e, yaw, age, healthy):
     if {"hold_backoff", "obstacle_backoff"} & set(d.interventions):
         # the one added motion: slow, no yaw, and away from the close reading ahead
         assert ahead < 70 and (d.action == "hold") == (not healthy)
-        assert d.forward_m_s < 0.0
-        assert math.hypot(d.forward_m_s, d.right_m_s) == pytest.approx(min(0.5, 2.5 * (0.7 - ahead / 100)))
+        speed = math.hypot(d.forward_m_s, d.right_m_s)
+        backoff = min(0.5, 2.5 * (0.7 - ahead / 100))
+        if "geofence" in d.interventions:  # a backoff out of the fence is cut: the fence wins
+            assert d.forward_m_s <= 0.0 and speed <= backoff + 1e-9
+        else:
+            assert d.forward_m_s < 0.0
+            assert speed == pytest.approx(backoff)
         assert d.yaw_rate_rad_s == 0.0
     else:
         # slower, or turned within the guidance angle: never more than asked
