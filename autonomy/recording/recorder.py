@@ -7,18 +7,20 @@ and logs them to the sinks of its own Foxglove SDK context: an MCAP file
 ``foxglove.sdk.v1``), which Foxglove and Lichtblick connect to. ``uavnav fly``, ``uavnav
 replay``, ``uavnav eval`` and ``uavnav demo`` all record through it.
 
-The decision loop never waits for it: :meth:`Recorder.record` and :meth:`Recorder.map_state`
-put the item in a bounded queue to a worker PROCESS and return; the worker converts and
-logs. A thread would not do: its conversion holds Python's GIL, and the loop's next step
-waited for it for milliseconds (bench/recording.py). A full queue drops the item and counts
-it (``dropped``). A viewer that cannot keep up loses the oldest messages in the SDK's
+The decision loop never waits for it: :meth:`Recorder.record` pickles the record and queues
+it, :meth:`Recorder.map_state` queues a reference to the map; a feeder thread copies maps
+into shared memory and writes the items down a pipe to a worker PROCESS
+(:mod:`autonomy.recording.worker`), which converts and logs. A converting thread would not
+do: its conversion holds Python's GIL, and the loop's next step waited for it for
+milliseconds (bench/recording.py). A full queue drops the item and counts it
+(``dropped``). A viewer that cannot keep up loses the oldest messages in the SDK's
 per-client backlog (``message_backlog_size``), never the loop's time. ``worker="inline"``
 converts in the caller (offline conversion of a flight log).
 
 Channels (topic: schema, frame; counts per decision record that has an estimate):
 
 =================  ==============================  ===================================
-/tf                foxglove.FrameTransforms        map -> local_ned -> base_link; 1
+/tf                foxglove.FrameTransforms        map -> local_ned -> base_link, vehicle_enu
 /scan              foxglove.LaserScan, base_link   the decision's scan; 1 when it had one
 /vehicle           foxglove.SceneUpdate            the vehicle, velocity sent, 2 sigma; 1
 /estimate          JSON (ESTIMATE_SCHEMA)          the estimate with its sigmas; 1
