@@ -227,8 +227,8 @@ def vehicle(t_s: float, estimate: dict[str, Any], sent_frd: tuple[float, float, 
     ])
 
 
-def shield_marker(t_s: float, interventions: list[str], reasons: list[str],
-                  lifetime_s: float = 1.0) -> SceneUpdate:
+def shield_marker(t_s: float, interventions: list[str], lifetime_s: float = 1.0
+                  ) -> SceneUpdate:
     """A label over the vehicle naming the shield's interventions, shown ``lifetime_s`` (the
     reasons, long sentences, are in the ``/shield`` log)."""
     text = ", ".join(interventions)

@@ -498,7 +498,7 @@ class _Writer:
             self._log("/shield", m.log(t, f"{rec.get('safety_action')}: {', '.join(inter)}"
                                        + (f" ({'; '.join(reasons)})" if reasons else ""),
                                        "warning", "shield"), t)
-            self._log("/shield/markers", m.shield_marker(t, inter, reasons), t)
+            self._log("/shield/markers", m.shield_marker(t, inter), t)
 
 
 def record_flight_log(records: list[dict[str, Any]], mcap_path: Path | str,
