@@ -576,8 +576,7 @@ class PolicyRuntime:
         rec: dict[str, Any] = {"status": d.status, "subgoal_ne_m": d.subgoal_ne_m,
                                "route_m": d.route_m, "replanned": d.replanned}
         if d.replanned and nav.path_ne_m is not None:
-            p = nav.path_ne_m
-            rec["path_ne_m"] = np.vstack([p[::max(1, len(p) // 40)], p[-1:]]).round(2).tolist()
+            rec["path_ne_m"] = nav.path_points()
         if d.stalled:
             self.event("planner: stalled, blocked the cells ahead and replanned",
                        goal_index=self._goal_index)

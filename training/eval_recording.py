@@ -82,13 +82,11 @@ class EvalRecordings:
             }
             if plan is not None:
                 nav = plan.nav.navs[i]
-                path = nav.path_ne_m
                 record["planner"] = {
                     "status": "hold" if plan.hold[i] else "path",
                     "subgoal_ne_m": None if plan.hold[i] else
                     [float(x) for x in plan.subgoal_ne_m[i]],
-                    "path_ne_m": None if path is None else
-                    np.vstack([path[::max(1, len(path) // 40)], path[-1:]]).round(2).tolist()}
+                    "path_ne_m": nav.path_points()}
                 if rec.wants_map(t):
                     g = nav.grid
                     rec.map_state(t, g.log_odds, g.origin_ne_m, g.res, g.config.free_below,

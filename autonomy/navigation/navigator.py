@@ -556,6 +556,14 @@ class Navigator:
                 f"vehicle radius {self.config.planner.vehicle_radius_m:g} m clear")
 
     # ------------------------------------------------------------------ views
+    def path_points(self, points: int = 40) -> list[list[float]] | None:
+        """The planned path thinned to about ``points`` points and its end, [north, east]
+        rounded to cm, for logs (None without a path)."""
+        p = self.path_ne_m
+        if p is None:
+            return None
+        return np.vstack([p[::max(1, len(p) // points)], p[-1:]]).round(2).tolist()
+
     def snapshot(self, path_points: int = 40) -> dict[str, Any]:
         """The planner's state for a flight log: map (3 states as a base64 string of int8:
         -1 unknown, 0 free, 1 occupied, row = north), origin, resolution, path, goal."""
@@ -565,10 +573,7 @@ class Navigator:
         state = np.full(g.shape, -1, dtype=np.int8)
         state[g.free()] = 0
         state[g.occupied()] = 1
-        path = None
-        if self.path_ne_m is not None:
-            step = max(1, len(self.path_ne_m) // path_points)
-            path = np.vstack([self.path_ne_m[::step], self.path_ne_m[-1:]]).round(2).tolist()
+        path = self.path_points(path_points)
         return {"origin_ne_m": self.grid.origin_ne_m.tolist(), "resolution_m": g.res,
                 "shape": list(g.shape), "cells_b64": base64.b64encode(state.tobytes()).decode(),
                 "path_ne_m": path,

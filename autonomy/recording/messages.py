@@ -25,7 +25,6 @@ The flight is planar (the estimator is): everything lies at z = 0.
 
 from __future__ import annotations
 
-import base64
 import math
 from typing import Any
 
@@ -57,6 +56,8 @@ from foxglove.messages import (
     Vector2,
     Vector3,
 )
+
+from autonomy.navigation import decode_map
 
 FRAME_MAP = "map"
 FRAME_NED = "local_ned"
@@ -153,8 +154,7 @@ def occupancy_cells(log_odds: np.ndarray, free_below: float, occupied_above: flo
 def snapshot_cells(snapshot: dict[str, Any]) -> np.ndarray:
     """The cells of a flight log's ``planner map`` snapshot as :func:`occupancy_cells` gives
     them (its -1 unknown / 0 free / 1 occupied)."""
-    raw = np.frombuffer(base64.b64decode(snapshot["cells_b64"]), dtype=np.int8)
-    raw = raw.reshape(snapshot["shape"])
+    raw = decode_map(snapshot)
     cells = np.full(raw.shape, OCCUPANCY_UNKNOWN, dtype=np.int8)
     cells[raw == 0] = OCCUPANCY_FREE
     cells[raw == 1] = OCCUPANCY_OCCUPIED

@@ -222,12 +222,7 @@ class Recorder:
             return
         if self._closed:
             raise RuntimeError("the recorder is closed")
-        if len(self._pending) >= self.config.queue_size:
-            self.dropped += 1
-            return
-        with self._wake:
-            self._pending.append(_MapRef(time.monotonic(), t_s, log_odds, rest))
-            self._wake.notify()
+        self._enqueue(_MapRef(time.monotonic(), t_s, log_odds, rest))
 
     def map_snapshot(self, t_s: float, snapshot: dict[str, Any]) -> None:
         """A flight log's ``planner map`` snapshot (:meth:`Navigator.snapshot`)."""
@@ -240,13 +235,16 @@ class Recorder:
         if self._inline is not None:
             self._inline.handle(item)
             return
-        if len(self._pending) >= self.config.queue_size:
-            self.dropped += 1
-            return
         # pickled here, not on the feeder thread: a feeder that pickles holds the GIL the
         # loop needs next; writing the bytes releases it
-        frame = encode_frame(item)
+        self._enqueue(encode_frame(item))
+
+    def _enqueue(self, frame: bytes | _MapRef) -> None:
+        """Hand ``frame`` to the feeder, or drop and count it when the queue is full."""
         with self._wake:
+            if len(self._pending) >= self.config.queue_size:
+                self.dropped += 1
+                return
             self._pending.append(frame)
             self._wake.notify()
 
