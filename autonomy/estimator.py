@@ -99,6 +99,9 @@ class EstimatorConfig:
         ATTITUDE updates rejected by the gate and 40 % of its decisions in an estimator
         hold; 0.3 and above: none (the two shared flights: none at either value).
     *_std_*: default measurement noise (used unless a message carries its own variance).
+        position_std_m 0.01: PX4's EKF2 position jitters ~2 mm (the shared PX4 SITL
+        recording); at 0.1 the filter leant on the reported velocity, whose slowly
+        wandering error it then tracked twice as badly (docs/runtime.md).
     gate_probability: chi-square probability of the NIS gate (0.999 keeps 99.9 % of good data).
     max_consecutive_rejections: rejections in a row of one kind that trigger a re-init.
     unhealthy_rejection_streak: rejections in a row that make ``health`` unhealthy.
@@ -127,7 +130,7 @@ class EstimatorConfig:
 
     accel_psd_m2_s3: float = 0.1
     yaw_accel_psd_rad2_s3: float = 1.0
-    position_std_m: float = 0.1
+    position_std_m: float = 0.01
     velocity_std_m_s: float = 0.1
     yaw_std_rad: float = 0.03
     yaw_rate_std_rad_s: float = 0.02

@@ -63,6 +63,10 @@ from autonomy.observation import build_observation, distance_to_goal_m
 from autonomy.policy import Policy
 from autonomy.safety import RangeScan, SafetyInput, SafetyShield
 
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_SEVERITY_WARNING = 4
+STATUSTEXT_CHUNK_CHARS = 50
+
 log = logging.getLogger("uavnav.runtime")
 
 FLIGHT_LOG = "flight.jsonl"
@@ -131,7 +135,8 @@ class RuntimeConfig:
 
 @dataclass
 class FlightResult:
-    """status: "goals_reached", "link_lost", "timeout", "unreachable" or "interrupted"."""
+    """status: "goals_reached", "link_lost", "timeout", "unreachable", "offboard_lost",
+    "disarmed" (a crash, a kill switch or a failsafe stopped the motors) or "interrupted"."""
 
     status: str
     goals_reached: int
@@ -177,6 +182,27 @@ def feed_pipeline(estimator: Any, msg: Any, vehicle_time_s: float | None) -> Ran
     return None
 
 
+class StatusTextJoiner:
+    """Whole STATUSTEXT texts from their chunks: MAVLink 2 splits a text over 50 characters
+    into messages with the same nonzero ``id`` (``chunk_seq`` 0, 1, ...), the last one
+    shorter than 50 characters (or empty); ``id`` 0 is a text in one message."""
+
+    def __init__(self) -> None:
+        self._pending: dict[int, str] = {}
+
+    def add(self, msg: Any) -> str | None:
+        """The whole text once ``msg`` completes it, else None (more chunks to come)."""
+        chunk = str(getattr(msg, "text", "")).rstrip("\x00")
+        text_id = int(getattr(msg, "id", 0) or 0)
+        if text_id == 0:
+            return chunk
+        whole = self._pending.pop(text_id, "") + chunk
+        if len(chunk) >= STATUSTEXT_CHUNK_CHARS and len(whole) < 10 * STATUSTEXT_CHUNK_CHARS:
+            self._pending[text_id] = whole
+            return None
+        return whole
+
+
 class PolicyRuntime:
     """Flies ``goals`` with ``policy`` through ``link``. Build, then ``await run()``."""
 
@@ -195,6 +221,8 @@ class PolicyRuntime:
         self._offboard_seen = False
         self._in_failsafe = False
         self._hb_at_offboard: Any = None
+        self._autopilot_texts: list[str] = []  # STATUSTEXT of severity WARNING or worse
+        self._text_chunks = StatusTextJoiner()
         self.policy = policy
         self.goals = _parse_goals(goals)
         self.shield = shield if shield is not None else SafetyShield()
@@ -252,10 +280,18 @@ class PolicyRuntime:
         return self._queue
 
     def feed(self, msg: Any) -> None:
-        """Pass one decoded message to the estimator / range store."""
+        """Pass one decoded message to the estimator / range store; the autopilot's
+        STATUSTEXT of severity WARNING or worse goes into the flight log as an event."""
         scan = feed_pipeline(self.estimator, msg, self.link.vehicle_time_s)
         if scan is not None:
             self._scan = scan
+        elif msg.get_type() == "STATUSTEXT" and int(getattr(msg, "severity", 7)) <= \
+                MAV_SEVERITY_WARNING:
+            text = self._text_chunks.add(msg)
+            if text is not None:
+                self._autopilot_texts.append(text)
+                self.event(f"autopilot: {text}", source="autopilot",
+                           severity=int(msg.severity))
 
     async def _drain(self, timeout_s: float) -> None:
         q = self._ensure_queue()
@@ -343,7 +379,8 @@ class PolicyRuntime:
             status = await self.fly()
             if status == "link_lost":
                 await self._failsafe()
-            elif status != "offboard_lost":  # else the autopilot or the pilot has it
+            elif status not in ("offboard_lost", "disarmed"):
+                # else the autopilot or the pilot has it, or nothing can move it
                 await self._finish(land_at_end)
             return self._result(status)
         except asyncio.CancelledError:
@@ -425,6 +462,8 @@ class PolicyRuntime:
                     else next_t + self.period_s
                 if self.decide(t):
                     return "goals_reached"
+                if self._disarmed():
+                    return "disarmed"
                 if self._left_offboard(t):
                     return "offboard_lost"
                 nav = self.navigator
@@ -433,6 +472,18 @@ class PolicyRuntime:
                     self.event(f"goal {self._goal_index} unreachable for "
                                f"{self.config.unreachable_timeout_s:g} s: giving up")
                     return "unreachable"
+
+    def _disarmed(self) -> bool:
+        """True (and logged) once a heartbeat newer than offboard's start shows the vehicle
+        disarmed: a crash, a kill switch, a GCS or the autopilot's own failsafe stopped the
+        motors, and no setpoint can move it any more."""
+        hb = self.link.latest("HEARTBEAT")
+        if hb is None or hb is self._hb_at_offboard or hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED:
+            return False
+        said = "; ".join(self._autopilot_texts[-2:]) or "no reason given"
+        self.event(f"vehicle disarmed in flight (autopilot: {said}); the runtime stops: "
+                   "check the vehicle before arming it again")
+        return True
 
     def _left_offboard(self, t: float) -> bool:
         """True once the heartbeats since offboard started (the first one newer than the

@@ -44,7 +44,7 @@ import functools
 import logging
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -345,10 +345,13 @@ class SafetyShield:
                     # the way out goes through the braking prediction too: backing away
                     # from one jamb of a door must not fly into the other; when no speed
                     # along it is admissible (a drift carries the vehicle on), it is flown
-                    # where its path keeps at least the clearance of stopping
+                    # where its path keeps at least the distance stopping keeps. Inside the
+                    # margin that is the geometric distance: the speed margin would count
+                    # the backoff's own speed against it and leave the vehicle to its drift
                     b_fwd, _, _, b_right, _ = self._braking(backoff[0], backoff[1], 0.0, s)
                     if math.hypot(b_fwd, b_right) <= 0.0 and \
-                            self._path_clearance_m(backoff[0], backoff[1], s) >= clear:
+                            self._path_clearance_m(backoff[0], backoff[1], s, geometric=True) \
+                            >= self._path_clearance_m(0.0, 0.0, s, geometric=True):
                         b_fwd, b_right = backoff[0], backoff[1]
                     if math.hypot(b_fwd, b_right) > 0.0:
                         fwd, right = b_fwd, b_right
@@ -444,15 +447,19 @@ class SafetyShield:
                               np.array([turned]))
         return arcs
 
-    def _path_clearance_m(self, fwd: float, right: float, s: SafetyInput) -> float:
-        """Clearance (m, beyond the speed margin) of exactly the setpoint (forward, right)
-        held, no yaw, then braking, on the decision's scan (after :meth:`_braking`, whose
-        response state it reuses)."""
+    def _path_clearance_m(self, fwd: float, right: float, s: SafetyInput,
+                          geometric: bool = False) -> float:
+        """Clearance (m, beyond the speed margin; ``geometric``: the centre distance itself)
+        of exactly the setpoint (forward, right) held, no yaw, then braking, on the
+        decision's scan (after :meth:`_braking`, whose response state it reuses)."""
         if self._observed is None:
             self._observed = self._response(s)
+        cfg = self.config.braking
+        if geometric:
+            cfg = replace(cfg, clearance_per_speed_s=0.0)
         _, _, clear = clearance_with_drift(np.array([[math.hypot(fwd, right)]]), np.zeros(1),
-                                      self._observed, self._arcs(s), self.config.braking,
-                                      np.array([[math.atan2(right, fwd)]]))
+                                           self._observed, self._arcs(s), cfg,
+                                           np.array([[math.atan2(right, fwd)]]))
         return float(clear[0, 0])
 
     def _braking(self, fwd: float, right: float, rate: float, s: SafetyInput
@@ -489,7 +496,14 @@ class SafetyShield:
 
     def _backoff(self, s: SafetyInput) -> tuple[float, float, str] | None:
         """(forward, right, reason) away from obstacles nearer than hold_clearance_m on a
-        fresh raw scan, or None (brake only)."""
+        fresh raw scan, or None (brake only): towards the net push of the readings inside
+        hold_clearance_m (each weighted by its intrusion), when the way out (the nearest
+        reading within forward_half_angle_deg of it) has more room than the nearest reading;
+        at hold_backoff_gain_per_s x the smaller of the nearest intrusion and the net push,
+        at most hold_backoff_m_s. Like PX4's collision prevention, which pushes a vehicle
+        inside its keep distance away along each bin (CollisionPrevention.hpp,
+        _constrainAccelerationSetpoint: the scale goes negative below min_dist_to_keep), the
+        opposite jambs of a door push against each other and centre the vehicle."""
         cfg = self.config
         scan = s.scan
         if cfg.hold_backoff_m_s <= 0 or scan is None or s.t_s - scan.t_s > cfg.range_timeout_s:
@@ -506,12 +520,14 @@ class SafetyShield:
             return None  # boxed in evenly: stay put
         away_deg = math.degrees(math.atan2(push[1], push[0]))
         ahead = scan.sector_min_m(cfg.forward_half_angle_deg, away_deg)
-        if math.isnan(ahead) or ahead < cfg.hold_clearance_m:
-            return None  # the way out is not clear either
-        unit = push / float(np.hypot(*push))
         nearest = float(d_cm[near].min()) / 100.0
-        speed = min(cfg.hold_backoff_m_s,
-                    cfg.hold_backoff_gain_per_s * (cfg.hold_clearance_m - nearest))
+        if math.isnan(ahead) or ahead <= nearest:
+            return None  # the way out has no more room than where the vehicle is
+        unit = push / float(np.hypot(*push))
+        # the push is the net intrusion: obstacles on opposite sides (the jambs of a door)
+        # cancel, so the vehicle is centred gently between them, not thrown at one
+        speed = min(cfg.hold_backoff_m_s, cfg.hold_backoff_gain_per_s
+                    * min(cfg.hold_clearance_m - nearest, float(np.hypot(*push))))
         fwd, right = (float(v) for v in speed * unit)
         return fwd, right, (f"obstacle {nearest:.2f} m < {cfg.hold_clearance_m} m on the raw "
                             f"scan: backing away towards {away_deg:.0f} deg at {speed:.2f} m/s")

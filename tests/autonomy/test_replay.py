@@ -75,9 +75,11 @@ def test_replay_decides_at_every_logged_decision_and_no_estimator_hold(report, f
 
 
 def test_six_state_replay_reproduces_the_logged_flight(tlog, flight, policy):
-    """The runtime's estimator of the flight, replayed: the flight's own verdicts come back."""
+    """The runtime's estimator of the flight (six states, 0.1 m position noise), replayed:
+    the flight's own verdicts come back."""
     rep = replay(tlog, policy, flight_log=flight,
-                 estimator_config=EstimatorConfig(reported_velocity_error_std_m_s=0.0))
+                 estimator_config=EstimatorConfig(reported_velocity_error_std_m_s=0.0,
+                                                  position_std_m=0.1))
     d = rep.decisions
     assert d["same_safety_action"] >= d["compared"] - 2, d["differing"][:3]
     assert d["same_action"] >= d["compared"] - 5  # the policy's choice, before the shield

@@ -114,6 +114,19 @@ def test_telemetry_cut_triggers_hold(sim_vehicle, steer_bundle, tmp_path):
     assert any("hold accepted" in r.get("event", "") for r in records)
 
 
+async def _interrupted_flight(url: str, bundle: Path, log_dir: Path, act) -> tuple:
+    """A steer-bundle flight to (25, 3) with takeoff and land-at-end; after 6 decisions
+    ``await act(link, runtime)`` (another client's command); then (result, what act
+    returned, the flight mode and the armed flag at the end)."""
+    async with _connected(url, log_dir / TLOG) as link:
+        runtime = PolicyRuntime(link, Policy.load(bundle), [(25.0, 3.0)],
+                                log_dir=log_dir, config=RuntimeConfig(max_flight_s=120.0))
+        task = await _flight_under_way(runtime, 6, takeoff=True, land_at_end=True)
+        acted = await act(link, runtime)
+        result = await asyncio.wait_for(task, 30.0)
+        return result, acted, link.flight_mode, link.armed
+
+
 def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
         sim_vehicle, steer_bundle, tmp_path):
     """A GCS (or PX4's offboard-loss failsafe) puts the vehicle in Hold mid-flight: the
@@ -121,17 +134,13 @@ def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
     sends no end-of-flight command (no Land, no second mode change)."""
     log_dir = tmp_path / "log"
 
-    async def main():
-        async with _connected(sim_vehicle.url, log_dir / TLOG) as link:
-            runtime = PolicyRuntime(link, Policy.load(steer_bundle), [(25.0, 3.0)],
-                                    log_dir=log_dir, config=RuntimeConfig(max_flight_s=120.0))
-            task = await _flight_under_way(runtime, 6, takeoff=True, land_at_end=True)
-            switched_t = link.vehicle_time_s
-            await link.hold()  # the "pilot": Hold from another client's point of view
-            result = await asyncio.wait_for(task, 30.0)
-            return result, switched_t, link.flight_mode
+    async def pilot(link, runtime):
+        switched_t = link.vehicle_time_s
+        await link.hold()  # the "pilot": Hold from another client's point of view
+        return switched_t
 
-    result, switched_t, mode = asyncio.run(main())
+    result, switched_t, mode, _ = asyncio.run(
+        _interrupted_flight(sim_vehicle.url, steer_bundle, log_dir, pilot))
     assert result.status == "offboard_lost", result
     assert mode == PX4_MODE_HOLD
     records = _records(log_dir)
@@ -141,6 +150,30 @@ def test_a_mode_switch_away_from_offboard_ends_the_flight_without_commands(
     assert "land" not in events and "hold" not in events  # no end-of-flight commands
     # seen within a heartbeat or two plus offboard_lost_s of vehicle time
     assert ends[0]["t_s"] - switched_t < 8.0
+
+
+def test_a_vehicle_disarmed_in_flight_ends_the_flight_with_the_autopilots_words(
+        sim_vehicle, steer_bundle, tmp_path):
+    """Motors stopped in the air (here a forced disarm, the kill switch of a GCS; a crash
+    does the same): the runtime ends the flight at the next decision with status disarmed
+    instead of streaming setpoints to a vehicle on the floor, and the flight log keeps the
+    autopilot's warnings as events."""
+    log_dir = tmp_path / "log"
+
+    async def kill(link, runtime):
+        decisions = runtime.decisions
+        await link.command_long(400, 0, 21196, what="force disarm")  # ARM_DISARM, kill
+        return decisions
+
+    result, decisions_before, _, armed = asyncio.run(
+        _interrupted_flight(sim_vehicle.url, steer_bundle, log_dir, kill))
+    assert result.status == "disarmed", result
+    assert not armed
+    assert result.decisions <= decisions_before + 4  # a heartbeat or two, not 120 s
+    events = [r["event"] for r in _records(log_dir) if "event" in r]
+    ends = [e for e in events if e.startswith("vehicle disarmed in flight")]
+    assert len(ends) == 1, events
+    assert "land" not in events and "hold" not in events  # nothing left to command
 
 
 def test_the_offboard_loss_failsafe_is_ridden_out_and_the_goal_reached(
@@ -232,3 +265,22 @@ def test_stall_recovery_breaks_a_hover_deadlock(sim_vehicle, tmp_path):
     recovering = [r for r in decisions if "stall_recovery" in r["interventions"]]
     assert recovering and any(r["action"] != 12 for r in recovering)
     assert all(r["action"] == 12 for r in decisions if r["t_s"] < recovering[0]["t_s"])
+
+
+def test_chunked_statustext_is_joined_into_one_text():
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from autonomy.runtime import StatusTextJoiner
+
+    text = "Crash: collision at N 7.68 E 5.79 m, motors stopped by the simulator"
+    chunks = [text[i:i + 50] for i in range(0, len(text), 50)]
+    joiner = StatusTextJoiner()
+    got = [joiner.add(mavlink2.MAVLink_statustext_message(2, c.encode(), 7, k))
+           for k, c in enumerate(chunks)]
+    assert got == [None, text]
+    assert joiner.add(mavlink2.MAVLink_statustext_message(4, b"Low battery", 0, 0)) == \
+        "Low battery"
+    # exactly 50 characters: an empty last chunk ends it
+    fifty = "x" * 50
+    assert joiner.add(mavlink2.MAVLink_statustext_message(2, fifty.encode(), 9, 0)) is None
+    assert joiner.add(mavlink2.MAVLink_statustext_message(2, b"", 9, 1)) == fifty

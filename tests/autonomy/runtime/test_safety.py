@@ -151,13 +151,20 @@ def test_hold_backs_away_from_a_close_obstacle_on_the_raw_scan():
     assert wall_ahead.forward_m_s == pytest.approx(-0.5) and abs(wall_ahead.right_m_s) < 1e-9
     right_side = shield.filter(0.0, 0.0, situation(scan=_scan_with({18: 60}), **unhealthy))
     assert right_side.right_m_s == pytest.approx(-0.25) and abs(right_side.forward_m_s) < 1e-9
-    # no close reading, a stale scan, or no way out: brake only
+    # between two close obstacles the net push centres the vehicle: 0.3 m ahead and 0.4 m
+    # behind push back by (0.7 - 0.3) - (0.7 - 0.4) = 0.1 m: 2.5 /s x 0.1 m, towards the
+    # side with more room
+    between = shield.filter(1.0, 0.0, situation(scan=_scan_with({0: 30, 36: 40}), **unhealthy))
+    assert between.forward_m_s == pytest.approx(-0.25) and abs(between.right_m_s) < 1e-9
+    # no close reading, a stale scan, boxed in evenly, or a way out with no more room than
+    # the nearest reading (0.3 m at 0, 150 and 210 deg push it forward, into the reading
+    # ahead): brake only
     for sc in (_scan_with({0: 90}), _scan_with({0: 30}, t_s=9.0),
-               _scan_with({0: 30, 36: 40})):
+               _scan_with({0: 30, 36: 30}), _scan_with({0: 30, 30: 30, 42: 30})):
         d = shield.filter(1.0, 0.0, situation(scan=sc, **unhealthy))
         assert (d.forward_m_s, d.right_m_s, d.interventions) == (
-            0.0, 0.0, ("estimator_unhealthy",)), sc.distances_cm[[0, 36]]
-    assert shield.counts["hold_backoff"] == 2
+            0.0, 0.0, ("estimator_unhealthy",)), sc.distances_cm[[0, 30, 36, 42]]
+    assert shield.counts["hold_backoff"] == 3
     # a link-loss hold sends nothing new; a healthy estimate never backs off
     lost = shield.filter(1.0, 0.0, situation(scan=_scan_with({0: 30}), telemetry_age_s=2.0))
     assert (lost.forward_m_s, lost.right_m_s) == (0.0, 0.0)
