@@ -300,7 +300,8 @@ def _eval(args: argparse.Namespace) -> int:
                            lidar_beams=spec.observation.num_beams,
                            lidar_range_m=spec.observation.max_range_m,
                            decision_period_s=spec.decision_period_s,
-                           max_episode_steps=steps)
+                           max_episode_steps=steps,
+                           step_budget="fixed" if args.max_episode_steps is not None else "path")
         combos = [(p, s) for p in planners for s in shields]
         for plan_on, on in combos:
             shield = SafetyConfig(min_distance_m=args.min_distance,
@@ -368,6 +369,12 @@ def _eval(args: argparse.Namespace) -> int:
               f"timeout {res.timeout_rate:.1%}  "
               f"time to goal {t if t is None else f'{t:.1f} s'}  "
               f"path/straight line {e if e is None else f'{e:.3f}'}{extra}")
+        budget = res.details.get("step_budget")
+        if budget:
+            how = (f"from the shortest path at {budget['budget_speed_m_s']:g} m/s, at least "
+                   f"{budget['base_steps']}" if budget["mode"] == "path" else "fixed")
+            print(f"  step budget ({how}): {budget['min_steps']}-{budget['max_steps']} "
+                  f"decisions, median {budget['median_steps']:g}")
         motion = res.details.get("motion")
         if motion:
             print(f"  decisions: moving {motion['moving']:.0%}, turning in place "
@@ -434,8 +441,9 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                         "outer walls as its geofence (as `uavnav fly --geofence` gives it), so "
                         "it does not route round the outside of a building; none (default)")
     e.add_argument("--max-episode-steps", type=int, metavar="N",
-                   help="decisions before an episode times out (default: the bundle's, 300 = "
-                        "150 s; large buildings need more)")
+                   help="decisions before every episode times out (default: from the floor: "
+                        "the bundle's 300 (150 s) at least, more where the episode's shortest "
+                        "path on the true map needs it at 0.25 m/s on average)")
     e.set_defaults(handler=_eval)
 
 

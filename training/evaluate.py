@@ -324,6 +324,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         plan.reset(np.arange(n))
         obs = plan.observe(active)
     outcomes: list[str] = []
+    budgets: list[int] = []  # each episode's step budget
     kinds: list[str] = []
     times, effs = [], []
     trajs: list[list[np.ndarray]] = [[sim.true_pose()[0][i].copy()] for i in range(n)]
@@ -363,6 +364,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             reason = "goal" if out.goal[i] else "collision" if out.collision[i] else \
                 "unreachable" if gave_up[i] else "timeout"
             outcomes.append(reason)
+            budgets.append(int(sim.step_budget[i]))
             kinds.append(layout_kind(sim.scenarios[int(sim.slot_room[i])]))
             motion.end(i, kinds[-1])
             if recordings is not None:
@@ -411,7 +413,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     for k in sorted(range(len(spl_episodes)), key=lambda k: spl_episodes[k][0]):
         room, a, b, flown, ok, dur = spl_episodes[k]
         spl_terms[k], te_terms[k] = _spl_term(sim.scenarios[room], a, b, flown, ok, dur, top)
-    details: dict[str, Any] = {"motion": motion.summary()}
+    details: dict[str, Any] = {"motion": motion.summary(),
+                               "step_budget": _budget_summary(config, budgets)}
     if plan is not None:
         details["planner"] = plan.stats()
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
@@ -423,6 +426,15 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                       time_efficiency=float(np.mean(te_terms)) if te_terms else None,
                       by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None,
                                            te_terms if spl else None, details["motion"]))
+
+
+def _budget_summary(config: NavEnvConfig, budgets: list[int]) -> dict[str, Any]:
+    """How the episodes' step budgets were set (NavEnvConfig.step_budget) and their range."""
+    b = np.asarray(budgets if budgets else [config.max_episode_steps])
+    return {"mode": config.step_budget, "base_steps": config.max_episode_steps,
+            "budget_speed_m_s": config.budget_speed_m_s if config.step_budget == "path" else None,
+            "min_steps": int(b.min()), "median_steps": float(np.median(b)),
+            "max_steps": int(b.max())}
 
 
 class _MotionShares:

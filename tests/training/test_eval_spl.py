@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -133,3 +134,57 @@ def test_the_per_kind_plot_pools_files_by_their_episodes(tmp_path):
     one_kind.write_text("{}")
     with pytest.raises(SystemExit, match="no by_layout"):
         mod.pooled([one_kind])
+
+
+def test_a_path_step_budget_grows_with_the_shortest_path_and_never_shrinks():
+    """``step_budget="path"`` (uavnav eval's default): at least max_episode_steps, and the
+    decisions the shortest collision-free path takes at budget_speed_m_s where that is more."""
+    from training.envs.core import BatchedNavSim
+
+    room = scenario_of("cross-wall")
+    fixed = NavEnvConfig(scenario="cross-wall", max_episode_steps=40)
+    path = NavEnvConfig(scenario="cross-wall", max_episode_steps=40, step_budget="path",
+                        budget_speed_m_s=0.5)
+    a, b = (5.0, 5.0), (25.0, 5.0)  # round the wall: about 39 m
+    shortest = shortest_path_length_m(room, a, b)
+    assert fixed.episode_steps(room, a, b) == 40
+    assert path.episode_steps(room, a, b) == math.ceil(shortest / 0.5 / 0.5)  # 2 m per decision
+    assert path.episode_steps(room, (5.0, 5.0), (6.0, 5.0)) == 40  # a short hop keeps the base
+    # the simulator truncates each slot at its own budget (a hovering vehicle: action 0 is
+    # the paper's slowest forward-and-turn; a zero setpoint row makes it hover)
+    sim = BatchedNavSim(path, 2)
+    sim.rng = np.random.default_rng(0)
+    sim.reset_slots(np.arange(2))
+    sim.place(0, a, 0.0, b)
+    sim.place(1, (5.0, 5.0), 0.0, (6.5, 5.0))
+    budgets = sim.step_budget.copy()
+    assert budgets[0] > 40 and budgets[1] == 40
+    hover = np.zeros((2, 3))
+    ends = [None, None]
+    for k in range(1, int(budgets.max()) + 1):
+        out = sim.step(np.zeros(2, dtype=np.int64), setpoints=hover)
+        for i in range(2):
+            if out.truncated[i] and ends[i] is None:
+                ends[i] = k
+    assert ends == [int(budgets[0]), 40]
+    with pytest.raises(ValueError, match="step_budget"):
+        NavEnvConfig(step_budget="floor")
+
+
+def test_uavnav_eval_derives_the_budget_from_the_floor_unless_told(capsys):
+    """No --max-episode-steps: path budgets (at least the bundle's 300); with it: fixed."""
+    from training.cli import main
+
+    common = ["eval", "default", "--scenario", "cross-wall", "--episodes", "6", "--planner",
+              "off", "--no-progress", "--json"]
+    assert main(common) == 0
+    budget = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["details"]["step_budget"]
+    assert budget["mode"] == "path" and budget["base_steps"] == 300
+    assert budget["budget_speed_m_s"] == 0.25 and budget["min_steps"] >= 300
+    assert main([*common, "--max-episode-steps", "50"]) == 0
+    budget = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["details"]["step_budget"]
+    assert budget == {"mode": "fixed", "base_steps": 50, "budget_speed_m_s": None,
+                      "min_steps": 50, "median_steps": 50.0, "max_steps": 50}
+    assert main(common[:-1]) == 0
+    assert "step budget (from the shortest path at 0.25 m/s, at least 300)" in \
+        capsys.readouterr().out

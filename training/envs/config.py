@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from autonomy.actions import PAPER_ACTIONS, ActionSpace
 from simvehicle.disturbance import DisturbanceConfig
 
 SUBGOAL_MODES = ("goal", "route")
+STEP_BUDGETS = ("fixed", "path")
 
 
 @dataclass(frozen=True)
@@ -20,6 +23,14 @@ class NavEnvConfig:
     decision_period_s: time between two policy decisions (the study does not state it).
     goal_radius_m: None = the scenario's.
     max_episode_steps: decisions before the episode is truncated (a timeout).
+    step_budget: ``"fixed"``: every episode gets max_episode_steps. ``"path"`` (what
+      ``uavnav eval`` uses unless given --max-episode-steps): each episode (and each leg of a
+      goal list) gets at least that, and more where its shortest collision-free path on the
+      true map (:func:`training.spl.shortest_path_length_m`) is long: the decisions that
+      path takes at ``budget_speed_m_s`` on average, so a 60 x 40 m floor is not cut at the
+      150 s a room needs.
+    budget_speed_m_s: the average speed a path budget allows for (m/s; 0.25: the 150 s of
+      300 decisions cover a 37 m path, a paper-room's diagonal).
     max_rooms: at most this many pool entries are flown at once (one physics batch per
       distinct room); larger pools rotate (see ``BatchedNavSim.rotate_rooms``).
     disturbance: sensor noise / gusts of the simulated vehicle (off by default).
@@ -48,12 +59,27 @@ class NavEnvConfig:
     decision_period_s: float = 0.5
     goal_radius_m: float | None = None
     max_episode_steps: int = 300
+    step_budget: str = "fixed"
+    budget_speed_m_s: float = 0.25
     max_rooms: int = 8
     disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
     subgoals: str = "goal"
     subgoal_lookahead_m: float = 4.0
     subgoal_lookahead_min_m: float | None = None
     actions: ActionSpace = PAPER_ACTIONS
+
+    def episode_steps(self, scenario: Any, start_ne_m: Any, goal_ne_m: Any) -> int:
+        """The step budget of an episode (or a goal list's leg) from ``start_ne_m`` to
+        ``goal_ne_m`` in ``scenario`` (a :class:`simvehicle.world.Scenario`): see
+        ``step_budget``; a pair with no collision-free path gets max_episode_steps."""
+        if self.step_budget == "fixed":
+            return self.max_episode_steps
+        from training.spl import shortest_path_length_m
+
+        shortest = shortest_path_length_m(scenario, start_ne_m, goal_ne_m)
+        need = 0 if shortest is None else int(math.ceil(
+            shortest / self.budget_speed_m_s / self.decision_period_s - 1e-9))
+        return max(self.max_episode_steps, need)
 
     def __post_init__(self) -> None:
         if self.reward_model not in (1, 2):
@@ -62,6 +88,11 @@ class NavEnvConfig:
             raise ValueError(f"decision_period_s must be > 0, got {self.decision_period_s!r}")
         if self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps!r}")
+        if self.step_budget not in STEP_BUDGETS:
+            raise ValueError(f"step_budget must be one of {STEP_BUDGETS}, got "
+                             f"{self.step_budget!r}")
+        if not self.budget_speed_m_s > 0:
+            raise ValueError(f"budget_speed_m_s must be > 0, got {self.budget_speed_m_s!r}")
         if self.subgoals not in SUBGOAL_MODES:
             raise ValueError(f"subgoals must be one of {SUBGOAL_MODES}, got {self.subgoals!r}")
         if not self.subgoal_lookahead_m > 0:

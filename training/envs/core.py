@@ -74,6 +74,7 @@ class BatchedNavSim:
         self.start_ne_m = np.zeros((n, 2))
         self.prev_distance_m = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
+        self.step_budget = np.full(n, config.max_episode_steps, dtype=np.int64)  # this episode's
         self.returns = np.zeros(n)
         self.path_length_m = np.zeros(n)
         self._setpoints = np.zeros((n, 4))
@@ -254,6 +255,15 @@ class BatchedNavSim:
         self.steps[slots] = 0
         self.returns[slots] = 0.0
         self.path_length_m[slots] = 0.0
+        self._set_budgets(slots)
+
+    def _set_budgets(self, slots: np.ndarray) -> None:
+        """Each slot's step budget for the episode (or leg) it starts
+        (:meth:`NavEnvConfig.episode_steps`)."""
+        for slot in np.atleast_1d(slots):
+            self.step_budget[slot] = self.config.episode_steps(
+                self.scenarios[int(self.slot_room[slot])], self.start_ne_m[slot],
+                self.goal_ne_m[slot])
 
     def place(self, slot: int, pos_ne_m, yaw_rad: float, goal_ne_m) -> None:
         """Put one slot at a chosen pose (at rest, at the room's altitude) with a chosen goal."""
@@ -277,6 +287,7 @@ class BatchedNavSim:
         self.steps[slot] = 0
         self.returns[slot] = 0.0
         self.path_length_m[slot] = 0.0
+        self._set_budgets(np.array([slot]))
 
     def step(self, actions: np.ndarray, setpoints: np.ndarray | None = None) -> StepOutput:
         """Apply one action per slot for one decision period (rooms without a ``live_slots``
@@ -335,7 +346,7 @@ class BatchedNavSim:
         self.steps += 1
         self.returns += reward
         terminated = goal | collided
-        truncated = (self.steps >= self.config.max_episode_steps) & ~terminated
+        truncated = (self.steps >= self.step_budget) & ~terminated
         return StepOutput(
             obs=self.observe(), reward=reward.astype(np.float32), terminated=terminated,
             truncated=truncated, goal=goal, collision=collided, terms=terms,

@@ -739,7 +739,8 @@ class MavlinkNavEnv(gym.Env):
             self.navigator.set_goal(goal)
         self._episode = {"room": room, "goal": goal, "start": pts[a].astype(np.float64),
                          "steps": 0, "return": 0.0, "path_m": 0.0, "interventions": 0,
-                         "radius": self.config.goal_radius_m or room.scenario.goal_radius_m}
+                         "radius": self.config.goal_radius_m or room.scenario.goal_radius_m,
+                         "budget": self.config.episode_steps(room.scenario, pts[a], goal)}
         obs, pos, _ = self._observe(t)
         self._episode["pos"] = pos
         self._episode["prev_distance"] = float(np.hypot(*(pos - goal)))
@@ -799,7 +800,7 @@ class MavlinkNavEnv(gym.Env):
         nav = self.navigator
         gave_up = (nav is not None and nav.unreachable_since_s is not None and not terminated
                    and t - nav.unreachable_since_s >= self.link_config.unreachable_timeout_s)
-        truncated = (ep["steps"] >= self.config.max_episode_steps or gave_up) and not terminated
+        truncated = (ep["steps"] >= ep["budget"] or gave_up) and not terminated
         info: dict[str, Any] = {
             "goal": goal, "collision": collided, "lost": lost, "timeout": truncated,
             "distance_m": distance, "heading_rad": heading,
