@@ -316,7 +316,11 @@ def _box_ranges(geometry: Geometry, pn, pe, dn, de, ws: _Workspace, out: np.ndar
 # per obstacle, which for a building of tens of obstacles seen by one or a few vehicles
 # (the evaluation flies one vehicle per building) is the whole cost: 2.5 -> 0.5 ms a scan.
 # Above it, obstacle by obstacle in cache-sized (B, N) arrays (faster for large batches).
-_STACK_MAX_ELEMENTS = 65_536
+# 32,768 elements (256 KB per (K, B, N) temporary): at 65,536 the paper-room's 4 boxes at
+# N = 256 and 36 beams (36,864) were stacked and their cast took 2.4 ms instead of 0.85 ms
+# (bench/sim.py, side by side); a pillar forest's 36 cylinders at N = 16 (20,736) stay
+# stacked (0.42 ms, 0.98 ms one by one). Both paths give the same ranges bit for bit.
+_STACK_MAX_ELEMENTS = 32_768
 
 
 def _box_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray) -> None:
