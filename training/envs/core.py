@@ -260,6 +260,9 @@ class BatchedNavSim:
     def _set_budgets(self, slots: np.ndarray) -> None:
         """Each slot's step budget for the episode (or leg) it starts
         (:meth:`NavEnvConfig.episode_steps`)."""
+        if self.config.step_budget == "fixed":  # training's: no path search per reset
+            self.step_budget[slots] = self.config.max_episode_steps
+            return
         for slot in np.atleast_1d(slots):
             self.step_budget[slot] = self.config.episode_steps(
                 self.scenarios[int(self.slot_room[slot])], self.start_ne_m[slot],
