@@ -4,7 +4,7 @@ loop flies the multicopter's table (sideways, backwards, fast turns) as the pape
 door:1: a wall across a 15 x 12 m room at north 7.5 m with one 1.0 m door at east 5.5-6.5
 m. From (3, 4) the goal (12, 8) lies behind it; the vehicle must go through the door, which
 the shield's former fixed 0.5 m centre distance made impassable (with the runtime's estimate,
-docs/runtime.md: up to 0.55 m/s centred).
+docs/runtime.md: up to 1.03 m/s centred).
 """
 
 from __future__ import annotations
