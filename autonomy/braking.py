@@ -224,6 +224,13 @@ class ResponseState:
                              None if self.setpoint_m_s is None else self.setpoint_m_s[rows])
 
 
+def _norm2(a: np.ndarray) -> np.ndarray:
+    """|a| over the last axis of (..., 2), kept as (..., 1): the sum of the two squares, as
+    ``np.linalg.norm`` computes it (the same bits) without its per-call overhead."""
+    x, y = a[..., :1], a[..., 1:]
+    return np.sqrt(x * x + y * y)
+
+
 def step_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndarray, dt: float,
                   config: BrakingConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One step ``dt`` of the velocity response (arrays (..., 2), any frame): setpoint
@@ -231,11 +238,11 @@ def step_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndar
     cfg = config
     e = sp - v
     a_sp = e / cfg.response_tau_s + integ
-    norm = np.linalg.norm(a_sp, axis=-1, keepdims=True)
+    norm = _norm2(a_sp)
     a_lim = a_sp * np.minimum(1.0, cfg.accel_max_m_s2 / np.maximum(norm, 1e-12))
     integ = integ + cfg.response_ki_1_s2 * (e - 2.0 * cfg.response_tau_s * (a_sp - a_lim)) * dt
     da = a_lim - thr
-    dn = np.linalg.norm(da, axis=-1, keepdims=True)
+    dn = _norm2(da)
     thr = thr + da * np.minimum(1.0, cfg.jerk_max_m_s3 * dt / np.maximum(dn, 1e-12))
     v = v + (thr - cfg.response_drag_1_s * v) * dt
     return v, thr, integ
@@ -287,7 +294,7 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
     out = np.empty((n, c, steps + 1, 2))
     out[:, :, 0] = 0.0
     speed = np.empty((n, c, steps + 1))
-    speed[:, :, 0] = np.linalg.norm(v, axis=-1)
+    speed[:, :, 0] = _norm2(v)[..., 0]
     decay = math.exp(-dt / cfg.drift_tau_s)
     for k in range(steps):
         drift = drift * decay
@@ -308,7 +315,7 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
         v, thr, integ = step_response(v, thr, integ, sp, dt, cfg)
         p = p + v * (dt * cfg.response_margin)
         out[:, :, k + 1] = p
-        speed[:, :, k + 1] = np.linalg.norm(v, axis=-1)
+        speed[:, :, k + 1] = _norm2(v)[..., 0]
     return (out, speed) if with_speed else out
 
 
@@ -320,35 +327,37 @@ def clearance_m(paths: np.ndarray, arcs: ScanArcs, within_m: float = math.inf,
     For a point inside an arc's circle the nearest point of the region behind the arc lies
     on the arc: | |p| - r | when the point's bearing is within the arc, else the distance to
     the nearer end. With ``within_m``, only distances below it are exact (an arc farther than
-    the path's reach plus ``within_m`` is left out; the result is then >= within_m)."""
-    n, c = paths.shape[:2]
+    the path's reach plus ``within_m`` is left out; the result is then >= within_m).
+
+    Computed as squared distances from projections: with ``u`` a unit vector, ``|p - r u|^2
+    = |p|^2 + r^2 - 2 r (p . u)``; the bearing is within the arc when ``p . u_centre >= |p|
+    cos(half width)``, and the nearer end is the one with the larger projection. One batched
+    matrix product gives every point's projections on every arc's centre and ends."""
+    n, c, k = paths.shape[:3]
     out = np.full((n, c), np.inf)
-    reach = np.hypot(paths[..., 0], paths[..., 1]).max(axis=(1, 2))  # (N,)
+    px, py = paths[..., 0], paths[..., 1]
+    rho2 = px * px + py * py  # (N, C, K)
+    reach = np.sqrt(rho2.max(axis=(1, 2)))  # (N,)
     relevant = np.isfinite(arcs.range_m) & (arcs.range_m <= reach[:, None] + within_m)
     counts = relevant.sum(axis=1)
     m = int(counts.max(initial=0))
     if m == 0:
         return out
-    # the relevant arcs of each row first, padded with inf ranges
+    # the relevant arcs of each row first; padding arcs lie far beyond every point
     order = np.argsort(~relevant, axis=1, kind="stable")[:, :m]
     take = np.take_along_axis
-    b = take(arcs.bearing_rad, order, axis=1)[:, None, None, :]  # (N, 1, 1, M)
-    r = np.where(take(relevant, order, axis=1), take(arcs.range_m, order, axis=1), np.inf)
-    r = r[:, None, None, :]
-    hw = take(arcs.half_width_rad, order, axis=1)[:, None, None, :]
-    px, py = paths[..., 0][..., None], paths[..., 1][..., None]  # (N, C, K, 1)
-    rho = np.hypot(px, py)
-    phi = np.arctan2(py, px)
-    inside = np.abs(np.mod(phi - b + math.pi, 2 * math.pi) - math.pi) <= hw
-    with np.errstate(invalid="ignore"):
-        radial = np.abs(rho - r)
-        ends = None
-        for sign in (-1.0, 1.0):
-            ang = b + sign * hw
-            dist = np.hypot(px - r * np.cos(ang), py - r * np.sin(ang))
-            ends = dist if ends is None else np.minimum(ends, dist)
-        d = np.where(inside, radial, ends)
-    d = np.where(np.isfinite(r), d, np.inf).min(axis=3)
+    b = take(arcs.bearing_rad, order, axis=1)  # (N, M)
+    hw = take(arcs.half_width_rad, order, axis=1)
+    r = np.where(take(relevant, order, axis=1), take(arcs.range_m, order, axis=1), 1e30)
+    ang = np.concatenate([b, b - hw, b + hw], axis=1)
+    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)  # (N, 2, 3M)
+    proj = np.matmul(paths.reshape(n, c * k, 2), dirs)  # (N, CK, 3M)
+    rho = np.sqrt(rho2).reshape(n, c * k, 1)
+    inside = proj[..., :m] >= rho * np.cos(hw)[:, None, :]
+    nearest = np.where(inside, rho, np.maximum(proj[..., m:2 * m], proj[..., 2 * m:]))
+    q = (r * r)[:, None, :] - (2.0 * r)[:, None, :] * nearest
+    d = np.sqrt(np.maximum(rho2.reshape(n, c * k) + q.min(axis=2), 0.0)).reshape(n, c, k)
+    d[counts == 0] = np.inf
     if extra_m is not None:
         d = d - extra_m
     return d.min(axis=2)
@@ -397,8 +406,13 @@ def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseSt
         # the yaw response brackets: as fitted (lag, limited acceleration) and the asked
         # rate at once (a real PX4 turns faster than the SIH fit); the worse path counts.
         # "At once" is a present rate equal to the asked one (the lag then has nothing to do)
+        # (per vehicle: one whose rate is already within 0.05 rad/s of the asked one keeps
+        # its own, so a vehicle's verdict does not depend on the others in the batch)
+        present = np.asarray(state.yaw_rate_rad_s, dtype=np.float64).reshape(-1)
         variants.append(ResponseState(state.vel_m_s, state.thrust_m_s2, state.integral_m_s2,
-                                      state.drift_m_s, rate_n.copy(), state.setpoint_m_s))
+                                      state.drift_m_s,
+                                      np.where(np.abs(rate_n - present) > 0.05, rate_n, present),
+                                      state.setpoint_m_s))
     # every variant in one prediction (vehicles stacked): the prediction's time loop is the
     # shield's cost, not the width of its arrays
     k = len(variants)
@@ -462,48 +476,56 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
         return BrakingVerdicts(out_speed, out_clear, limited, out_right, out_slide)
     sub, st, r = arcs.take(near), state.take(near), rate[near]
     within = float(min_d[near].max())
-    speeds = asked[near, None] * fractions[None, :]
-    offs = np.repeat(dirn[near, None], fractions.size, axis=1)
-    slides = cfg.guide_angle_rad > 0
-    if slides:
-        # the slide candidates in the same prediction (one time loop for all candidates):
-        # they are used only where the asked speed is cut, but predicting them costs less
-        # than a second loop
-        angles = np.array([0.5, -0.5, 1.0, -1.0]) * cfg.guide_angle_rad
-        c_ang = np.repeat(angles, fractions.size)
-        c_frac = np.tile(fractions, angles.size)
-        sp_all = np.concatenate([speeds, asked[near, None] * c_frac[None, :]], axis=1)
-        off_all = np.concatenate([offs, dirn[near, None] + c_ang[None, :]], axis=1)
-        paths, extra, clear_all = clearance_with_drift(sp_all, r, st, sub, cfg, off_all,
-                                                       within)
-        f = fractions.size
-        paths, extra, clear = paths[:, :f], extra[:, :f], clear_all[:, :f]
-    else:
-        paths, extra, clear = clearance_with_drift(speeds, r, st, sub, cfg, offs, within)
     # already closer than min_distance_m to something: a path may not come closer than now
     start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, within)[:, 0]
     need = np.minimum(min_d[near], start - 0.01)[:, None]
-    ok = clear >= need
-    first_ok = np.where(ok.any(axis=1), ok.argmax(axis=1), speeds.shape[1] - 1)
+    # the asked setpoint first, alone: most vehicles fly it as asked, and only the others
+    # need the slower and the sliding candidates (the verdicts are those of predicting
+    # every candidate of every vehicle at once: each vehicle's prediction is its own)
+    paths, extra, asked_clear = clearance_with_drift(asked[near, None], r, st, sub, cfg,
+                                                     dirn[near, None], within)
     nd_arcs = ScanArcs(sub.bearing_rad, np.where(sub.no_data, sub.range_m, np.inf), sub.no_data,
                        sub.half_width_rad)
-    nd_clear = clearance_m(paths[:, :1], nd_arcs, within + float(extra.max(initial=0.0)),
-                           extra[:, :1])[:, 0]
-    best = speeds[np.arange(near.size), first_ok]
+    nd_clear = clearance_m(paths, nd_arcs, within + float(extra.max(initial=0.0)), extra)[:, 0]
+    ok_asked = asked_clear[:, 0] >= need[:, 0]
+    last = fractions.size - 1  # the zero speed
+    first_ok = np.where(ok_asked, 0, last)
+    best = np.where(ok_asked, asked[near], 0.0)
+    best_clear = asked_clear[:, 0].copy()  # a hover's candidates all fly its own path
     offset = np.zeros(near.size)
-    best_clear = clear[np.arange(near.size), first_ok]
-    cut = np.flatnonzero(first_ok > 0)
-    if slides and cut.size:
-        sp2 = asked[near[cut], None] * c_frac[None, :]
-        clear2 = clear_all[cut, f:]
-        gain = np.where(clear2 >= need[cut], sp2 * np.cos(c_ang)[None, :], -1.0)
-        pick = gain.argmax(axis=1)
-        rows = np.arange(cut.size)
-        better = gain[rows, pick] > best[cut] + 0.05 * asked[near[cut]]
-        for j in np.flatnonzero(better):
-            jj = cut[j]
-            best[jj], offset[jj] = sp2[j, pick[j]], c_ang[pick[j]]
-            best_clear[jj] = clear2[j, pick[j]]
+    redo = np.flatnonzero(~ok_asked & (asked[near] > 0.0))
+    slides = cfg.guide_angle_rad > 0
+    if redo.size:
+        rows_n = near[redo]
+        speeds = asked[rows_n, None] * fractions[None, 1:]
+        offs = np.repeat(dirn[rows_n, None], last, axis=1)
+        if slides:
+            # the slide candidates in the same prediction (one time loop for all of them)
+            angles = np.array([0.5, -0.5, 1.0, -1.0]) * cfg.guide_angle_rad
+            c_ang = np.repeat(angles, fractions.size)
+            c_frac = np.tile(fractions, angles.size)
+            speeds = np.concatenate([speeds, asked[rows_n, None] * c_frac[None, :]], axis=1)
+            offs = np.concatenate([offs, dirn[rows_n, None] + c_ang[None, :]], axis=1)
+        _, _, clear_all = clearance_with_drift(speeds, r[redo], st.take(redo), sub.take(redo),
+                                               cfg, offs, within)
+        clear = np.concatenate([asked_clear[redo], clear_all[:, :last]], axis=1)
+        ok = clear >= need[redo]
+        k = np.where(ok.any(axis=1), ok.argmax(axis=1), last)
+        rows = np.arange(redo.size)
+        first_ok[redo] = k
+        best[redo] = asked[rows_n] * fractions[k]
+        best_clear[redo] = clear[rows, k]
+        if slides:
+            # cut (k > 0 here): slide where that makes more progress along the asked way
+            sp2 = asked[rows_n, None] * c_frac[None, :]
+            clear2 = clear_all[:, last:]
+            gain = np.where(clear2 >= need[redo], sp2 * np.cos(c_ang)[None, :], -1.0)
+            pick = gain.argmax(axis=1)
+            better = gain[rows, pick] > best[redo] + 0.05 * asked[rows_n]
+            for j in np.flatnonzero(better):
+                jj = redo[j]
+                best[jj], offset[jj] = sp2[j, pick[j]], c_ang[pick[j]]
+                best_clear[jj] = clear2[j, pick[j]]
     for j, i in enumerate(near):
         heading = dirn[i] + offset[j]
         f, r = best[j] * math.cos(heading), best[j] * math.sin(heading)
@@ -511,6 +533,6 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
         out_right[i] = 0.0 if abs(r) < 1e-12 else r
         out_slide[i] = offset[j]
         out_clear[i] = best_clear[j]
-        if first_ok[j] > 0 or not ok[j, 0]:
+        if first_ok[j] > 0 or not ok_asked[j]:
             limited[i] = "no_data" if nd_clear[j] < need[j, 0] else "obstacle"
     return BrakingVerdicts(out_speed, out_clear, limited, out_right, out_slide)

@@ -17,6 +17,15 @@ Layout of one observation row (float32), see ``ObservationSpec``::
     [heading_rad / pi, clip(distance_m / distance_scale_m, 0, distance_clip),
      beam_0_m / max_range_m, ..., beam_{B-1}_m / max_range_m]
 
+Version 2 (a multicopter's local controller) appends the estimated velocity in the body
+frame, which a policy flying 2 m/s with a 0.6 s velocity lag cannot infer from one scan::
+
+    [..., clip(v_forward_m_s / velocity_scale_m_s, +-velocity_clip),
+          clip(v_right_m_s / velocity_scale_m_s, +-velocity_clip)]
+
+``v_forward`` / ``v_right`` are the horizontal velocity (local NED, ``vel_ne_m_s``)
+rotated into the body FRD frame by the yaw: + forward, + to the right.
+
 Heading is ``wrap(bearing_to_goal - yaw)`` in [-pi, pi], positive = goal to the right.
 Beam j looks ``j * 360 / B`` degrees clockwise from forward.
 
@@ -49,7 +58,7 @@ from typing import Any
 import numpy as np
 
 OBSERVATION_JSON_KIND = "uavnav.observation"
-SUPPORTED_VERSIONS = (1,)
+SUPPORTED_VERSIONS = (1, 2)
 UINT16_UNKNOWN = 65535
 UNKNOWN_BEAM_RANGE_M = 0.0
 POOLING_RULE = "min over sectors whose centre lies in the closed beam window; unknown ignored"
@@ -64,7 +73,11 @@ class ObservationSpec:
     max_range_m: lidar range the policy is trained with; beams are range_m / max_range_m.
     distance_scale_m, distance_clip: the goal distance enters as
         clip(distance_m / distance_scale_m, 0, distance_clip).
-    version: layout version (1 = the layout in the module docstring).
+    version: layout version (1 = the layout in the module docstring; 2 = version 1 plus
+        the body-frame velocity).
+    velocity_scale_m_s, velocity_clip: version 2's velocity enters as
+        clip(v_m_s / velocity_scale_m_s, -velocity_clip, velocity_clip) (2 m/s: the
+        holonomic table's top speed reads 1).
     """
 
     num_beams: int = 36
@@ -72,13 +85,16 @@ class ObservationSpec:
     distance_scale_m: float = 30.0
     distance_clip: float = 2.0
     version: int = 1
+    velocity_scale_m_s: float = 2.0
+    velocity_clip: float = 1.5
 
     def __post_init__(self) -> None:
         if isinstance(self.num_beams, bool) or not isinstance(self.num_beams, int | np.integer):
             raise ValueError(f"num_beams must be an integer, got {self.num_beams!r}")
         if not 1 <= int(self.num_beams) <= 3600:
             raise ValueError(f"num_beams must be in [1, 3600], got {self.num_beams}")
-        for name in ("max_range_m", "distance_scale_m", "distance_clip"):
+        for name in ("max_range_m", "distance_scale_m", "distance_clip", "velocity_scale_m_s",
+                     "velocity_clip"):
             value = float(getattr(self, name))
             if not math.isfinite(value) or value <= 0.0:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
@@ -90,36 +106,57 @@ class ObservationSpec:
                 f"(this code reads versions {SUPPORTED_VERSIONS})"
             )
 
+    @property
+    def has_velocity(self) -> bool:
+        """True when the row ends with the body-frame velocity (version 2)."""
+        return self.version >= 2
+
     def size(self) -> int:
-        """Length of one observation row: heading, distance, B beams."""
-        return 2 + self.num_beams
+        """Length of one observation row: heading, distance, B beams (and, version 2, the
+        forward and right velocity)."""
+        return 2 + self.num_beams + (2 if self.has_velocity else 0)
 
     def low(self) -> np.ndarray:
         """Lower bounds (float32, shape (size,)) for a Box space."""
         lo = np.zeros(self.size(), dtype=np.float32)
         lo[0] = -1.0
+        if self.has_velocity:
+            lo[-2:] = -self.velocity_clip
         return lo
 
     def high(self) -> np.ndarray:
         """Upper bounds (float32, shape (size,)) for a Box space."""
         hi = np.ones(self.size(), dtype=np.float32)
         hi[1] = self.distance_clip
+        if self.has_velocity:
+            hi[-2:] = self.velocity_clip
         return hi
+
+    def _layout(self) -> list[str]:
+        out = ["heading_rad/pi", "clip(distance_m/distance_scale_m)", "beams_m/max_range_m"]
+        if self.has_velocity:
+            out.append("clip(body_velocity_m_s/velocity_scale_m_s) [forward, right]")
+        return out
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready description, including the fixed pooling rules it depends on."""
-        return {
+        out = {
             "kind": OBSERVATION_JSON_KIND,
             "version": self.version,
             "num_beams": self.num_beams,
             "max_range_m": self.max_range_m,
             "distance_scale_m": self.distance_scale_m,
             "distance_clip": self.distance_clip,
-            "layout": ["heading_rad/pi", "clip(distance_m/distance_scale_m)", "beams_m/max_range_m"],
+            "layout": self._layout(),
             "beam_centres": "j*360/num_beams deg clockwise from forward",
             "pooling": POOLING_RULE,
             "unknown_beam_range_m": UNKNOWN_BEAM_RANGE_M,
         }
+        if self.has_velocity:
+            out["velocity_scale_m_s"] = self.velocity_scale_m_s
+            out["velocity_clip"] = self.velocity_clip
+            out["velocity_frame"] = "body FRD: + forward, + right"
+        return out
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> ObservationSpec:
@@ -135,15 +172,23 @@ class ObservationSpec:
                                "distance_clip") if k not in data]
         if missing:
             raise ValueError(f"observation spec JSON lacks {missing}")
+        extra = {}
+        if data["version"] == 2:
+            missing = [k for k in ("velocity_scale_m_s", "velocity_clip") if k not in data]
+            if missing:
+                raise ValueError(f"observation spec JSON (version 2) lacks {missing}")
+            extra = {k: data[k] for k in ("velocity_scale_m_s", "velocity_clip")}
         spec = cls(
             num_beams=data["num_beams"],
             max_range_m=data["max_range_m"],
             distance_scale_m=data["distance_scale_m"],
             distance_clip=data["distance_clip"],
             version=data["version"],
+            **extra,
         )
         reference = spec.to_json()
-        for key in ("layout", "beam_centres", "pooling", "unknown_beam_range_m"):
+        for key in ("layout", "beam_centres", "pooling", "unknown_beam_range_m",
+                    "velocity_frame"):
             if key in data and data[key] != reference[key]:
                 raise ValueError(
                     f"observation spec JSON {key!r} is {data[key]!r}, but this code builds "
@@ -155,7 +200,10 @@ class ObservationSpec:
         """None when ``other`` builds the same observation, else which field differs."""
         if not isinstance(other, ObservationSpec):
             return f"expected an ObservationSpec, got {type(other).__name__}"
-        for name in ("version", "num_beams", "max_range_m", "distance_scale_m", "distance_clip"):
+        for name in ("version", "num_beams", "max_range_m", "distance_scale_m", "distance_clip",
+                     "velocity_scale_m_s", "velocity_clip"):
+            if name.startswith("velocity") and not self.has_velocity:
+                continue
             mine, theirs = getattr(self, name), getattr(other, name)
             if abs(float(mine) - float(theirs)) > tol:
                 return f"observation {name} differs: {theirs} vs expected {mine}"
@@ -318,12 +366,14 @@ def build_observation(
     angle_offset_deg: float,
     min_distance_cm: float,
     max_distance_cm: float,
+    vel_ne_m_s: Any = None,
 ) -> np.ndarray:
     """Policy input rows, (N, spec.size()) float32, layout in the module docstring.
 
     Shapes: ``pos_ne_m`` (N, 2) or (2,) for one vehicle; ``yaw_rad`` (N,) or scalar;
-    ``goal_ne_m`` (N, 2) or (2,) shared; ``distances_cm`` (N, S) or (S,).
-    Every value lies within ``spec.low()`` / ``spec.high()``.
+    ``goal_ne_m`` (N, 2) or (2,) shared; ``distances_cm`` (N, S) or (S,); ``vel_ne_m_s``
+    (N, 2) or (2,): the estimated horizontal velocity [north, east] m/s, needed (only) by a
+    version-2 spec. Every value lies within ``spec.low()`` / ``spec.high()``.
     """
     if not isinstance(spec, ObservationSpec):
         raise ValueError(f"spec must be an ObservationSpec, got {type(spec).__name__}")
@@ -348,6 +398,19 @@ def build_observation(
         d, increment_deg, angle_offset_deg, min_distance_cm, max_distance_cm,
         spec.num_beams, spec.max_range_m,
     )
-    out[:, 2:] = beams / np.float32(spec.max_range_m)
-    np.clip(out[:, 2:], 0.0, 1.0, out=out[:, 2:])
+    b = 2 + spec.num_beams
+    out[:, 2:b] = beams / np.float32(spec.max_range_m)
+    np.clip(out[:, 2:b], 0.0, 1.0, out=out[:, 2:b])
+    if spec.has_velocity:
+        if vel_ne_m_s is None:
+            raise ValueError(
+                "this observation (version 2) carries the vehicle's velocity: pass vel_ne_m_s "
+                "(the estimate's [north, east] m/s)")
+        vel = _as_positions("vel_ne_m_s", vel_ne_m_s, n)
+        if not np.isfinite(vel).all():
+            raise ValueError("vel_ne_m_s must be finite (check the estimator)")
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        body = np.column_stack([c * vel[:, 0] + s_ * vel[:, 1], -s_ * vel[:, 0] + c * vel[:, 1]])
+        out[:, b:] = np.clip(body / spec.velocity_scale_m_s, -spec.velocity_clip,
+                             spec.velocity_clip)
     return out

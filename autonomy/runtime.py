@@ -574,7 +574,8 @@ class PolicyRuntime:
                 if target is not None:
                     obs = build_observation(spec.observation, np.array(pos), yaw,
                                             np.array(target), sc.distances_cm, sc.increment_deg,
-                                            sc.angle_offset_deg, min_cm, sc.max_distance_cm)[0]
+                                            sc.angle_offset_deg, min_cm, sc.max_distance_cm,
+                                            vel_ne_m_s=np.array(vel))[0]
                     action = int(self.policy.act(obs, deterministic=not stochastic,
                                                  rng=self._recovery_rng))
                     fwd, right, rate = spec.actions.to_frd(action)

@@ -286,6 +286,7 @@ class SafetyShield:
 
     config: SafetyConfig = field(default_factory=SafetyConfig)
     counts: Counter = field(default_factory=Counter)
+    log_interventions: bool = True  # False: only counted (a training run's shields)
     _active: frozenset = field(default_factory=frozenset)
     # observer of the autopilot's velocity controller: (t, v, thrust, integral, setpoint)
     # in the local NE frame at the last decision
@@ -366,7 +367,7 @@ class SafetyShield:
         names = tuple(n for n, _ in found)
         for name, reason in found:
             self.counts[name] += 1
-            if name not in self._active:
+            if name not in self._active and self.log_interventions:
                 log.warning("safety intervention %s at t=%.2f s: %s", name, s.t_s, reason)
         self._active = frozenset(names)
         self._remember(s, fwd, right)

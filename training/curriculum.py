@@ -24,6 +24,7 @@ class Stage:
     min_iterations: int = 0
     max_iterations: int | None = None
     subgoals: str = "goal"  # what the policy flies to: NavEnvConfig.subgoals
+    shield: bool = False  # the braking shield in the loop: NavEnvConfig.shield
 
     def __post_init__(self) -> None:
         if self.subgoals not in ("goal", "route"):
@@ -41,7 +42,7 @@ class Stage:
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in (
             "name", "scenario", "iterations", "promote_goal_rate", "min_iterations",
-            "max_iterations", "subgoals")}
+            "max_iterations", "subgoals", "shield")}
 
     @classmethod
     def from_json(cls, d: dict) -> Stage:
@@ -65,6 +66,11 @@ class Curriculum:
             raise ValueError(f"stages {routed} fly route subgoals, which only the fast "
                              f"Stable-Baselines3 trainer simulates ({where} does not): train "
                              "them with --mode fast --backend sb3")
+        shielded = [s.name for s in self.stages if s.shield]
+        if shielded:
+            raise ValueError(f"stages {shielded} fly with the shield in the loop, which only "
+                             f"the fast Stable-Baselines3 trainer simulates ({where} does "
+                             "not): train them with --mode fast --backend sb3")
 
     @property
     def fixed_iterations(self) -> int | None:
@@ -141,6 +147,12 @@ class CurriculumState:
         if (st.finished and st.stage_index == len(curriculum.stages) - 1
                 and last.iterations is not None and st.iteration_in_stage < last.iterations):
             st.finished = False  # the last stage was made longer: the run goes on in it
+        if st.finished and st.stage_index < len(curriculum.stages) - 1:
+            # stages were added after the one the run finished: it goes on with the next
+            st.stage_index += 1
+            st.iteration_in_stage = 0
+            st._recent.clear()
+            st.finished = False
         return st
 
 

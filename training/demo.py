@@ -44,7 +44,8 @@ def run_fast_demo(bundle: str, out_dir: str, scenario: str = "paper-room",
     cfg = NavEnvConfig(scenario=scenario, lidar_beams=spec.observation.num_beams,
                        lidar_range_m=spec.observation.max_range_m,
                        decision_period_s=spec.decision_period_s, max_episode_steps=10**9,
-                       actions=spec.actions, lidar_rays_per_beam=spec.lidar_rays_per_beam)
+                       actions=spec.actions, lidar_rays_per_beam=spec.lidar_rays_per_beam,
+                       observation_version=spec.observation.version)
     sim = BatchedNavSim(cfg, 1)
     sim.seed(0)
     out = Path(out_dir)

@@ -57,6 +57,8 @@ class Preset:
     actions: ActionSpace = PAPER_ACTIONS
     # rays per lidar beam in the fast env (the beam reports the nearest; the bundle records it)
     lidar_rays_per_beam: int = 1
+    # the observation layout (autonomy.observation): 1 the study's, 2 with the body velocity
+    observation_version: int = 1
 
 
 PAPER_PRESET = Preset(
@@ -117,15 +119,24 @@ HOLONOMIC_PRESET = replace(
     name="holonomic",
     actions=HOLONOMIC_ACTIONS,
     lidar_rays_per_beam=3,
+    observation_version=2,
     curriculum=Curriculum((
         *FAST_PRESET.curriculum.stages,
-        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=250, subgoals="route"),
+        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=300, subgoals="route"),
+        # the same rooms with the braking shield in the loop: the policy learns the margin it
+        # is flown with (where the shield stops or slides it, and that a cut setpoint earns
+        # only the speed flown)
+        Stage("buildings-shielded", f"{BUILDING_POOL},{DOOR_POOL}", iterations=100,
+              subgoals="route", shield=True),
     )),
     description="the building preset's curriculum for a multicopter: the holonomic action "
     "table (16 body-frame directions x 0.5/1/2 m/s and hover, x -1/0/1 rad/s), its last "
     "stage also flying the door benchmark's rooms (0.8-1.0 m doors); a dense lidar (3 rays per "
     "10 deg beam, the nearest reported: what `uavnav sim` and a real 2-D lidar give), so that "
-    "thin obstacles are seen from far enough to brake from 2 m/s",
+    "thin obstacles are seen from far enough to brake from 2 m/s; the observation's version 2 "
+    "(the body-frame velocity appended: a policy flying 2 m/s with a 0.6 s velocity lag cannot "
+    "tell from one scan whether it can still stop); 300 iterations in buildings and door "
+    "rooms, then 100 more there with the braking shield in the loop",
 )
 
 PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET, HOLONOMIC_PRESET)}

@@ -143,6 +143,7 @@ class Trainer:
         return NavEnvConfig(scenario=scenario, reward_model=self.config.reward_model,
                             actions=self.preset.actions,
                             lidar_rays_per_beam=self.preset.lidar_rays_per_beam,
+                            observation_version=self.preset.observation_version,
                             decision_period_s=self.preset.decision_period_s,
                             max_episode_steps=self.preset.max_episode_steps,
                             subgoal_lookahead_m=hi,
@@ -165,11 +166,11 @@ class Trainer:
                                 kl_target=p.kl_target, vf_clip=p.vf_clip, **kwargs)
         return KLPenaltyPPO("MlpPolicy", env, kl_coeff=0.0, vf_clip=None, **kwargs)
 
-    def _make_env(self, scenario: str, seed: int, subgoals: str = "goal"):
+    def _make_env(self, scenario: str, seed: int, subgoals: str = "goal", shield: bool = False):
         """(the env PPO's env wraps, the env PPO learns on) for a stage's rooms."""
         p = self.preset.ppo
-        base = IndoorNavVecEnv(replace(self._env_config(scenario), subgoals=subgoals),
-                               p.num_envs, seed=seed)
+        base = IndoorNavVecEnv(replace(self._env_config(scenario), subgoals=subgoals,
+                                       shield=shield), p.num_envs, seed=seed)
         return base, (_ScaleReward(base, p.reward_scale) if p.reward_scale != 1.0 else base)
 
     def _before_iteration(self, base_env, env, model, iteration: int) -> None:
@@ -391,9 +392,13 @@ class Trainer:
 
 
 def _subgoal_kwargs(stage) -> dict:
-    """``subgoals=`` for a route stage's env, nothing for the study's task (the in-the-loop
-    envs take no such argument; their trainer refuses route stages)."""
-    return {"subgoals": stage.subgoals} if stage.subgoals != "goal" else {}
+    """``subgoals=`` for a route stage's env and ``shield=True`` for a stage with the shield
+    in the loop, nothing for the study's task (the in-the-loop envs take no such argument;
+    their trainer refuses route and shield stages)."""
+    out: dict = {"subgoals": stage.subgoals} if stage.subgoals != "goal" else {}
+    if getattr(stage, "shield", False):
+        out["shield"] = True
+    return out
 
 
 def _jsonable(d: dict) -> dict:

@@ -94,7 +94,8 @@ class MavlinkTrainer(Trainer):
     def _check_init(self) -> Policy:
         """Load ``init_bundle`` and check it fits this run (before any simulator starts)."""
         cfg = self._env_config("paper-room")
-        obs = ObservationSpec(num_beams=cfg.lidar_beams, max_range_m=cfg.lidar_range_m)
+        obs = ObservationSpec(num_beams=cfg.lidar_beams, max_range_m=cfg.lidar_range_m,
+                              version=cfg.observation_version)
         path = self.settings.init_bundle
         policy = Policy.load(path, expect_observation=obs, expect_actions=PAPER_ACTIONS,
                              expect_decision_period_s=self.preset.decision_period_s)

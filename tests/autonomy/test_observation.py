@@ -284,6 +284,35 @@ def test_observation_rejects_mismatched_batches_and_non_finite_poses():
         )
 
 
+def test_version_2_appends_the_body_frame_velocity():
+    spec = ObservationSpec(version=2)
+    assert spec.size() == 40
+    d = np.full((3, 72), 500, dtype=np.uint16)
+    pos, goal = np.zeros((3, 2)), np.array([10.0, 0.0])
+    # north-facing flying north; east-facing flying north (= to its left); south-west-facing
+    # flying 4 m/s north-east (backwards, beyond the clip)
+    yaw = np.array([0.0, math.pi / 2, -3 * math.pi / 4])
+    vel = np.array([[1.0, 0.0], [1.0, 0.0], [4.0 / math.sqrt(2), 4.0 / math.sqrt(2)]])
+    obs = build_observation(spec, pos, yaw, goal, d, 5.0, 0.0, 20, 1000, vel_ne_m_s=vel)
+    v1 = build_observation(ObservationSpec(), pos, yaw, goal, d, 5.0, 0.0, 20, 1000)
+    np.testing.assert_array_equal(obs[:, :38], v1)  # version 1's layout first, unchanged
+    np.testing.assert_allclose(obs[0, 38:], [0.5, 0.0], atol=1e-7)  # 1 m/s forward / 2 m/s
+    np.testing.assert_allclose(obs[1, 38:], [0.0, -0.5], atol=1e-7)  # north is to its left
+    np.testing.assert_allclose(obs[2, 38:], [-1.5, 0.0], atol=1e-6)  # -2 clipped to -1.5
+    lo, hi = spec.low(), spec.high()
+    assert np.all(obs >= lo) and np.all(obs <= hi) and lo[-1] == -1.5 and hi[-1] == 1.5
+
+
+def test_version_2_needs_a_finite_velocity():
+    spec = ObservationSpec(version=2)
+    d = np.full((1, 72), 500, dtype=np.uint16)
+    with pytest.raises(ValueError, match="vel_ne_m_s"):
+        build_observation(spec, np.zeros((1, 2)), np.zeros(1), np.ones(2), d, 5.0, 0.0, 20, 1000)
+    with pytest.raises(ValueError, match="finite"):
+        build_observation(spec, np.zeros((1, 2)), np.zeros(1), np.ones(2), d, 5.0, 0.0, 20, 1000,
+                          vel_ne_m_s=np.array([[np.nan, 0.0]]))
+
+
 # ----------------------------------------------------------------------------- spec
 
 
@@ -293,6 +322,21 @@ def test_spec_json_round_trip():
     assert back == spec and back.size() == 74
     assert spec.describe_mismatch(back) is None
     assert "num_beams" in ObservationSpec().describe_mismatch(spec)
+
+
+def test_version_2_spec_json_round_trip_and_mismatch():
+    spec = ObservationSpec(version=2, velocity_scale_m_s=1.5)
+    data = json.loads(json.dumps(spec.to_json()))
+    assert data["velocity_frame"] == "body FRD: + forward, + right"
+    back = ObservationSpec.from_json(data)
+    assert back == spec and back.size() == 40
+    assert "version" in ObservationSpec().describe_mismatch(spec)
+    assert "velocity_scale_m_s" in ObservationSpec(version=2).describe_mismatch(spec)
+    lacking = {k: v for k, v in data.items() if k != "velocity_clip"}
+    with pytest.raises(ValueError, match="velocity_clip"):
+        ObservationSpec.from_json(lacking)
+    with pytest.raises(ValueError, match="velocity_frame"):
+        ObservationSpec.from_json({**data, "velocity_frame": "local NED"})
 
 
 def test_spec_json_refuses_other_rules():
@@ -312,7 +356,8 @@ def test_spec_json_refuses_other_rules():
 @pytest.mark.parametrize(
     "kwargs",
     [{"num_beams": 0}, {"num_beams": 2.5}, {"max_range_m": 0.0}, {"distance_scale_m": -1.0},
-     {"distance_clip": float("inf")}, {"version": 2}],
+     {"distance_clip": float("inf")}, {"version": 3}, {"version": 2, "velocity_scale_m_s": 0.0},
+     {"version": 2, "velocity_clip": -1.0}],
 )
 def test_spec_rejects_bad_values(kwargs):
     with pytest.raises(ValueError):

@@ -79,3 +79,28 @@ def test_a_finished_run_resumes_when_its_last_stage_is_made_longer():
     assert again.finished
     # the same length: still finished
     assert CurriculumState.from_json(short, st.to_json()).finished
+
+
+def test_a_finished_run_goes_on_with_a_stage_added_after_its_last():
+    short = Curriculum((Stage("a", "empty-room", iterations=2),))
+    st = CurriculumState(short)
+    st.record(0.5)
+    st.record(0.5)
+    assert st.finished
+    extended = Curriculum((short.stages[0],
+                           Stage("b", "paper-room", iterations=3, shield=True)))
+    again = CurriculumState.from_json(extended, st.to_json())
+    assert not again.finished and again.stage.name == "b" and again.iteration_in_stage == 0
+    assert again.moving_average() is None
+    for _ in range(3):
+        again.record(0.5)
+    assert again.finished
+
+
+def test_shield_stages_round_trip_and_are_refused_where_not_simulated():
+    stage = Stage("s", "paper-room", iterations=3, shield=True)
+    assert Stage.from_json(stage.to_json()) == stage
+    assert Stage.from_json({k: v for k, v in stage.to_json().items() if k != "shield"}).shield \
+        is False  # a bundle's spec written before the field
+    with pytest.raises(ValueError, match="shield in the loop.*--mode fast --backend sb3"):
+        Curriculum((stage,)).require_goal_subgoals("the RLlib backend")

@@ -233,3 +233,63 @@ def test_rooms_without_a_live_slot_stand_still_and_the_others_fly_as_before():
     assert (trail2[:, ~live] == trail2[0, ~live]).all()  # the other room stands still...
     assert (scans2[:, ~live] == scans2[0, ~live]).all()  # ...and is not scanned again
     assert not (trail[:, ~live] == trail[0, ~live]).all()  # (without: it flies)
+
+
+def _holonomic_action(forward_m_s: float, right_m_s: float) -> int:
+    """The holonomic table's index of (forward, right) without yaw."""
+    from autonomy.actions import HOLONOMIC_ACTIONS
+
+    t = HOLONOMIC_ACTIONS.frd_table
+    hits = np.flatnonzero(np.isclose(t[:, 0], forward_m_s, atol=1e-9)
+                          & np.isclose(t[:, 1], right_m_s, atol=1e-9) & (t[:, 2] == 0.0))
+    assert hits.size == 1
+    return int(hits[0])
+
+
+def test_the_shield_in_the_loop_keeps_a_charging_vehicle_off_the_walls():
+    """Without the shield, flying 2 m/s straight ahead (the holonomic table) ends in walls;
+    with ``shield=True`` the same actions are cut, nobody collides, the interventions are
+    counted, and the reward's speed is the setpoint flown (a stop earns no +5 v)."""
+    from autonomy.actions import HOLONOMIC_ACTIONS
+
+    forward_2 = _holonomic_action(2.0, 0.0)
+    assert tuple(HOLONOMIC_ACTIONS.frd_table[forward_2]) == (2.0, 0.0, 0.0)
+    outcome = {}
+    for shield in (False, True):
+        venv = IndoorNavVecEnv(NavEnvConfig(scenario="paper-room", actions=HOLONOMIC_ACTIONS,
+                                            shield=shield), num_envs=16, seed=3)
+        venv.reset()
+        reasons, heading_terms = [], []
+        for _ in range(40):
+            venv.step_async(np.full(16, forward_2))
+            _, _, _, infos = venv.step_wait()
+            reasons += [i["reason"] for i in infos if "reason" in i]
+            heading_terms += [i["reward_terms"]["progress_heading"] for i in infos]
+        outcome[shield] = (reasons.count("collision"), venv.interventions, heading_terms)
+    assert outcome[False][0] >= 8 and outcome[False][1] == {}
+    collisions, interventions, heading_terms = outcome[True]
+    assert collisions == 0
+    assert interventions.get("obstacle_stop", 0) + interventions.get("obstacle_slow", 0) > 0
+    # aligned at 2 m/s asked earns +10; a stopped or cut setpoint earns less
+    assert min(heading_terms) < 10.0 - 1e-9
+
+
+def test_the_velocity_observation_reads_the_body_frame_velocity():
+    from autonomy.actions import HOLONOMIC_ACTIONS
+
+    right_1 = _holonomic_action(0.0, 1.0)
+    venv = IndoorNavVecEnv(NavEnvConfig(scenario="empty-room", actions=HOLONOMIC_ACTIONS,
+                                        observation_version=2), num_envs=4, seed=2)
+    obs = venv.reset()
+    assert obs.shape == (4, 40) and venv.observation_space.shape == (40,)
+    np.testing.assert_allclose(obs[:, 38:], 0.0, atol=1e-6)  # at rest
+    right = []
+    for _ in range(6):  # 3 s sideways at 1 m/s (the PX4 fit's lag: ~0.8 m/s by then)
+        venv.step_async(np.full(4, right_1))
+        obs, _, dones, _ = venv.step_wait()
+        assert not dones.any()
+        assert np.all(np.abs(obs[:, 38]) < 0.02)  # nothing forward
+        right.append(obs[:, 39])
+    right = np.array(right)
+    assert np.all(np.diff(right, axis=0) > 0)  # speeding up to the right
+    assert np.all((right[-1] > 0.35) & (right[-1] <= 0.5))  # 0.7-1 m/s / 2 m/s

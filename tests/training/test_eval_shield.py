@@ -14,7 +14,8 @@ from training.bundled import default_bundle_path
 from training.cli import main
 from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
-from training.evaluate import _FastShield, evaluate
+from training.envs.fast_shield import FastShield
+from training.evaluate import evaluate
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -52,7 +53,7 @@ def test_cut_setpoint_keeps_the_yaw_rate_and_inactive_slots_pass():
     north_wall = (29.3, 15.0)  # 0.7 m from the north wall, facing it
     sim.place(0, north_wall, 0.0, (3.0, 3.0))
     sim.place(1, north_wall, 0.0, (3.0, 3.0))  # same spot, but its episode is over
-    guard = _FastShield(SafetyConfig(guide_angle_deg=0.0), sim, seed=0)
+    guard = FastShield(SafetyConfig(guide_angle_deg=0.0), sim, seed=0)
     table = sim.actions.table
     a = np.array([3, 3])  # 1 m/s turning clockwise 1/12 rad/s
     acts, sp, hit = guard.filter(a, np.array([True, False]))
@@ -72,7 +73,7 @@ def test_cli_default_minimum_distance_is_the_config_default():
 def test_scan_drop_rate_is_checked():
     sim = BatchedNavSim(CFG, 1)
     with pytest.raises(ValueError, match="scan_drop_pct"):
-        _FastShield(SafetyConfig(), sim, seed=0, scan_drop_pct=120.0)
+        FastShield(SafetyConfig(), sim, seed=0, scan_drop_pct=120.0)
 
 
 def test_cli_shield_both_reports_both_goal_rates(capsys):

@@ -47,6 +47,13 @@ class NavEnvConfig:
       (``simvehicle.lidar.LidarConfig.rays_per_beam``); a bundle's spec names its own.
     actions: the action space (:mod:`autonomy.actions`): the paper's 15-action table or the
       multicopter's holonomic table; a bundle's spec names its own.
+    observation_version: the observation layout (:class:`autonomy.observation.ObservationSpec`):
+      1 the study's (heading, distance, beams), 2 with the body-frame velocity appended; a
+      bundle's spec names its own.
+    shield: fly every action through the braking shield (``uavnav eval --shield on``'s, with
+      the ``autonomy.safety.SafetyConfig`` defaults; :mod:`training.envs.fast_shield`), so
+      that a policy learns the margin it is flown with; the reward's speed and heading are
+      then those of the setpoint flown.
     """
 
     scenario: str = "empty-room"
@@ -67,6 +74,8 @@ class NavEnvConfig:
     subgoal_lookahead_m: float = 4.0
     subgoal_lookahead_min_m: float | None = None
     actions: ActionSpace = PAPER_ACTIONS
+    observation_version: int = 1
+    shield: bool = False
 
     def episode_steps(self, scenario: Any, start_ne_m: Any, goal_ne_m: Any) -> int:
         """The step budget of an episode (or a goal list's leg) from ``start_ne_m`` to
@@ -101,6 +110,9 @@ class NavEnvConfig:
         if lo is not None and not 0 < lo <= self.subgoal_lookahead_m:
             raise ValueError(f"subgoal_lookahead_min_m must be in (0, subgoal_lookahead_m], "
                              f"got {lo!r}")
+        if self.observation_version not in (1, 2):
+            raise ValueError(f"observation_version must be 1 or 2, got "
+                             f"{self.observation_version!r}")
         if self.goal_radius_m is not None and not self.goal_radius_m > 0:
             raise ValueError(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
 

@@ -65,7 +65,8 @@ class BatchedNavSim:
                                  dropout_prob=config.lidar_dropout_prob,
                                  rays_per_beam=config.lidar_rays_per_beam)
         self.obs_spec = ObservationSpec(num_beams=config.lidar_beams,
-                                        max_range_m=config.lidar_range_m)
+                                        max_range_m=config.lidar_range_m,
+                                        version=config.observation_version)
         self.rng = np.random.default_rng()
         self._window = 0
         self._build_groups(resolve_scenarios(config.scenario))
@@ -134,13 +135,16 @@ class BatchedNavSim:
         self._window += 1
         self._build_groups(self.pool)
 
-    def set_scenario(self, spec: str, subgoals: str | None = None) -> None:
+    def set_scenario(self, spec: str, subgoals: str | None = None,
+                     shield: bool | None = None) -> None:
         """Switch every slot to another room (a curriculum stage change) and, when given,
-        to another subgoal mode (``NavEnvConfig.subgoals``); call reset after."""
+        to another subgoal mode (``NavEnvConfig.subgoals``) and shield setting (the env
+        adapter flies it); call reset after."""
         from dataclasses import replace
 
         self.config = replace(self.config, scenario=spec,
-                              subgoals=self.config.subgoals if subgoals is None else subgoals)
+                              subgoals=self.config.subgoals if subgoals is None else subgoals,
+                              shield=self.config.shield if shield is None else bool(shield))
         self._set_routes()
         self._window = 0
         self._build_groups(resolve_scenarios(spec))
@@ -160,16 +164,19 @@ class BatchedNavSim:
             yaw[idx] = phys.state.yaw_rad
         return pos, yaw
 
-    def _measured_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        if not self.config.disturbance.has_sensor_noise:
-            return self.true_pose()
+    def _measured_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Measured (pos_ne_m (N, 2), yaw_rad (N,), vel_ne_m_s (N, 2)): the true state, or
+        with the disturbance's sensor noise."""
         pos = np.empty((self.num_envs, 2))
         yaw = np.empty(self.num_envs)
+        vel = np.empty((self.num_envs, 2))
+        noisy = self.config.disturbance.has_sensor_noise
         for _, idx, phys in self.groups:
-            m = phys.measured()
+            m = phys.measured() if noisy else phys.state
             pos[idx] = m.pos_ned_m[:, :2]
             yaw[idx] = m.yaw_rad
-        return pos, yaw
+            vel[idx] = m.vel_ned_m_s[:, :2]
+        return pos, yaw, vel
 
     def observe(self) -> np.ndarray:
         """Observation of every slot, (N, obs_size) float32.
@@ -196,10 +203,11 @@ class BatchedNavSim:
             od = to_obstacle_distance(ranges, self.lidar)
             distances[idx] = od.distances_cm
             scan_pos[idx], scan_yaw[idx] = true_pos[idx], true_yaw[idx]
-        pos, yaw = self._measured_pose()
+        pos, yaw, vel = self._measured_state()
         self.last_scan = (distances, od)
         self.last_scan_true_pose = (scan_pos, scan_yaw)
         self.last_pose = (pos, yaw)
+        self.last_vel_ne_m_s = vel
         if self.routes is None:
             return self.observe_toward(self.goal_ne_m)
         for sc, idx, _ in self.groups:
@@ -224,7 +232,7 @@ class BatchedNavSim:
         pos, yaw = self.last_pose
         return build_observation(self.obs_spec, pos, yaw, goals_ne_m, distances,
                                  od.increment_deg, od.angle_offset_deg, od.min_distance_cm,
-                                 od.max_distance_cm)
+                                 od.max_distance_cm, vel_ne_m_s=self.last_vel_ne_m_s)
 
     # ------------------------------------------------------------------ episodes
     def reset_slots(self, slots: np.ndarray) -> None:

@@ -314,7 +314,8 @@ class MavlinkNavEnv(gym.Env):
                 nondeterministic=True, max_episode_steps=None)
         self.actions = self.config.actions if actions is None else actions
         self.obs_spec = ObservationSpec(num_beams=self.config.lidar_beams,
-                                        max_range_m=self.config.lidar_range_m)
+                                        max_range_m=self.config.lidar_range_m,
+                                        version=self.config.observation_version)
         self.observation_space, self.action_space = make_spaces(self)
         self.reward_cfg = RewardConfig(model=self.config.reward_model)
         self.period_s = float(self.config.decision_period_s)
@@ -638,13 +639,16 @@ class MavlinkNavEnv(gym.Env):
         return send_fwd, send_right, d.yaw_rate_rad_s, d.interventions
 
     # ------------------------------------------------------------------ observation
-    def _pose(self, t: float) -> tuple[np.ndarray, float]:
+    def _estimate(self, t: float) -> tuple[np.ndarray, float, np.ndarray]:
+        """The estimate at vehicle time ``t``: position [north, east] m, yaw rad, velocity
+        [north, east] m/s."""
         est = self.estimator.predict_to(max(t, self.estimator.time_s or t))
-        return np.array([float(est.x[0]), float(est.x[1])]), float(est.yaw_rad)
+        return (np.array([float(est.x[0]), float(est.x[1])]), float(est.yaw_rad),
+                np.array([float(est.x[2]), float(est.x[3])]))
 
     def _observe(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(observation, estimated position, yaw) at vehicle time ``t``, as the runtime builds it."""
-        pos, yaw = self._pose(t)
+        pos, yaw, vel = self._estimate(t)
         sc = self._scan
         assert sc is not None and self._episode is not None
         msg = self._link.latest("OBSTACLE_DISTANCE")
@@ -659,7 +663,7 @@ class MavlinkNavEnv(gym.Env):
                 target = np.asarray(d.subgoal_ne_m)
         obs = build_observation(self.obs_spec, pos, yaw, target, sc.distances_cm,
                                 sc.increment_deg, sc.angle_offset_deg, min_cm,
-                                sc.max_distance_cm)[0]
+                                sc.max_distance_cm, vel_ne_m_s=vel)[0]
         return obs, pos, yaw
 
     def _check_scan(self) -> None:

@@ -29,21 +29,43 @@ class IndoorNavVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._seed = seed
         self.sim.seed(seed)
+        self._guard = None
+        self._set_guard()
+
+    def _set_guard(self) -> None:
+        """The shield in the loop when the config asks for it (seeded from the env's seed)."""
+        if self.sim.config.shield and self._guard is None:
+            from autonomy.safety import SafetyConfig
+            from training.envs.fast_shield import FastShield
+
+            self._guard = FastShield(SafetyConfig(), self.sim, seed=self._seed or 0,
+                                     log_interventions=False)
+        elif not self.sim.config.shield:
+            self._guard = None
 
     @property
     def config(self) -> NavEnvConfig:
         return self.sim.config
 
-    def set_scenario(self, spec: str, subgoals: str | None = None) -> None:
-        """Switch rooms (curriculum stage) and, when given, the subgoal mode; the next
-        ``reset`` starts episodes there."""
-        self.sim.set_scenario(spec, subgoals)
+    def set_scenario(self, spec: str, subgoals: str | None = None,
+                     shield: bool | None = None) -> None:
+        """Switch rooms (curriculum stage) and, when given, the subgoal mode and the shield
+        in the loop; the next ``reset`` starts episodes there."""
+        self.sim.set_scenario(spec, subgoals, shield)
+        self._set_guard()
+
+    @property
+    def interventions(self) -> dict[str, int]:
+        """The shield's interventions so far, by name (none without the shield)."""
+        return {} if self._guard is None else self._guard.counts
 
     def reset(self) -> np.ndarray:
         if self._seed is not None:
             self.sim.seed(self._seed)
             self._seed = None
         self.sim.reset_slots(np.arange(self.num_envs))
+        if self._guard is not None:
+            self._guard.forget(np.arange(self.num_envs))
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self.sim.observe()
 
@@ -58,7 +80,12 @@ class IndoorNavVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
         sim = self.sim
-        out = sim.step(self._actions)
+        if self._guard is not None:
+            acts, setpoints, _ = self._guard.filter(self._actions,
+                                                    np.ones(self.num_envs, dtype=bool))
+            out = sim.step(acts, setpoints)
+        else:
+            out = sim.step(self._actions)
         self._actions = None
         done = out.terminated | out.truncated
         obs = out.obs
@@ -72,6 +99,8 @@ class IndoorNavVecEnv(VecEnv):
                 infos[i]["terminal_observation"] = obs[i].copy()
                 infos[i]["TimeLimit.truncated"] = bool(out.truncated[i])
             sim.reset_slots(ended)
+            if self._guard is not None:
+                self._guard.forget(ended)
             obs = obs.copy()
             obs[ended] = sim.observe()[ended]
         return obs, out.reward, done, infos

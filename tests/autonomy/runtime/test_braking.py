@@ -30,7 +30,8 @@ from simvehicle.physics.dynamics import step_dynamics
 from simvehicle.physics.state import VehicleState
 from training.envs.config import NavEnvConfig
 from training.envs.core import BatchedNavSim
-from training.evaluate import _FastShield, evaluate
+from training.envs.fast_shield import FastShield
+from training.evaluate import evaluate
 
 FITTED = DynamicsConfig()
 
@@ -124,7 +125,7 @@ def test_shielded_loop_never_comes_closer_than_the_minimum_distance(start, yaw, 
     pts = sim.groups[0][0].points_ne_m
     sim.place(0, tuple(pts[start]), yaw, tuple(pts[(start + 5) % len(pts)]))
     safety = SafetyConfig()
-    guard = _FastShield(safety, sim, seed=0)
+    guard = FastShield(safety, sim, seed=0)
     seen: list[np.ndarray] = []
     min_d = safety.min_distance_m
     for a in actions:
