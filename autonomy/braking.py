@@ -239,8 +239,14 @@ def step_response(v: np.ndarray, thr: np.ndarray, integ: np.ndarray, sp: np.ndar
     e = sp - v
     a_sp = e / cfg.response_tau_s + integ
     norm = _norm2(a_sp)
-    a_lim = a_sp * np.minimum(1.0, cfg.accel_max_m_s2 / np.maximum(norm, 1e-12))
-    integ = integ + cfg.response_ki_1_s2 * (e - 2.0 * cfg.response_tau_s * (a_sp - a_lim)) * dt
+    if norm.max(initial=0.0) <= cfg.accel_max_m_s2:
+        # within the tilt limit (nearly always): a_lim = a_sp, no anti-windup term (the
+        # same numbers the general form gives, x * 1.0 and y - 0.0 being exact)
+        a_lim = a_sp
+        integ = integ + cfg.response_ki_1_s2 * e * dt
+    else:
+        a_lim = a_sp * np.minimum(1.0, cfg.accel_max_m_s2 / np.maximum(norm, 1e-12))
+        integ = integ + cfg.response_ki_1_s2 * (e - 2.0 * cfg.response_tau_s * (a_sp - a_lim)) * dt
     da = a_lim - thr
     dn = _norm2(da)
     thr = thr + da * np.minimum(1.0, cfg.jerk_max_m_s3 * dt / np.maximum(dn, 1e-12))
@@ -277,46 +283,83 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
     hold = int(math.ceil(cfg.hold_s / dt - 1e-9))
     steps = hold + int(math.ceil(cfg.horizon_s / dt - 1e-9))
 
+    # the setpoint being flown stays until the new one takes effect (delay_s)
+    prior = None if state.setpoint_m_s is None else np.asarray(state.setpoint_m_s,
+                                                               dtype=np.float64)
+    late = 0 if prior is None else int(round(cfg.delay_s / dt))
+    # the yaw response and the drift do not depend on the candidate: their sequences
+    # first, then every setpoint of the prediction at once; the time loop only steps the
+    # velocity response
+    r0 = rate if state.yaw_rate_rad_s is None else np.broadcast_to(
+        np.asarray(state.yaw_rate_rad_s, dtype=np.float64).reshape(-1), (n,))
+    mids = _yaw_midpoints(rate, r0, steps, cfg)  # (N, steps) rad, turned mid-step
+    decay = math.exp(-dt / cfg.drift_tau_s)
+    drift = np.asarray(state.drift_m_s, dtype=np.float64)
+    drifts = np.zeros((n, steps, 2))
+    if np.any(drift != 0.0):
+        for k in range(steps):
+            drift = drift * decay
+            drifts[:, k] = drift
+    # the hold's setpoints (hold, N, C, 2) at once; braking flies the drift alone
+    sp = np.empty((hold, n, c, 2))
+    drift_t = np.moveaxis(drifts, 1, 0)[:, :, None, :]  # (steps, N, 1, 2)
+    if late:
+        m = mids[:, :late].T[:, :, None, None]
+        c_, s_ = np.cos(m), np.sin(m)
+        px, py = prior[None, :, None, :1], prior[None, :, None, 1:]
+        sp[:late] = np.concatenate([c_ * px - s_ * py, s_ * px + c_ * py], axis=-1) \
+            + drift_t[:late]
+    heading = mids[:, late:hold].T[:, :, None] + offs[None, :, :]
+    direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    sp[late:hold] = speeds[None, :, :, None] * direction + drift_t[late:hold]
+
     def rows(x: np.ndarray) -> np.ndarray:
         return np.repeat(np.asarray(x, dtype=np.float64)[:, None, :], c, axis=1)
 
-    # the setpoint being flown stays until the new one takes effect (delay_s)
-    prior = None if state.setpoint_m_s is None else rows(state.setpoint_m_s)
-    late = 0 if prior is None else int(round(cfg.delay_s / dt))
-
     v, thr, integ = rows(state.vel_m_s), rows(state.thrust_m_s2), rows(state.integral_m_s2)
-    drift = rows(state.drift_m_s)
-    r_now = rate[:, None] if state.yaw_rate_rad_s is None else np.broadcast_to(
-        np.asarray(state.yaw_rate_rad_s, dtype=np.float64).reshape(-1), (n,))[:, None].copy()
-    psi = np.zeros((n, 1))
-    acc = cfg.yaw_acc_max_rad_s2 * dt
-    p = np.zeros((n, c, 2))
     out = np.empty((n, c, steps + 1, 2))
     out[:, :, 0] = 0.0
-    speed = np.empty((n, c, steps + 1))
-    speed[:, :, 0] = _norm2(v)[..., 0]
-    decay = math.exp(-dt / cfg.drift_tau_s)
+    vs = np.empty((n, c, steps + 1, 2))
+    vs[:, :, 0] = v
+    p = np.zeros((n, c, 2))
+    gain = dt * cfg.response_margin
     for k in range(steps):
-        drift = drift * decay
-        r_next = r_now + np.clip((rate[:, None] - r_now) * (dt / cfg.yaw_tau_s), -acc, acc)
-        mid = psi + 0.25 * (r_now + r_next) * dt
+        v, thr, integ = step_response(v, thr, integ, sp[k] if k < hold else drift_t[k], dt, cfg)
+        p = p + v * gain
+        out[:, :, k + 1] = p
+        vs[:, :, k + 1] = v
+    return (out, _norm2(vs)[..., 0]) if with_speed else out
+
+
+def _yaw_midpoints(rate: np.ndarray, rate_now: np.ndarray, steps: int, cfg: BrakingConfig
+                   ) -> np.ndarray:
+    """Yaw (N, steps) rad turned by the middle of each prediction step, the yaw rate going
+    from ``rate_now`` towards ``rate`` (N,) through the fitted lag with limited yaw
+    acceleration. A few vehicles step in Python floats (the same IEEE arithmetic, without
+    numpy's per-call cost), many as arrays."""
+    dt = cfg.step_s
+    acc = cfg.yaw_acc_max_rad_s2 * dt
+    gain = dt / cfg.yaw_tau_s
+    n = rate.shape[0]
+    mids = np.empty((n, steps))
+    if n <= 16:
+        for i in range(n):
+            r_now, psi, target = float(rate_now[i]), 0.0, float(rate[i])
+            row = mids[i]
+            for k in range(steps):
+                r_next = r_now + min(max((target - r_now) * gain, -acc), acc)
+                row[k] = psi + 0.25 * (r_now + r_next) * dt
+                psi = psi + 0.5 * (r_now + r_next) * dt
+                r_now = r_next
+        return mids
+    r_now = np.array(rate_now, dtype=np.float64)
+    psi = np.zeros(n)
+    for k in range(steps):
+        r_next = r_now + np.clip((rate - r_now) * gain, -acc, acc)
+        mids[:, k] = psi + 0.25 * (r_now + r_next) * dt
         psi = psi + 0.5 * (r_now + r_next) * dt
         r_now = r_next
-        if k < late:
-            c_, s_ = np.cos(mid)[..., None], np.sin(mid)[..., None]
-            sp = np.concatenate([c_ * prior[..., :1] - s_ * prior[..., 1:],
-                                 s_ * prior[..., :1] + c_ * prior[..., 1:]], axis=-1) + drift
-        elif k < hold:
-            heading = mid + offs
-            direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-            sp = speeds[..., None] * direction + drift
-        else:
-            sp = drift
-        v, thr, integ = step_response(v, thr, integ, sp, dt, cfg)
-        p = p + v * (dt * cfg.response_margin)
-        out[:, :, k + 1] = p
-        speed[:, :, k + 1] = _norm2(v)[..., 0]
-    return (out, speed) if with_speed else out
+    return mids
 
 
 def clearance_m(paths: np.ndarray, arcs: ScanArcs, within_m: float = math.inf,
