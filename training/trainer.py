@@ -35,7 +35,7 @@ METRIC_FIELDS = [
     "iteration", "stage", "stage_iteration", "scenario", "episodes", "goal_rate",
     "collision_rate", "timeout_rate", "mean_return", "mean_episode_length", "goal_rate_ma5",
     "steps", "iteration_s", "steps_per_s", "wall_s", "kl", "kl_coeff", "entropy",
-    "value_loss",
+    "value_loss", "shield_interventions_per_step",
 ]
 
 
@@ -181,8 +181,17 @@ class Trainer:
             model._last_episode_starts = np.ones(self.preset.ppo.num_envs, dtype=bool)
 
     def _row_extras(self, base_env, collector) -> dict:
-        """Mode-specific metrics columns of an iteration (none in the fast mode)."""
-        return {}
+        """Mode-specific metrics columns of an iteration: in a stage with the shield in the
+        loop, the interventions it started per env step of this iteration."""
+        counts = getattr(base_env, "interventions", {})
+        if not counts:
+            self._interventions_seen = 0
+            return {}
+        total = sum(counts.values())
+        seen = getattr(self, "_interventions_seen", 0)
+        self._interventions_seen = total
+        new = total - seen if total >= seen else total  # a new env counts from 0 again
+        return {"shield_interventions_per_step": new / self.preset.ppo.batch_steps}
 
     def _progress_text(self, row: dict) -> str:
         return (f"{row['stage']} goal {row['goal_rate']:.0%} ma5 {row['goal_rate_ma5']:.0%} "

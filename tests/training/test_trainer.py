@@ -172,3 +172,19 @@ def test_run_summary_and_reproduction_table(learned, capsys):
     table = capsys.readouterr().out.splitlines()
     assert len(table) == 3 and "| fast | 2 | 0 |" in table[2]
     assert f"{100 * final['paper_room']['goal_rate']:.1f} %" in table[2]
+
+
+def test_a_stage_with_the_shield_in_the_loop_counts_its_interventions(tmp_path):
+    cur = Curriculum((Stage("a", "paper-room", iterations=1),
+                      Stage("b", "paper-room", iterations=1, shield=True)))
+    result = Trainer(TrainConfig(preset="fast", seed=2, out_dir=str(tmp_path), curriculum=cur,
+                                 progress=False, tensorboard=False, eval_episodes=0)).run()
+    assert result["finished"]
+    rows = _rows(tmp_path / "metrics.csv")
+    assert rows[0]["shield_interventions_per_step"] == ""  # no shield in stage a
+    # an untrained policy flies into paper-room's obstacles: the shield stops it, so stage
+    # b's rollouts end in no collision
+    assert float(rows[1]["shield_interventions_per_step"]) > 0.0
+    assert float(rows[1]["collision_rate"]) == 0.0 < float(rows[0]["collision_rate"])
+    spec = json.loads((tmp_path / "bundle" / "spec.json").read_text())
+    assert [s["shield"] for s in spec["curriculum"]["stages"]] == [False, True]
