@@ -552,8 +552,9 @@ class Navigator:
         if not occ.any():
             return None
         return (f"goal ({goal[0]:.2f}, {goal[1]:.2f}) m lies inside or against an obstacle "
-                f"the lidar shows: no point within {goal_radius_m:g} m of it keeps the "
-                f"vehicle radius {self.config.planner.vehicle_radius_m:g} m clear")
+                f"the lidar shows: no point within {goal_radius_m:g} m of it keeps "
+                f"{self.config.planner.lethal_m:g} m (the vehicle radius less the map's "
+                f"quantisation) from the obstacles mapped")
 
     # ------------------------------------------------------------------ views
     def path_points(self, points: int = 40) -> list[list[float]] | None:

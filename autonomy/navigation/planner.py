@@ -2,7 +2,8 @@
 
 Costs (``CostGrid``, one float32 weight per map cell, what the A* pays to enter a cell):
 
-* a cell within ``vehicle_radius_m`` of an occupied cell's centre is lethal (``inf``);
+* a cell within ``lethal_m`` (the vehicle radius less the map's quantisation of a surface)
+  of an occupied cell's centre is lethal (``inf``);
 * between that and ``inflation_m`` the cost decays from ``1 + inflation_cost`` to 1
   (quadratically), so routes keep off walls where they can, as Nav2's inflation layer does;
 * free cells cost 1, unknown cells ``unknown_cost`` (1.5): unknown space is optimistic,
@@ -39,22 +40,41 @@ from autonomy.navigation.grid import OccupancyGrid
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """vehicle_radius_m: lethal distance from an occupied cell centre (the vehicle's radius).
-    inflation_m / inflation_cost: soft cost zone and its peak extra cost per cell.
-    los_clearance_m: a straight shortcut must keep this from occupied cells (>= radius).
-    unknown_cost: weight of a never-seen cell (>= 1; 1 = fully optimistic)."""
+    """vehicle_radius_m: the vehicle's radius. surface_quantisation_m: how far beyond a
+    surface the map may put it: a hit marks the cell it falls in, whose centre lies up to
+    half a cell (0.1 m at 0.2 m cells) past the surface along the wall, so a door's jamb
+    hits landing in the cells just inside the opening make it look that much narrower on
+    each side. The lethal distance from an occupied cell's centre is ``lethal_m =
+    vehicle_radius_m - surface_quantisation_m`` (0.2 m): with the full radius a 0.8 m door
+    (2 r + 0.2) whose jamb cells lie inside the opening has occupied centres 0.6 m apart and
+    no free cell 0.3 m from both, and the planner routes round the wall instead (the door
+    benchmark: 0 % of goals through 0.8 m doors; 93 % with 0.2 m). The braking shield keeps
+    the real distance from the real scan. inflation_m / inflation_cost: soft cost zone and
+    its peak extra cost per cell. los_clearance_m: a straight shortcut must keep this from
+    occupied cells (>= radius). unknown_cost: weight of a never-seen cell (>= 1; 1 = fully
+    optimistic)."""
 
     vehicle_radius_m: float = 0.3
     inflation_m: float = 1.0
     inflation_cost: float = 6.0
     los_clearance_m: float = 0.4
     unknown_cost: float = 1.5
+    surface_quantisation_m: float = 0.1
+
+    @property
+    def lethal_m(self) -> float:
+        """Lethal distance (m) of a cell centre from an occupied cell's centre."""
+        return self.vehicle_radius_m - self.surface_quantisation_m
 
     def __post_init__(self) -> None:
         for name in ("vehicle_radius_m", "inflation_m", "los_clearance_m"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"PlannerConfig.{name} must be a positive number, got {v!r}")
+        q = self.surface_quantisation_m
+        if not (isinstance(q, int | float) and math.isfinite(q) and 0 <= q < self.vehicle_radius_m):
+            raise ValueError(f"PlannerConfig.surface_quantisation_m must be in [0, "
+                             f"vehicle_radius_m = {self.vehicle_radius_m}), got {q!r}")
         if not (math.isfinite(self.unknown_cost) and self.unknown_cost >= 1):
             raise ValueError(f"PlannerConfig.unknown_cost must be >= 1, got {self.unknown_cost!r}")
         if not (math.isfinite(self.inflation_cost) and self.inflation_cost >= 0):
@@ -70,10 +90,12 @@ class PlannerConfig:
     def cost_at(self, distance_m: np.ndarray) -> np.ndarray:
         """Weight of a cell whose centre is ``distance_m`` from the nearest occupied centre."""
         d = np.asarray(distance_m, dtype=np.float64)
-        span = max(self.inflation_m - self.vehicle_radius_m, 1e-9)
+        lethal = self.lethal_m
+        span = max(self.inflation_m - lethal, 1e-9)
         f = np.clip((self.inflation_m - d) / span, 0.0, 1.0)
         cost = 1.0 + self.inflation_cost * f * f
-        return np.where(d < self.vehicle_radius_m, np.inf, cost).astype(np.float32)
+        # a centre at the lethal distance (to 1 um: a neighbour cell at 0.2 m) is not lethal
+        return np.where(d < lethal - 1e-6, np.inf, cost).astype(np.float32)
 
 
 class CostGrid:

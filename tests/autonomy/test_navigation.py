@@ -267,7 +267,10 @@ def test_inflation_is_respected_and_incremental_updates_equal_a_rebuild(seed):
     if occ.size:
         centres = g.center_of(np.argwhere(np.isfinite(costs.weights)))
         d = np.hypot(*(centres[:, None, :] - g.center_of(occ)[None, :, :]).transpose(2, 0, 1))
-        assert d.min() >= 0.3 - 1e-9  # no finite cell within the radius of an obstacle
+        # no finite cell within the lethal distance (radius 0.3 m less the quantisation):
+        # a cell next to an occupied one (0.2 m) is not lethal, a closer one is
+        assert d.min() >= costs.config.lethal_m - 1e-6
+        assert costs.config.lethal_m == pytest.approx(0.2)
 
 
 def test_plan_weights_make_unknown_cells_dearer_than_free():
@@ -487,8 +490,9 @@ def test_a_kept_route_must_still_be_planned_in_cells_ahead():
 def test_a_window_without_a_route_is_widened_before_the_whole_map_is_searched():
     # 60 x 60 m mapped free but for a thin wall across north 10 m, east 24-36 m, 2 m ahead
     # of the vehicle: thinner than a 4 x 4 block, so the block route goes straight through
-    # it and the 3 m window round it holds no way round; a 10 m margin does
-    nav = Navigator(NavigatorConfig())
+    # it and the 3 m window round it holds no way round; a 10 m margin does. (The full
+    # radius as lethal distance: with the default 0.2 m the block route already goes round.)
+    nav = Navigator(NavigatorConfig(planner=PlannerConfig(surface_quantisation_m=0.0)))
     lo = np.full((300, 300), -1.0, dtype=np.float32)
     lo[50, 120:181] = 1.5
     nav.grid.log_odds = lo
@@ -616,3 +620,31 @@ def test_a_fence_keeps_the_route_inside_the_flight_area():
     assert nav.costs.fence_ne_m == (0.0, 30.0, 0.0, 30.0)
     with pytest.raises(ValueError, match="fence"):
         nav.set_fence((0.0, -1.0, 0.0, 30.0))
+
+
+@pytest.mark.parametrize("quantisation_m, through", [(0.1, True), (0.0, False)])
+def test_a_0_8_m_door_whose_jamb_cells_lie_inside_it_is_planned_through(quantisation_m,
+                                                                        through):
+    """A wall across north 7.4-7.6 m with a 0.8 m door at east 5.6-6.4 m, mapped as the lidar
+    maps it when the jamb hits fall just inside the opening: occupied cells up to east 5.8 m
+    and from 6.2 m, two free cells between (centres 0.2 m from the jamb cells' centres). The
+    default lethal distance (0.3 - 0.1 m) leaves the door open and the route goes through
+    it; with the full radius its cells are lethal."""
+    nav = Navigator(NavigatorConfig(planner=PlannerConfig(surface_quantisation_m=quantisation_m)))
+    lo = np.full((75, 60), -1.0, dtype=np.float32)  # 15 x 12 m at 0.2 m, mapped free
+    lo[37, :29] = 2.0  # east [0, 5.8)
+    lo[37, 31:] = 2.0  # east [6.2, 12)
+    nav.grid.log_odds = lo
+    nav.costs.blocked = np.zeros(lo.shape, dtype=bool)
+    nav.set_fence((0.0, 15.0, 0.0, 12.0))
+    nav.costs.rebuild()
+    door = nav.costs.weights[37, 29:31]
+    assert np.isfinite(door).all() == through
+    if not through:
+        return
+    nav.set_goal([12.0, 6.0])
+    d = nav.decide(0.0, np.array([3.0, 4.0]))
+    assert d.status == "path"
+    path = nav.path_ne_m
+    at_wall = path[np.abs(path[:, 0] - 7.5) <= 0.3]
+    assert at_wall.size and np.all((at_wall[:, 1] >= 5.8) & (at_wall[:, 1] <= 6.2))
