@@ -31,8 +31,7 @@ from pathlib import Path
 from autonomy.config_file import INFERENCE_CHOICES, ConfigError, FlyConfig, merge_fly_args
 from autonomy.link import BACKENDS, LinkError, check_url, open_link
 from autonomy.navigation import Navigator
-from autonomy.observation import ObservationSpec
-from autonomy.policy import Policy, PolicyBundleError, choose_backend
+from autonomy.policy import RUNTIME_OBSERVATIONS, Policy, PolicyBundleError, choose_backend
 from autonomy.runtime import TLOG, GoalError, PolicyRuntime, RuntimeConfig
 from autonomy.safety import SafetyShield
 
@@ -338,7 +337,7 @@ def run(args: argparse.Namespace) -> int:
             else getattr(args, "layout_drawing", None)
         bundle = resolve_bundle(args.bundle)
         inference, why = choose_backend(args.inference, bundle)
-        policy = Policy.load(bundle, expect_observation=ObservationSpec(),
+        policy = Policy.load(bundle, expect_observation=RUNTIME_OBSERVATIONS,
                              expect_decision_period_s=args.decision_period, backend=inference)
         print(f"uavnav fly: policy {bundle} ({policy.spec.observation.size()} inputs, "
               f"inference {policy.backend}: {why})", flush=True)

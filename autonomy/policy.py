@@ -49,6 +49,9 @@ WEIGHTS_FILE = "weights.npz"
 MODEL_FILE = "model.onnx"
 CHECKSUM_FILE = "SHA256SUMS"
 ONNX_INPUT = "observation"
+# the observations the runtime builds (autonomy.runtime): the study's (version 1) and, for a
+# multicopter's local controller, with the body-frame velocity (version 2); 36 beams, 10 m
+RUNTIME_OBSERVATIONS = (ObservationSpec(), ObservationSpec(version=2))
 ONNX_OUTPUT = "logits"
 INFERENCE_BACKENDS = ("auto", "onnx", "torch", "numpy")
 ONNX_MATCH_TOL = 1e-4
@@ -174,6 +177,14 @@ class BundleSpec:
         the field): the simulated sensor a fast evaluation gives it."""
         return int((self.raw.get("lidar") or {}).get("rays_per_beam", 1))
 
+    @property
+    def shield_in_training(self) -> bool:
+        """True when the policy was trained with the braking shield in the loop (a stage of
+        its curriculum flew it): it learned to lean on the shield and is flown and evaluated
+        with it (``uavnav eval``'s default ``--shield`` follows this)."""
+        stages = (self.raw.get("curriculum") or {}).get("stages") or []
+        return any(bool(s.get("shield", False)) for s in stages if isinstance(s, dict))
+
     @classmethod
     def from_json(cls, raw: dict[str, Any], source: str = "spec.json") -> BundleSpec:
         if raw.get("format") != BUNDLE_FORMAT:
@@ -257,12 +268,15 @@ class Policy:
         self.logits(np.zeros(spec.observation.size(), dtype=np.float32))
 
     @classmethod
-    def load(cls, path: str | Path, *, expect_observation: ObservationSpec | None = None,
+    def load(cls, path: str | Path, *,
+             expect_observation: ObservationSpec | tuple[ObservationSpec, ...] | None = None,
              expect_actions: ActionSpace | None = None,
              expect_decision_period_s: float | None = None, backend: str = "numpy") -> Policy:
         """Load and check a bundle; ``backend``: "numpy", "torch", "onnx" or "auto"
         (:func:`choose_backend`). File and spec checks run before any inference library is
         imported; an ONNX model is then checked against the spec and against the weights.
+        ``expect_observation``: the spec the caller builds, or several it can build (the
+        runtime: :data:`RUNTIME_OBSERVATIONS`); the bundle's must match one.
 
         With a ``SHA256SUMS`` file every file it lists is verified first; an exported bundle
         (spec with a "model" entry) without one is refused."""
@@ -445,11 +459,17 @@ def _read_layers(weights: Path, spec: BundleSpec) -> list[tuple[np.ndarray, np.n
     return layers
 
 
-def _check_expectations(spec: BundleSpec, obs: ObservationSpec | None, actions: ActionSpace | None,
-                        period_s: float | None, where: str) -> None:
+def _check_expectations(spec: BundleSpec,
+                        obs: ObservationSpec | tuple[ObservationSpec, ...] | None,
+                        actions: ActionSpace | None, period_s: float | None, where: str) -> None:
     if obs is not None:
-        why = spec.observation.describe_mismatch(obs)
-        if why:
+        options = obs if isinstance(obs, tuple) else (obs,)
+        whys = [o.describe_mismatch(spec.observation) for o in options]
+        if all(whys):
+            # name the mismatch against the option of the bundle's own version, if any
+            same = [w for o, w in zip(options, whys, strict=True)
+                    if o.version == spec.observation.version]
+            why = (same or whys)[0]
             raise PolicyBundleError(f"{where}: observation spec does not match the runtime: {why}")
     if actions is not None:
         why = spec.actions.describe_mismatch(actions)

@@ -51,8 +51,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from autonomy.link import BACKENDS, open_link  # noqa: E402
-from autonomy.observation import ObservationSpec  # noqa: E402
-from autonomy.policy import Policy  # noqa: E402
+from autonomy.policy import RUNTIME_OBSERVATIONS, Policy  # noqa: E402
 from autonomy.runtime import PolicyRuntime, RuntimeConfig  # noqa: E402
 from autonomy.safety import SafetyConfig, SafetyShield  # noqa: E402
 
@@ -148,7 +147,7 @@ def _ms(values: list[float], q: float) -> float | None:
 
 async def fly(url: str, backend: str, duration_s: float, bundle: str = "default",
               record: Path | None = None) -> dict[str, Any]:
-    policy = Policy.load(BUNDLED / bundle, expect_observation=ObservationSpec())
+    policy = Policy.load(BUNDLED / bundle, expect_observation=RUNTIME_OBSERVATIONS)
     recorder = None
     record_calls: list[float] = []
     if record is not None:  # the recorder as `uavnav fly --log DIR --view` has it

@@ -287,12 +287,14 @@ def _eval(args: argparse.Namespace) -> int:
         print("error: --fence room is a fast-mode option (the in-the-loop evaluation's planner "
               "runs without a fence); drop it or use --mode fast", file=sys.stderr)
         return 2
-    shields = {"off": [False], "on": [True], "both": [False, True]}[args.shield]
     planners = {"off": [False], "on": [True], "both": [False, True]}[args.planner]
     results = {}
     try:
         policy = Policy.load(_resolve_bundle(args.bundle))
         spec = policy.spec
+        shield_arg = args.shield if args.shield is not None else (
+            "on" if spec.shield_in_training else "off")
+        shields = {"off": [False], "on": [True], "both": [False, True]}[shield_arg]
         steps = args.max_episode_steps if args.max_episode_steps is not None else int(
             spec.raw.get("max_episode_steps", 300))
         cfg = NavEnvConfig(scenario=args.scenario,
@@ -406,9 +408,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--episodes", type=int,
                    help="episodes to run (default 1000 fast, 50 mavlink)")
     e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--shield", choices=["off", "on", "both"], default="off",
+    e.add_argument("--shield", choices=["off", "on", "both"], default=None,
                    help="filter setpoints with the safety shield; both: evaluate without and "
-                        "with it and print both goal rates")
+                        "with it and print both goal rates (default: on for a bundle trained "
+                        "with the shield in the loop, as `holonomic`, which leans on it; off "
+                        "otherwise, as the study's evaluation)")
     e.add_argument("--min-distance", type=float, default=SHIELD_MIN_DISTANCE_M,
                    help="braking shield: the vehicle centre keeps this far from every obstacle "
                         f"the scan shows, m (default {SHIELD_MIN_DISTANCE_M})")

@@ -35,10 +35,12 @@ def plot_goal_rate(csv_path: str | Path, png_path: str | Path, title: str = "") 
         ma = np.array([float(r["goal_rate_ma5"]) for r in sel]) * 100
         ax.plot(it, gr, lw=0.8, alpha=0.45, label="goal rate")
         ax.plot(it, ma, lw=2.2, label="moving average (5 it.)")
-        ax.set_title(f"{st} ({sel[0]['scenario']})")
+        rooms = sel[0]["scenario"]
+        ax.set_title(f"{st} ({rooms if len(rooms) <= 28 else rooms[:25] + '...'})",
+                     fontsize="medium")
         ax.set_xlabel("iteration in stage")
         ax.set_ylabel("goal rate (%)")
-        ax.set_ylim(0, 100)
+        ax.set_ylim(0, 102)
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
     if title:

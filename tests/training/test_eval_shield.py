@@ -88,3 +88,25 @@ def test_cli_shield_both_reports_both_goal_rates(capsys):
     rc = main(["eval", "default", "--episodes", "10", "--shield", "both", "--planner", "off"])
     text = capsys.readouterr().out
     assert rc == 0 and "goal rate without shield" in text and "with shield" in text
+
+
+def test_cli_shield_defaults_to_how_the_bundle_was_trained(tmp_path, capsys):
+    """A bundle trained with the shield in the loop leans on it: `uavnav eval` flies it with
+    the shield unless told otherwise; the study's bundle is evaluated without, as before."""
+    import shutil
+
+    shielded = tmp_path / "shielded"
+    shutil.copytree(default_bundle_path(), shielded)
+    spec = json.loads((shielded / "spec.json").read_text())
+    spec["curriculum"]["stages"][-1]["shield"] = True
+    (shielded / "spec.json").write_text(json.dumps(spec))
+    assert Policy.load(shielded).spec.shield_in_training
+    assert not Policy.load(default_bundle_path()).spec.shield_in_training
+    seen = {}
+    for name, bundle, extra in (("default", "default", []), ("shielded", str(shielded), []),
+                                ("forced off", str(shielded), ["--shield", "off"])):
+        rc = main(["eval", bundle, "--episodes", "4", "--planner", "off", "--json",
+                   "--no-progress", *extra])
+        assert rc == 0
+        seen[name] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["shield"]
+    assert seen == {"default": False, "shielded": True, "forced off": False}

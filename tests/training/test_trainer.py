@@ -11,7 +11,8 @@ import pytest
 
 from autonomy.actions import ActionTable
 from autonomy.observation import ObservationSpec
-from autonomy.policy import Policy, PolicyBundleError
+from autonomy.policy import RUNTIME_OBSERVATIONS, Policy, PolicyBundleError
+from training.bundled import bundled_path
 from training.curriculum import Curriculum, Stage
 from training.trainer import TrainConfig, Trainer
 
@@ -86,6 +87,14 @@ def test_mismatching_bundle_is_refused(learned, tmp_path):
     shutil.copytree(result["bundle"], b)
     with pytest.raises(PolicyBundleError, match="num_beams"):
         Policy.load(b, expect_observation=ObservationSpec(num_beams=72))
+    # the runtime builds versions 1 and 2: a version-1 bundle matches one of them, and a
+    # mismatch is named against the bundle's own version
+    Policy.load(b, expect_observation=RUNTIME_OBSERVATIONS)
+    with pytest.raises(PolicyBundleError, match="num_beams differs: 36 vs expected 72"):
+        Policy.load(b, expect_observation=(ObservationSpec(num_beams=72),
+                                           ObservationSpec(num_beams=72, version=2)))
+    assert Policy.load(bundled_path("holonomic"),
+                       expect_observation=RUNTIME_OBSERVATIONS).spec.observation.version == 2
     with pytest.raises(PolicyBundleError, match="action table"):
         Policy.load(b, expect_actions=ActionTable(speeds_m_s=(2.0, 1.0, 0.0)))
     with pytest.raises(PolicyBundleError, match="decision period"):
