@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -55,6 +56,8 @@ def run(bundle: str, widths: list[float], episodes: int) -> dict:
 
 
 def main() -> int:
+    # the interventions are counted in the JSON, not logged one by one
+    logging.getLogger("uavnav.safety").setLevel(logging.ERROR)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bundle", default="holonomic", help="bundled name or bundle directory")
     ap.add_argument("--episodes", type=int, default=1000)

@@ -205,10 +205,13 @@ def _train_mavlink(args: argparse.Namespace) -> int:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser("train", help="train a policy with PPO and the curriculum")
-    t.add_argument("--preset", choices=["paper", "fast", "building", "holonomic"], default="fast",
+    t.add_argument("--preset", choices=["paper", "fast", "building", "holonomic",
+                                        "holonomic-velocity"], default="fast",
                    help="paper: the study's setup; fast: our wall-clock settings (the bundled "
                    "policy); building: fast, then a local controller for the navigation layer "
-                   "trained on route subgoals in buildings (docs/training.md)")
+                   "trained on route subgoals in buildings; holonomic: that for a multicopter "
+                   "(body-frame velocities); holonomic-velocity: with the velocity in the "
+                   "observation (docs/training.md)")
     t.add_argument("--reward-model", type=int, choices=[1, 2], default=2)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--out", help="run directory (default runs/PRESET-mMODEL-sSEED); an "

@@ -119,27 +119,39 @@ HOLONOMIC_PRESET = replace(
     name="holonomic",
     actions=HOLONOMIC_ACTIONS,
     lidar_rays_per_beam=3,
-    observation_version=2,
     curriculum=Curriculum((
         *FAST_PRESET.curriculum.stages,
-        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=300, subgoals="route"),
-        # the same rooms with the braking shield in the loop: the policy learns the margin it
-        # is flown with (where the shield stops or slides it, and that a cut setpoint earns
-        # only the speed flown)
-        Stage("buildings-shielded", f"{BUILDING_POOL},{DOOR_POOL}", iterations=100,
-              subgoals="route", shield=True),
+        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=250, subgoals="route"),
     )),
     description="the building preset's curriculum for a multicopter: the holonomic action "
     "table (16 body-frame directions x 0.5/1/2 m/s and hover, x -1/0/1 rad/s), its last "
     "stage also flying the door benchmark's rooms (0.8-1.0 m doors); a dense lidar (3 rays per "
     "10 deg beam, the nearest reported: what `uavnav sim` and a real 2-D lidar give), so that "
-    "thin obstacles are seen from far enough to brake from 2 m/s; the observation's version 2 "
-    "(the body-frame velocity appended: a policy flying 2 m/s with a 0.6 s velocity lag cannot "
-    "tell from one scan whether it can still stop); 300 iterations in buildings and door "
-    "rooms, then 100 more there with the braking shield in the loop",
+    "thin obstacles are seen from far enough to brake from 2 m/s",
 )
 
-PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET, HOLONOMIC_PRESET)}
+# The holonomic preset with the velocity in the observation (version 2): better in the fast
+# evaluation and in the loop in lockstep, not shipped yet (docs/navigation.md: it crashes
+# into a door jamb in 1 of 8 real-time door flights where the shipped bundle flies 8 of 8)
+HOLONOMIC_VELOCITY_PRESET = replace(
+    HOLONOMIC_PRESET,
+    name="holonomic-velocity",
+    observation_version=2,
+    curriculum=Curriculum((
+        *FAST_PRESET.curriculum.stages,
+        Stage("buildings", f"{BUILDING_POOL},{DOOR_POOL}", iterations=300, subgoals="route"),
+        # (a fifth stage of the same rooms with the shield in the loop, Stage(shield=True),
+        # reaches 99.5 % of the unseen buildings' goals in the fast evaluation but collides in
+        # 6 % of them in the loop over MAVLink: it learns to leave the braking to a shield
+        # that knows the state exactly; docs/training.md)
+    )),
+    description="the holonomic preset with the body-frame velocity in the observation "
+    "(version 2: a policy flying 2 m/s with a 0.6 s velocity lag cannot tell from one scan "
+    "whether it can still stop) and 300 iterations in the last stage",
+)
+
+PRESETS = {p.name: p for p in (PAPER_PRESET, FAST_PRESET, BUILDING_PRESET, HOLONOMIC_PRESET,
+                               HOLONOMIC_VELOCITY_PRESET)}
 
 
 def get_preset(name: str, **overrides) -> Preset:

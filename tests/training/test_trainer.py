@@ -94,7 +94,7 @@ def test_mismatching_bundle_is_refused(learned, tmp_path):
         Policy.load(b, expect_observation=(ObservationSpec(num_beams=72),
                                            ObservationSpec(num_beams=72, version=2)))
     assert Policy.load(bundled_path("holonomic"),
-                       expect_observation=RUNTIME_OBSERVATIONS).spec.observation.version == 2
+                       expect_observation=RUNTIME_OBSERVATIONS).spec.observation.version == 1
     with pytest.raises(PolicyBundleError, match="action table"):
         Policy.load(b, expect_actions=ActionTable(speeds_m_s=(2.0, 1.0, 0.0)))
     with pytest.raises(PolicyBundleError, match="decision period"):
@@ -197,3 +197,18 @@ def test_a_stage_with_the_shield_in_the_loop_counts_its_interventions(tmp_path):
     assert float(rows[1]["collision_rate"]) == 0.0 < float(rows[0]["collision_rate"])
     spec = json.loads((tmp_path / "bundle" / "spec.json").read_text())
     assert [s["shield"] for s in spec["curriculum"]["stages"]] == [False, True]
+
+
+def test_the_velocity_preset_trains_a_version_2_bundle_the_runtime_and_eval_take(tmp_path):
+    cur = Curriculum((Stage("a", "empty-room", iterations=1),))
+    result = Trainer(TrainConfig(preset="holonomic-velocity", seed=1, out_dir=str(tmp_path),
+                                 curriculum=cur, progress=False, tensorboard=False,
+                                 eval_episodes=0)).run()
+    policy = Policy.load(result["bundle"], expect_observation=RUNTIME_OBSERVATIONS)
+    assert policy.spec.observation.version == 2 and policy.spec.observation.size() == 40
+    from training.envs.config import NavEnvConfig
+    from training.evaluate import evaluate
+
+    res = evaluate(policy, NavEnvConfig(scenario="empty-room", max_episode_steps=20),
+                   episodes=4, num_envs=4)
+    assert res.episodes == 4
