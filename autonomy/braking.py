@@ -319,16 +319,18 @@ def predict_paths(speeds_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, state: Res
     v, thr, integ = rows(state.vel_m_s), rows(state.thrust_m_s2), rows(state.integral_m_s2)
     out = np.empty((n, c, steps + 1, 2))
     out[:, :, 0] = 0.0
-    vs = np.empty((n, c, steps + 1, 2))
-    vs[:, :, 0] = v
+    speed = np.empty((n, c, steps + 1)) if with_speed else None
+    if speed is not None:
+        speed[:, :, 0] = _norm2(v)[..., 0]
     p = np.zeros((n, c, 2))
     gain = dt * cfg.response_margin
     for k in range(steps):
         v, thr, integ = step_response(v, thr, integ, sp[k] if k < hold else drift_t[k], dt, cfg)
         p = p + v * gain
         out[:, :, k + 1] = p
-        vs[:, :, k + 1] = v
-    return (out, _norm2(vs)[..., 0]) if with_speed else out
+        if speed is not None:
+            speed[:, :, k + 1] = _norm2(v)[..., 0]
+    return (out, speed) if speed is not None else out
 
 
 def _yaw_midpoints(rate: np.ndarray, rate_now: np.ndarray, steps: int, cfg: BrakingConfig

@@ -136,6 +136,7 @@ class Trainer:
         self.out = Path(config.out_dir)
         self.ckpt = self.out / "checkpoint"
         self.metrics_csv = self.out / "metrics.csv"
+        self._interventions_seen = 0  # the shield's count at the last metrics row
 
     # ------------------------------------------------------------------ setup
     def _env_config(self, scenario: str) -> NavEnvConfig:
@@ -188,7 +189,7 @@ class Trainer:
             self._interventions_seen = 0
             return {}
         total = sum(counts.values())
-        seen = getattr(self, "_interventions_seen", 0)
+        seen = self._interventions_seen
         self._interventions_seen = total
         new = total - seen if total >= seen else total  # a new env counts from 0 again
         return {"shield_interventions_per_step": new / self.preset.ppo.batch_steps}

@@ -82,6 +82,7 @@ class BatchedNavSim:
         self.live_slots: np.ndarray | None = None  # see observe and step
         self.last_scan: tuple[np.ndarray, ObstacleDistance] | None = None  # set by observe
         self.last_scan_true_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_vel_ne_m_s = np.zeros((n, 2))  # measured at the last observe (N, E) m/s
         self.subgoal_ne_m = np.zeros((n, 2))  # what the observation points at
         self._route_idx = np.zeros(n, dtype=np.int64)  # each slot's field in its RouteMap
         self.lookahead_m = np.full(n, config.subgoal_lookahead_m)  # each slot's, this episode
