@@ -349,12 +349,12 @@ def _box_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray) -> 
     np.fmin(out, np.fmin.reduce(t_enter, axis=0), out=out)
 
 
-def _cylinder_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray) -> None:
-    """``_cylinder_ranges`` for every cylinder at once (the same operations element by
-    element, so the same ranges bit for bit)."""
-    rn = pn[None] - geometry.cyl_center[:, 0, None, None]  # (K, 1, N)
-    re = pe[None] - geometry.cyl_center[:, 1, None, None]
-    c = rn * rn + re * re - (geometry.cyl_radius ** 2)[:, None, None]
+def _circle_entries(rn, re, r2, dn, de) -> tuple[np.ndarray, np.ndarray]:
+    """Entry distance along each ray into circles: ``rn, re`` (K, 1, N) lidar minus
+    centre, ``r2`` the squared radii (broadcast to them), rays ``dn, de`` (B, N). Returns
+    ``(c (K, 1, N), ranges (K, B, N))`` with ``c < 0`` where the lidar is inside (see
+    ``_cylinder_ranges`` for the formula); a miss is ``_MISS``."""
+    c = rn * rn + re * re - r2
     b = dn[None] * rn + de[None] * re  # (K, B, N)
     q = b * b
     np.subtract(q, c, out=q)
@@ -363,8 +363,34 @@ def _cylinder_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray
     np.multiply(q, 1.0 / c, out=q)
     np.fmax(q, 1.0 / _MISS, out=q)
     np.divide(1.0, q, out=q)
+    return c, q
+
+
+def _cylinder_ranges_stacked(geometry: Geometry, pn, pe, dn, de, out: np.ndarray) -> None:
+    """``_cylinder_ranges`` for every cylinder at once (the same operations element by
+    element, so the same ranges bit for bit)."""
+    rn = pn[None] - geometry.cyl_center[:, 0, None, None]  # (K, 1, N)
+    re = pe[None] - geometry.cyl_center[:, 1, None, None]
+    c, q = _circle_entries(rn, re, (geometry.cyl_radius ** 2)[:, None, None], dn, de)
     inside = c[:, 0, :] < 0.0  # (K, N)
     if inside.any():  # the lidar is inside a cylinder: every beam reads 0
+        k, i = np.nonzero(inside)
+        q[k, :, i] = 0.0
+    np.fmin(out, np.fmin.reduce(q, axis=0), out=out)
+
+
+def _mover_ranges(centre_ne_m: np.ndarray, radius_m: np.ndarray, pn, pe, dn, de,
+                  out: np.ndarray) -> None:
+    """Fold moving cylinders (people) into ``out`` (B, N): each vehicle's own, centres
+    (N, P, 2) and radii (N, P); the cylinder formula of ``_cylinder_ranges_stacked`` with
+    the centre varying along the vehicle axis. A walker whose radius is 0 is skipped."""
+    cn = centre_ne_m[:, :, 0].T[:, None, :]  # (P, 1, N)
+    ce = centre_ne_m[:, :, 1].T[:, None, :]
+    r2 = (radius_m * radius_m).T[:, None, :]
+    c, q = _circle_entries(pn[None] - cn, pe[None] - ce, r2, dn, de)  # (P, B, N)
+    q[np.broadcast_to(r2 <= 0.0, q.shape)] = _MISS
+    inside = (c[:, 0, :] < 0.0) & (r2[:, 0, :] > 0.0)  # (P, N)
+    if inside.any():  # the lidar is inside a person: every beam reads 0
         k, i = np.nonzero(inside)
         q[k, :, i] = 0.0
     np.fmin(out, np.fmin.reduce(q, axis=0), out=out)
@@ -405,6 +431,7 @@ def cast(
     yaw_rad: np.ndarray,
     config: LidarConfig,
     rng: np.random.Generator | None = None,
+    movers: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Scan ranges (m) of N lidars, shape (N, config.num_beams), float64.
 
@@ -413,6 +440,8 @@ def cast(
     rng: required when the config has noise or dropouts; the draws are noise first
       (one normal per beam), then dropouts (one uniform per beam), so one seed gives one
       scan.
+    movers: ``(centre_ne_m (N, P, 2), radius_m (N, P))``, cylinders that differ per lidar
+      (walking people, :class:`simvehicle.world.people.Crowd`); radius 0 = none.
 
     Each element is the exact distance to the first surface hit (room wall, box, cylinder;
     with ``rays_per_beam`` > 1 the nearest over the beam's rays) when it is ``<= max_range_m``, ``np.inf`` when nothing lies within the maximum range,
@@ -454,6 +483,14 @@ def cast(
                 _cylinder_ranges_stacked(geometry, pn, pe, dn, de, ranges_bn)
             else:
                 _cylinder_ranges(geometry, pn, pe, dn, de, ws, ranges_bn)
+        if movers is not None:
+            centre, radius = (np.asarray(a, dtype=np.float64) for a in movers)
+            if centre.ndim != 3 or centre.shape[::2] != (pos.shape[0], 2) or \
+                    radius.shape != centre.shape[:2]:
+                raise ValueError(f"movers must be (centre (N, P, 2), radius (N, P)) for "
+                                 f"N = {pos.shape[0]}, got {centre.shape} and {radius.shape}")
+            if centre.shape[1] and (radius > 0.0).any():
+                _mover_ranges(centre, radius, pn, pe, dn, de, ranges_bn)
         ranges = ranges_bn.T.copy()  # (N, B * rays), never a view of the scratch arrays
         if config.rays_per_beam > 1:  # each beam: the nearest of its rays
             ranges = ranges.reshape(pos.shape[0], config.num_beams, config.rays_per_beam

@@ -306,7 +306,11 @@ def _eval(args: argparse.Namespace) -> int:
                            lidar_range_m=spec.observation.max_range_m,
                            decision_period_s=spec.decision_period_s,
                            max_episode_steps=steps,
-                           step_budget="fixed" if args.max_episode_steps is not None else "path")
+                           step_budget="fixed" if args.max_episode_steps is not None else "path",
+                           people_per_400m2=args.people)
+        if args.people and args.mode != "fast":
+            raise ValueError("--people walks people in the fast evaluation; over MAVLink "
+                             "start the simulator with `uavnav sim --people N` and pass --connect")
         combos = [(p, s) for p in planners for s in shields]
         for plan_on, on in combos:
             shield = SafetyConfig(min_distance_m=args.min_distance,
@@ -369,6 +373,8 @@ def _eval(args: argparse.Namespace) -> int:
         if res.shield:
             extra += (f"  interventions {res.interventions or 'none'} in "
                      f"{res.episodes_with_intervention} episodes")
+        if res.collision_by_person_rate:
+            extra += f"  collision by a walker {res.collision_by_person_rate:.1%}"
         print(f"{args.scenario} [{res.mode}, {key.replace('_', ' ')}]: {res.episodes} episodes  "
               f"goal {res.goal_rate:.1%}  collision {res.collision_rate:.1%}  "
               f"timeout {res.timeout_rate:.1%}  "
@@ -380,6 +386,13 @@ def _eval(args: argparse.Namespace) -> int:
                    f"{budget['base_steps']}" if budget["mode"] == "path" else "fixed")
             print(f"  step budget ({how}): {budget['min_steps']}-{budget['max_steps']} "
                   f"decisions, median {budget['median_steps']:g}")
+        people = res.details.get("people")
+        if people:
+            gap = people["min_gap_m_median"]
+            print(f"  people: {people['walkers_median']:g} walkers per episode (median); "
+                  f"collisions with a walker at the vehicle's fault "
+                  f"{people['collision_with_person_at_fault_rate']:.1%}; least gap to a walker "
+                  f"median {'-' if gap is None else f'{gap:.2f} m'}")
         motion = res.details.get("motion")
         if motion:
             print(f"  decisions: moving {motion['moving']:.0%}, turning in place "
@@ -447,6 +460,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                    help="fast mode, with the planner: room = the planner knows each room's "
                         "outer walls as its geofence (as `uavnav fly --geofence` gives it), so "
                         "it does not route round the outside of a building; none (default)")
+    e.add_argument("--people", type=float, default=0.0, metavar="N",
+                   help="fast mode: N walkers per 400 m^2 of free floor walk every room, "
+                        "0.5-1.5 m/s with pauses (default 0: each scenario's own, none in the "
+                        "built-in rooms and families); collisions they cause where the vehicle "
+                        "could not get away count apart (collision by a walker)")
     e.add_argument("--max-episode-steps", type=int, metavar="N",
                    help="decisions before every episode times out (default: from the floor: "
                         "the bundle's 300 (150 s) at least, more where the episode's shortest "

@@ -69,12 +69,14 @@ class EvalResult:
     time_efficiency: float | None = None
     unreachable_rate: float = 0.0
     by_layout: dict[str, dict[str, Any]] = field(default_factory=dict)
+    collision_by_person_rate: float = 0.0  # a walker reached a vehicle that could not get away
 
     def to_json(self) -> dict:
         """The metrics; ``details`` holds mode-specific extras (late steps, lost vehicles)."""
         return {
             "episodes": self.episodes, "goal_rate": self.goal_rate,
             "collision_rate": self.collision_rate, "timeout_rate": self.timeout_rate,
+            "collision_by_person_rate": self.collision_by_person_rate,
             "mean_time_to_goal_s": self.mean_time_to_goal_s,
             "unreachable_rate": self.unreachable_rate,
             "path_length_ratio": self.path_length_ratio, "spl": self.spl,
@@ -98,6 +100,7 @@ def _summarise(outcomes: list[str], times: list[float], effs: list[float], **kw:
         timeout_rate=outcomes.count("timeout") / k,
         mean_time_to_goal_s=float(np.mean(times)) if times else None,
         unreachable_rate=outcomes.count("unreachable") / k,
+        collision_by_person_rate=outcomes.count("collision_by_person") / k,
         path_length_ratio=float(np.mean(effs)) if effs else None, outcomes=outcomes, **kw)
 
 
@@ -207,6 +210,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     kept: list[np.ndarray] = []
     goals: list[np.ndarray] = []
     motion = _MotionShares(n)
+    people = _PeopleStats() if sim.crowd is not None else None
     recordings = None
     if record_dir is not None:
         from training.eval_recording import EvalRecordings
@@ -237,9 +241,12 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         for i in np.flatnonzero(active):
             trajs[i].append(pos[i].copy())
         for i in np.flatnonzero(done):
-            reason = "goal" if out.goal[i] else "collision" if out.collision[i] else \
-                "unreachable" if gave_up[i] else "timeout"
+            by_person = out.collision_by_person is not None and out.collision_by_person[i]
+            reason = "goal" if out.goal[i] else "collision_by_person" if by_person else \
+                "collision" if out.collision[i] else "unreachable" if gave_up[i] else "timeout"
             outcomes.append(reason)
+            if people is not None:
+                people.end(sim, i, out)
             budgets.append(int(sim.step_budget[i]))
             kinds.append(layout_kind(sim.scenarios[int(sim.slot_room[i])]))
             motion.end(i, kinds[-1])
@@ -293,6 +300,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                                "step_budget": _budget_summary(config, budgets)}
     if plan is not None:
         details["planner"] = plan.stats()
+    if people is not None:
+        details["people"] = people.summary()
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
                       goals_ne_m=goals, mode="fast", shield=guard is not None,
                       interventions=guard.counts if guard is not None else {},
@@ -302,6 +311,37 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
                       time_efficiency=float(np.mean(te_terms)) if te_terms else None,
                       by_layout=_by_layout(kinds, outcomes, spl_terms if spl else None,
                                            te_terms if spl else None, details["motion"]))
+
+
+class _PeopleStats:
+    """Per episode with walkers: how many walked, how close the vehicle came to one (the
+    least surface-to-surface gap, m) and whether a collision was with a walker."""
+
+    def __init__(self) -> None:
+        self.walkers: list[int] = []
+        self.gap_m: list[float] = []
+        self.at_fault = 0
+        self.by_person = 0
+
+    def end(self, sim: BatchedNavSim, slot: int, out) -> None:
+        self.walkers.append(int(sim.crowd.present[slot].sum()))
+        self.gap_m.append(float(sim.person_distance_m[slot]))
+        if out.person_contact is not None and out.person_contact[slot]:
+            if out.collision_by_person[slot]:
+                self.by_person += 1
+            else:
+                self.at_fault += 1
+
+    def summary(self) -> dict[str, Any]:
+        g = np.asarray(self.gap_m)
+        seen = g[np.isfinite(g)]
+        k = max(1, len(self.gap_m))
+        return {"walkers_median": float(np.median(self.walkers)) if self.walkers else 0.0,
+                "collision_with_person_at_fault_rate": self.at_fault / k,
+                "collision_by_person_rate": self.by_person / k,
+                "min_gap_m_median": float(np.median(seen)) if seen.size else None,
+                "min_gap_m_p5": float(np.percentile(seen, 5)) if seen.size else None,
+                "episodes_within_0.5m": int((seen < 0.5).sum())}
 
 
 def _budget_summary(config: NavEnvConfig, budgets: list[int]) -> dict[str, Any]:
@@ -372,7 +412,7 @@ def _by_layout(kinds: list[str], outcomes: list[str], spl_terms: list[float] | N
         idx = [k for k, x in enumerate(kinds) if x == kind]
         got = [outcomes[k] for k in idx]
         row: dict[str, Any] = {"episodes": len(idx)}
-        for name in ("goal", "collision", "timeout", "unreachable"):
+        for name in ("goal", "collision", "collision_by_person", "timeout", "unreachable"):
             row[f"{name}_rate"] = got.count(name) / len(idx)
         row["spl"] = float(np.mean([spl_terms[k] for k in idx])) if spl_terms else None
         row["time_efficiency"] = float(np.mean([te_terms[k] for k in idx])) \

@@ -37,6 +37,16 @@ TOML layout (every key optional except where noted; unknown keys are errors)::
     radius_m = 0.8
     [points]
     ne_m = [[3.0, 3.0], [27.0, 3.0]]   # candidate start/goal points, >= 2, distinct
+    people = 4.0                  # random walkers per 400 m^2 of free floor (default 0)
+    [[person]]                    # any number: a walker drawn by hand
+    route_ne_m = [[5.0, 5.0], [5.0, 20.0]]   # >= 2 waypoints; straight legs clear of walls
+    speed_m_s = 1.2               # walking speed (default 1.0)
+    start_time_s = 0.0            # absent before (default 0)
+    pause_s = 1.0                 # stands this long at each waypoint (default 0)
+    radius_m = 0.25               # (default 0.25)
+    loop = false                  # true: walks round the route; false: back and forth
+
+Walkers: :mod:`simvehicle.world.people`.
 """
 
 from __future__ import annotations
@@ -53,6 +63,7 @@ from typing import Any
 import numpy as np
 
 from simvehicle.world.geometry import Box, Cylinder, Geometry
+from simvehicle.world.people import Person
 
 BUILTIN_NAMES = ("empty-room", "paper-room", "pillar-forest", "cross-wall", "l-walls", "hall",
                  "open")
@@ -76,6 +87,9 @@ class ScenarioError(ValueError):
 class Scenario:
     """An indoor room for one episode family.
 
+    ``people``: walkers drawn by hand; ``people_per_400m2``: random walkers per 400 m^2 of
+    free floor (:mod:`simvehicle.world.people`), both walking in every episode.
+
     ``points_ne_m`` are candidate start/goal points (P, 2) [north, east]; every episode
     draws two distinct ones. ``point_groups`` (empty, or one integer per point): when
     given, start and goal are drawn from different groups (e.g. the two sides of a door). ``altitude_m`` is the flight altitude above ground (positive
@@ -95,6 +109,8 @@ class Scenario:
     description: str = ""
     local_origin: str = "corner"
     point_groups: tuple[int, ...] = ()
+    people: tuple[Person, ...] = ()
+    people_per_400m2: float = 0.0
     source: str = field(default="<memory>", compare=False)
 
     def __post_init__(self) -> None:
@@ -171,6 +187,14 @@ class Scenario:
         lines += ["", "[points]", f"ne_m = [{pts}]"]
         if self.point_groups:
             lines.append(f"groups = [{', '.join(str(g) for g in self.point_groups)}]")
+        if self.people_per_400m2:
+            lines.insert(2 if self.description else 1, f"people = {self.people_per_400m2!r}")
+        for w in self.people:
+            route = ", ".join(f"[{n!r}, {e!r}]" for n, e in w.route_ne_m)
+            lines += ["", "[[person]]", f"route_ne_m = [{route}]",
+                      f"speed_m_s = {w.speed_m_s!r}", f"start_time_s = {w.start_time_s!r}",
+                      f"pause_s = {w.pause_s!r}", f"radius_m = {w.radius_m!r}",
+                      f"loop = {'true' if w.loop else 'false'}"]
         lines.append("")
         return "\n".join(lines)
 
@@ -273,6 +297,11 @@ def _validate(s: Scenario) -> list[tuple[str, str]]:
                 f"{where} is {cl:.2f} m from the nearest wall/obstacle; it needs >= {need:.2f} m "
                 "(vehicle.radius_m + vehicle.point_clearance_m)",
             ))
+    if not (math.isfinite(s.people_per_400m2) and 0.0 <= s.people_per_400m2 <= 100.0):
+        p.append(("people", f"{s.people_per_400m2!r} must be a density in [0, 100] walkers "
+                  "per 400 m^2"))
+    for i, w in enumerate(s.people):
+        p.extend((f"person[{i}].{f}", m) for f, m in w.problems(geo))
     d = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
     if s.point_groups:  # only points of different groups are ever start and goal
         g = np.asarray(s.point_groups)
@@ -290,15 +319,18 @@ def _validate(s: Scenario) -> list[tuple[str, str]]:
 
 # ---------------------------------------------------------------------------- TOML loading
 
-_TOP_KEYS = {"name", "description", "room", "vehicle", "box", "cylinder", "points"}
+_TOP_KEYS = {"name", "description", "room", "vehicle", "box", "cylinder", "points", "people",
+             "person"}
 _TABLE_KEYS = {
     "room": {"size_n_m", "size_e_m", "altitude_m", "local_origin"},
     "vehicle": {"radius_m", "goal_radius_m", "point_clearance_m"},
     "box": {"center_n_m", "center_e_m", "size_n_m", "size_e_m", "yaw_deg"},
     "cylinder": {"center_n_m", "center_e_m", "radius_m"},
     "points": {"ne_m", "groups"},
+    "person": {"route_ne_m", "speed_m_s", "start_time_s", "pause_s", "radius_m", "loop"},
 }
 _REQUIRED = {
+    "person": {"route_ne_m"},
     "box": {"center_n_m", "center_e_m", "size_n_m", "size_e_m"},
     "cylinder": {"center_n_m", "center_e_m", "radius_m"},
 }
@@ -440,6 +472,24 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             err("points.ne_m", f"entry {i} = {pt!r} is not a [north, east] pair")
             continue
         points.append((number("points.ne_m", pt[0]), number("points.ne_m", pt[1])))
+    people = []
+    for i, w in enumerate(items("person")):
+        route = w.get("route_ne_m", [])
+        if not (isinstance(route, list) and all(isinstance(q, list) and len(q) == 2
+                                                for q in route)):
+            err(f"person[{i}].route_ne_m", "must be a list of [north, east] pairs")
+            route = []
+        loop = w.get("loop", False)
+        if not isinstance(loop, bool):
+            err(f"person[{i}].loop", "must be true or false")
+            loop = False
+        opts = {k: number(f"person[{i}].{k}", w[k])
+                for k in ("speed_m_s", "start_time_s", "pause_s", "radius_m") if k in w}
+        people.append(Person(tuple((number(f"person[{i}].route_ne_m", q[0]),
+                                    number(f"person[{i}].route_ne_m", q[1])) for q in route),
+                             loop=loop, **opts))
+    if "people" in data:
+        kwargs["people_per_400m2"] = number("people", data["people"])
     groups = pts_t.get("groups", [])
     if not (isinstance(groups, list) and all(isinstance(g, int) and not isinstance(g, bool)
                                              for g in groups)):
@@ -451,7 +501,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         return Scenario(
             name=data["name"], description=str(data.get("description", "")),
             boxes=tuple(boxes), cylinders=tuple(cylinders), points_ne=tuple(points),
-            point_groups=tuple(groups), source=source, **kwargs,
+            point_groups=tuple(groups), people=tuple(people), source=source, **kwargs,
         )
     except ScenarioError as exc:  # semantic problems: attach line numbers
         located = [f"{_where(source, loc, path)}: {path}: {msg}" for path, msg in exc.problems]

@@ -54,6 +54,11 @@ class NavEnvConfig:
       the ``autonomy.safety.SafetyConfig`` defaults; :mod:`training.envs.fast_shield`), so
       that a policy learns the margin it is flown with; the reward's speed and heading are
       then those of the setpoint flown.
+    people_per_400m2: random walkers per 400 m^2 of free floor in every room
+      (:mod:`simvehicle.world.people`); 0 = each scenario's own (``people = N`` in its TOML,
+      0 for the built-in rooms and families). Hand-drawn ``[[person]]`` walkers always walk.
+      A walker reaching a vehicle ends the episode as a collision (``collision_by_person``
+      when the vehicle could not get away).
     """
 
     scenario: str = "empty-room"
@@ -76,6 +81,7 @@ class NavEnvConfig:
     actions: ActionSpace = PAPER_ACTIONS
     observation_version: int = 1
     shield: bool = False
+    people_per_400m2: float = 0.0
 
     def episode_steps(self, scenario: Any, start_ne_m: Any, goal_ne_m: Any) -> int:
         """The step budget of an episode (or a goal list's leg) from ``start_ne_m`` to
@@ -113,6 +119,9 @@ class NavEnvConfig:
         if self.observation_version not in (1, 2):
             raise ValueError(f"observation_version must be 1 or 2, got "
                              f"{self.observation_version!r}")
+        if not (math.isfinite(self.people_per_400m2) and 0 <= self.people_per_400m2 <= 100):
+            raise ValueError(f"people_per_400m2 must be in [0, 100], got "
+                             f"{self.people_per_400m2!r}")
         if self.goal_radius_m is not None and not self.goal_radius_m > 0:
             raise ValueError(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
 

@@ -26,6 +26,14 @@ from autonomy.actions import ActionSpace
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
 from simvehicle.lidar import LidarConfig, ObstacleDistance, cast, to_obstacle_distance
 from simvehicle.physics import BatchedMulticopter
+from simvehicle.world.people import (
+    Crowd,
+    contacts_with_people,
+    random_walkers,
+    scenario_walkers,
+    walker_count,
+    walker_roadmap,
+)
 from training.envs.config import NavEnvConfig
 from training.envs.routes import RouteConfig, RouteMaps
 from training.envs.scenarios import resolve_scenarios
@@ -47,6 +55,10 @@ class StepOutput:
     episode_length: np.ndarray  # steps so far including this step
     distance_m: np.ndarray
     heading_rad: np.ndarray
+    # a walker walked into a vehicle that could not get away (also in ``collision``);
+    # the rest of ``collision`` is the vehicle's fault (see simvehicle.world.people)
+    collision_by_person: np.ndarray | None = None
+    person_contact: np.ndarray | None = None  # the collision was with a walker (either way)
 
 
 class BatchedNavSim:
@@ -125,6 +137,24 @@ class BatchedNavSim:
             self.groups.append((sc, idx, phys))
         self.goal_radius_m = np.array([
             self.config.goal_radius_m or distinct[r].goal_radius_m for r in self.slot_room])
+        self._build_crowd()
+
+    def people_density(self, scenario) -> float:
+        """Random walkers per 400 m^2 in ``scenario``: the config's, else the scenario's."""
+        return self.config.people_per_400m2 or scenario.people_per_400m2
+
+    def _build_crowd(self) -> None:
+        """The walkers of every slot (None when no room of the window has people)."""
+        most = 0
+        for sc in self.scenarios:
+            density = self.people_density(sc)
+            count = len(sc.people)
+            if density > 0:
+                count += walker_count(density, walker_roadmap(sc.geometry).free_area_m2)
+            most = max(most, count)
+        self.crowd = Crowd(self.num_envs, most) if most else None
+        n = self.num_envs
+        self.person_distance_m = np.full(n, np.inf)  # closest surface gap this episode (m)
 
     @property
     def rotates_rooms(self) -> bool:
@@ -196,11 +226,13 @@ class BatchedNavSim:
             scan_pos, scan_yaw = (a.copy() for a in self.last_scan_true_pose)
         only = self.live_slots if not self.lidar.is_random and prev is not None else None
         od = None if prev is None else prev[1]
+        crowd = self.crowd
         for sc, idx, _ in self.groups:
             if only is not None and not only[idx].any():
                 continue
+            movers = None if crowd is None else (crowd.pos_ne_m[idx], crowd.radius_m[idx])
             ranges = cast(sc.geometry, true_pos[idx], true_yaw[idx], self.lidar,
-                          self.rng if self.lidar.is_random else None)
+                          self.rng if self.lidar.is_random else None, movers=movers)
             od = to_obstacle_distance(ranges, self.lidar)
             distances[idx] = od.distances_cm
             scan_pos[idx], scan_yaw[idx] = true_pos[idx], true_yaw[idx]
@@ -261,10 +293,28 @@ class BatchedNavSim:
                 hi = self.config.subgoal_lookahead_m
                 self.lookahead_m[mine] = hi if lo is None else self.rng.uniform(lo, hi, mine.size)
         self.prev_distance_m[slots] = self.progress_distance_m(self.start_ne_m)[slots]
+        self._reset_people(slots)
         self.steps[slots] = 0
         self.returns[slots] = 0.0
         self.path_length_m[slots] = 0.0
         self._set_budgets(slots)
+
+    def _reset_people(self, slots: np.ndarray) -> None:
+        """New walkers for each slot's episode: the room's hand-drawn ones and the random
+        ones of its density (drawn from the env's generator, away from the start)."""
+        self.person_distance_m[slots] = np.inf
+        if self.crowd is None:
+            return
+        for slot in np.atleast_1d(slots):
+            sc = self.scenarios[int(self.slot_room[slot])]
+            walkers = scenario_walkers(sc.people)
+            radii = [w.radius_m for w in sc.people]
+            density = self.people_density(sc)
+            if density > 0:
+                extra = random_walkers(sc.geometry, density, self.rng, self.start_ne_m[slot])
+                walkers += extra
+                radii += [None] * len(extra)
+            self.crowd.reset_slot(int(slot), walkers, radii)
 
     def _set_budgets(self, slots: np.ndarray) -> None:
         """Each slot's step budget for the episode (or leg) it starts
@@ -286,6 +336,7 @@ class BatchedNavSim:
                            np.array([yaw_rad]))
         self.start_ne_m[slot] = pos_ne_m
         self.set_goal(slot, goal_ne_m)
+        self._reset_people(np.array([slot]))
 
     def set_goal(self, slot: int, goal_ne_m) -> None:
         """Give a slot a new goal from where it is now (a new leg of a goal list)."""
@@ -327,6 +378,10 @@ class BatchedNavSim:
             sp = self._setpoints[:, [0, 1, 3]]
         collided = np.zeros(self.num_envs, dtype=bool)
         before, _ = self.true_pose()
+        crowd = self.crowd
+        if crowd is not None:
+            people_before = crowd.pos_ne_m.copy()
+            crowd.step(self.config.decision_period_s)
         d = self.config.disturbance
         # rooms without a live slot stand still (only without gusts and sensor noise, whose
         # draws would shift the other rooms' random numbers)
@@ -337,6 +392,17 @@ class BatchedNavSim:
             res = phys.step(self._setpoints[idx], self.config.decision_period_s)
             collided[idx] = res.collided
         pos, yaw = self.true_pose()
+        by_person = contact = None
+        if crowd is not None:
+            radius = np.array([self.scenarios[int(r)].vehicle_radius_m for r in self.slot_room])
+            hit, by_person, gap = contacts_with_people(
+                before, pos, people_before, crowd.pos_ne_m, crowd.radius_m, radius,
+                self.config.decision_period_s, self._escape_clear)
+            hit &= ~collided  # a wall was hit first (the physics stopped the vehicle there)
+            by_person &= hit
+            contact = hit
+            collided |= hit
+            np.minimum(self.person_distance_m, gap, out=self.person_distance_m)
         self.path_length_m += np.hypot(*(pos - before).T)
         distance = np.hypot(*(pos - self.goal_ne_m).T)
         if self.routes is None:
@@ -363,7 +429,20 @@ class BatchedNavSim:
             obs=self.observe(), reward=reward.astype(np.float32), terminated=terminated,
             truncated=truncated, goal=goal, collision=collided, terms=terms,
             episode_return=self.returns.copy(), episode_length=self.steps.copy(),
-            distance_m=distance, heading_rad=heading)
+            distance_m=distance, heading_rad=heading, collision_by_person=by_person,
+            person_contact=contact)
+
+    def _escape_clear(self, slots: np.ndarray, pos_ne_m: np.ndarray,
+                      away_ne: np.ndarray) -> np.ndarray:
+        """Whether each slot's vehicle at ``pos_ne_m`` (K, 2) had 1 m of free space along
+        the unit directions ``away_ne`` (K, 2) (away from the walker that reached it)."""
+        ok = np.ones(len(slots), dtype=bool)
+        steps = np.linspace(0.1, 1.0, 10)
+        for k, slot in enumerate(slots):
+            sc = self.scenarios[int(self.slot_room[slot])]
+            line = pos_ne_m[k] + steps[:, None] * away_ne[k]
+            ok[k] = bool((sc.geometry.clearance(line) >= sc.vehicle_radius_m).all())
+        return ok
 
 
 def slot_info(out: StepOutput, i: int, path_length_m: float, straight_m: float) -> dict:
