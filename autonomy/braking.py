@@ -79,6 +79,14 @@ class BrakingConfig:
         the vehicle's present yaw rate when the state has one; a body-frame velocity
         setpoint turns with the body as it yaws (PX4 rotates each streamed body setpoint by
         the yaw it has then).
+    mover_horizon_s: tracked moving obstacles (people, :class:`Movers`) are predicted at
+        constant velocity this far ahead; a path must keep ``min_distance_m`` from each
+        along it (the next decisions can still react beyond it: 2 s is a decision, the
+        delay and the next decision's brake with room left).
+    evade_speed_m_s, evade_directions: when even stopping lets a mover reach the vehicle
+        (a person walking at it), the vehicle evades: the direction (of ``evade_directions``
+        round the body, at this speed or half of it) whose path keeps farthest from the
+        movers while it keeps clear of the scan.
     drift_tau_s: the estimated drift (minus the autopilot's velocity error) decays with this
         correlation time along the prediction, the error's own (docs/estimator.md). Paths
         are checked with and without it, so a drift away from an obstacle is never relied on.
@@ -103,11 +111,14 @@ class BrakingConfig:
     drift_tau_s: float = 2.5
     yaw_tau_s: float = 0.486
     yaw_acc_max_rad_s2: float = 0.379
+    mover_horizon_s: float = 2.0
+    evade_speed_m_s: float = 1.0
+    evade_directions: int = 16
 
     def __post_init__(self) -> None:
         for name in ("min_distance_m", "decision_period_s", "response_tau_s", "accel_max_m_s2",
                      "jerk_max_m_s3", "response_margin", "horizon_s", "step_s", "drift_tau_s", "yaw_tau_s",
-                     "yaw_acc_max_rad_s2"):
+                     "yaw_acc_max_rad_s2", "mover_horizon_s", "evade_speed_m_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BrakingConfig.{name} must be a positive number, got {v!r}")
@@ -116,10 +127,10 @@ class BrakingConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"BrakingConfig.{name} must be a number >= 0, got {v!r}")
-        if isinstance(self.speed_steps, bool) or not isinstance(self.speed_steps, int) \
-                or self.speed_steps < 1:
-            raise ValueError(f"BrakingConfig.speed_steps must be an integer >= 1, got "
-                             f"{self.speed_steps!r}")
+        for name in ("speed_steps", "evade_directions"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"BrakingConfig.{name} must be an integer >= 1, got {v!r}")
         if self.response_margin < 1.0:
             raise ValueError("BrakingConfig.response_margin must be >= 1 (it only adds travel)")
 
@@ -222,6 +233,77 @@ class ResponseState:
                              self.integral_m_s2[rows], self.drift_m_s[rows],
                              None if self.yaw_rate_rad_s is None else self.yaw_rate_rad_s[rows],
                              None if self.setpoint_m_s is None else self.setpoint_m_s[rows])
+
+
+@dataclass(frozen=True)
+class Movers:
+    """Tracked moving obstacles (people) of N vehicles, padded to M, in each vehicle's
+    decision-time body frame [forward, right]: position (N, M, 2) m, velocity (N, M, 2) m/s,
+    ``radius_m`` (N, M) how far the vehicle's *surface distance* is counted from the track's
+    centre (the person's radius plus its position uncertainty; 0 = padding), and
+    ``sigma_vel_m_s`` (N, M) the velocity uncertainty: the radius grows by it per second of
+    prediction (:func:`mover_clearance_m`)."""
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    radius_m: np.ndarray
+    sigma_vel_m_s: np.ndarray
+
+    @classmethod
+    def from_ne(cls, pos_ne_m: np.ndarray, vel_ne_m_s: np.ndarray, radius_m: np.ndarray,
+                sigma_vel_m_s: np.ndarray, vehicle_ne_m: np.ndarray, yaw_rad: np.ndarray
+                ) -> Movers:
+        """From the local NE frame: tracks (N, M, 2) / (N, M), vehicles at (N, 2) with yaw
+        (N,) rad (clockwise from north)."""
+        p = np.asarray(pos_ne_m, dtype=np.float64) - np.asarray(
+            vehicle_ne_m, dtype=np.float64)[:, None, :]
+        v = np.asarray(vel_ne_m_s, dtype=np.float64)
+        c = np.cos(np.asarray(yaw_rad, dtype=np.float64))[:, None]
+        s = np.sin(np.asarray(yaw_rad, dtype=np.float64))[:, None]
+
+        def body(a: np.ndarray) -> np.ndarray:
+            return np.stack([c * a[..., 0] + s * a[..., 1], -s * a[..., 0] + c * a[..., 1]],
+                            axis=-1)
+
+        return cls(body(p), body(v), np.asarray(radius_m, dtype=np.float64),
+                   np.asarray(sigma_vel_m_s, dtype=np.float64))
+
+    @property
+    def count(self) -> int:
+        return int(self.radius_m.shape[1])
+
+    def take(self, rows: np.ndarray) -> Movers:
+        return Movers(self.pos_m[rows], self.vel_m_s[rows], self.radius_m[rows],
+                      self.sigma_vel_m_s[rows])
+
+    def within_m(self, horizon_s: float) -> np.ndarray:
+        """Nearest surface of each vehicle's movers now, less what they walk in
+        ``horizon_s`` (N,) m: inf without movers."""
+        d = np.hypot(self.pos_m[..., 0], self.pos_m[..., 1]) - self.radius_m \
+            - (np.hypot(self.vel_m_s[..., 0], self.vel_m_s[..., 1]) + self.sigma_vel_m_s) \
+            * horizon_s
+        return np.where(self.radius_m > 0.0, d, np.inf).min(axis=1, initial=np.inf)
+
+
+def mover_clearance_m(paths: np.ndarray, movers: Movers, config: BrakingConfig,
+                      extra_m: np.ndarray | None = None) -> np.ndarray:
+    """Smallest distance (N, C) from each path (N, C, K, 2), its point k at time
+    ``k * step_s``, to its movers' surfaces over the first ``mover_horizon_s``: each mover at
+    constant velocity, its radius grown by ``sigma_vel_m_s`` per second; less ``extra_m``
+    (N, C, K) at each point when given. inf without movers."""
+    n, c, k = paths.shape[:3]
+    if movers.count == 0:
+        return np.full((n, c), np.inf)
+    kk = min(k, int(math.floor(config.mover_horizon_s / config.step_s + 1e-9)) + 1)
+    t = np.arange(kk) * config.step_s
+    at = movers.pos_m[:, None, :, :] + movers.vel_m_s[:, None, :, :] * t[None, :, None, None]
+    rel = paths[:, :, :kk, None, :] - at[:, None]  # (N, C, K', M, 2)
+    grow = movers.radius_m[:, None, :] + movers.sigma_vel_m_s[:, None, :] * t[None, :, None]
+    d = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2) - grow[:, None]
+    if extra_m is not None:
+        d = d - extra_m[:, :, :kk, None]
+    d = np.where((movers.radius_m > 0.0)[:, None, None, :], d, np.inf)
+    return d.min(axis=(2, 3))
 
 
 def _norm2(a: np.ndarray) -> np.ndarray:
@@ -432,12 +514,14 @@ def _speed_margin(speed: np.ndarray, config: BrakingConfig) -> np.ndarray:
 
 def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
                     config: BrakingConfig, offsets: np.ndarray | None = None,
-                    within_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    within_m: float | None = None, movers: Movers | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(paths with the drift, their speed margins, clearance (N, C)): the smallest of the
     paths' clearances with and without the estimated drift (a drift is counted only where it
     hurts) and, when the asked yaw rate differs from the present one, with the fitted yaw
     response and with the asked rate reached at once; each less the speed margin of its
-    points."""
+    points. With ``movers``, the clearance is also that from the predicted movers
+    (:func:`mover_clearance_m`) where it is smaller."""
     within = config.min_distance_m if within_m is None else within_m
     n = state.vel_m_s.shape[0]
     rate_n = np.broadcast_to(np.asarray(rate, dtype=np.float64).reshape(-1), (n,))
@@ -477,6 +561,8 @@ def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseSt
         p2, s2 = all_paths[j * n:(j + 1) * n], all_speed[j * n:(j + 1) * n]
         e2 = _speed_margin(s2, config)
         c2 = clearance_m(p2, arcs, within + float(e2.max(initial=0.0)), e2)
+        if movers is not None and movers.count:
+            c2 = np.minimum(c2, mover_clearance_m(p2, movers, config, e2))
         if j == 0:
             paths, extra, clear = p2, e2, c2
         else:
@@ -487,7 +573,8 @@ def clearance_with_drift(speeds: np.ndarray, rate: np.ndarray, state: ResponseSt
 def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: ScanArcs,
                       state: ResponseState, config: BrakingConfig,
                       direction_rad: np.ndarray | None = None,
-                      margin_m: np.ndarray | None = None) -> BrakingVerdicts:
+                      margin_m: np.ndarray | None = None,
+                      movers: Movers | None = None) -> BrakingVerdicts:
     """Largest candidate speed in [0, asked] per vehicle, along the asked body direction
     ``direction_rad`` (0 = forward, + = to the right; default forward), whose predicted path
     stays ``min_distance_m + margin_m`` (plus the speed margin at each point) clear of its
@@ -495,7 +582,12 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
     distance (the estimate's uncertainty; default 0). With ``guide_angle_rad`` > 0, a
     vehicle whose speed is cut may instead slide: the setpoint turned up to that angle to
     either side (the yaw rate unchanged), when that makes more progress along the asked
-    direction (speed x cos angle), as PX4's CP_GUIDE_ANG."""
+    direction (speed x cos angle), as PX4's CP_GUIDE_ANG.
+
+    ``movers``: tracked people, predicted along each path (``mover_horizon_s``); a cut they
+    cause is ``limited_by`` "person". Where even stopping lets one reach the vehicle, it
+    evades (``evade_speed_m_s``): ``limited_by`` "person_evade", the body velocity the
+    evasion flies."""
     cfg = config
     asked = np.maximum(0.0, np.asarray(asked_m_s, dtype=np.float64).reshape(-1))
     n = asked.size
@@ -516,10 +608,16 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
     v_now = np.linalg.norm(state.vel_m_s, axis=1)
     reach = (1.0 + asked) * (cfg.hold_s + cfg.horizon_s) * cfg.response_margin \
         + v_now * cfg.horizon_s + min_d + cfg.clearance_per_speed_s * (asked + v_now)
-    near = np.flatnonzero((arcs.range_m < reach[:, None]).any(axis=1))
+    close = (arcs.range_m < reach[:, None]).any(axis=1)
+    if movers is not None and movers.count:
+        close |= movers.within_m(cfg.mover_horizon_s) < reach
+    else:
+        movers = None
+    near = np.flatnonzero(close)
     if near.size == 0:
         return BrakingVerdicts(out_speed, out_clear, limited, out_right, out_slide)
     sub, st, r = arcs.take(near), state.take(near), rate[near]
+    mv = None if movers is None else movers.take(near)
     within = float(min_d[near].max())
     # already closer than min_distance_m to something: a path may not come closer than now
     start = clearance_m(np.zeros((near.size, 1, 1, 2)), sub, within)[:, 0]
@@ -528,7 +626,9 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
     # need the slower and the sliding candidates (the verdicts are those of predicting
     # every candidate of every vehicle at once: each vehicle's prediction is its own)
     paths, extra, asked_clear = clearance_with_drift(asked[near, None], r, st, sub, cfg,
-                                                     dirn[near, None], within)
+                                                     dirn[near, None], within, mv)
+    mv_asked = np.full(near.size, np.inf) if mv is None else \
+        mover_clearance_m(paths, mv, cfg, extra)[:, 0]
     nd_arcs = ScanArcs(sub.bearing_rad, np.where(sub.no_data, sub.range_m, np.inf), sub.no_data,
                        sub.half_width_rad)
     nd_clear = clearance_m(paths, nd_arcs, within + float(extra.max(initial=0.0)), extra)[:, 0]
@@ -552,7 +652,8 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
             speeds = np.concatenate([speeds, asked[rows_n, None] * c_frac[None, :]], axis=1)
             offs = np.concatenate([offs, dirn[rows_n, None] + c_ang[None, :]], axis=1)
         _, _, clear_all = clearance_with_drift(speeds, r[redo], st.take(redo), sub.take(redo),
-                                               cfg, offs, within)
+                                               cfg, offs, within,
+                                               None if mv is None else mv.take(redo))
         clear = np.concatenate([asked_clear[redo], clear_all[:, :last]], axis=1)
         ok = clear >= need[redo]
         k = np.where(ok.any(axis=1), ok.argmax(axis=1), last)
@@ -571,7 +672,17 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
                 jj = redo[j]
                 best[jj], offset[jj] = sp2[j, pick[j]], c_ang[pick[j]]
                 best_clear[jj] = clear2[j, pick[j]]
+    evade = None
+    if mv is not None:
+        stuck = np.flatnonzero((best <= 0.0) & (best_clear < need[:, 0]))
+        if stuck.size:
+            evade = _evasions(stuck, r, st, sub, mv, need[:, 0], within, cfg)
     for j, i in enumerate(near):
+        if evade is not None and j in evade:
+            f, rt, clear_j = evade[j]
+            out_speed[i], out_right[i], out_clear[i] = f, rt, clear_j
+            limited[i] = "person_evade"
+            continue
         heading = dirn[i] + offset[j]
         f, r = best[j] * math.cos(heading), best[j] * math.sin(heading)
         out_speed[i] = 0.0 if abs(f) < 1e-12 else f  # no -0.0 / 1e-17 residues of cos/sin
@@ -579,5 +690,39 @@ def admissible_speeds(asked_m_s: np.ndarray, yaw_rate_rad_s: np.ndarray, arcs: S
         out_slide[i] = offset[j]
         out_clear[i] = best_clear[j]
         if first_ok[j] > 0 or not ok_asked[j]:
-            limited[i] = "no_data" if nd_clear[j] < need[j, 0] else "obstacle"
+            limited[i] = "no_data" if nd_clear[j] < need[j, 0] else \
+                "person" if mv_asked[j] < need[j, 0] else "obstacle"
     return BrakingVerdicts(out_speed, out_clear, limited, out_right, out_slide)
+
+
+def _evasions(rows: np.ndarray, rate: np.ndarray, state: ResponseState, arcs: ScanArcs,
+              movers: Movers, need_m: np.ndarray, within_m: float, cfg: BrakingConfig
+              ) -> dict[int, tuple[float, float, float]]:
+    """For the ``rows`` whose stop is not clear: {row: (forward, right m/s, clearance m)} of
+    the evasion where one keeps farther from the movers than stopping does and keeps clear
+    of the scan (the rows without such an evasion are left out). Candidates: stopping, and
+    ``evade_directions`` body directions at ``evade_speed_m_s`` and at half of it, each held
+    for the decision period at the asked yaw rate and then braked, with the drift."""
+    d = cfg.evade_directions
+    angles = 2.0 * math.pi * np.arange(d) / d
+    speeds = np.concatenate([[0.0], np.full(d, cfg.evade_speed_m_s),
+                             np.full(d, 0.5 * cfg.evade_speed_m_s)])
+    offs = np.concatenate([[0.0], angles, angles])
+    k = rows.size
+    paths, extra, static = clearance_with_drift(
+        np.broadcast_to(speeds, (k, speeds.size)), rate[rows], state.take(rows),
+        arcs.take(rows), cfg, np.broadcast_to(offs, (k, offs.size)), within_m)
+    people = mover_clearance_m(paths, movers.take(rows), cfg, extra)  # (K, C)
+    out: dict[int, tuple[float, float, float]] = {}
+    for j, row in enumerate(rows):
+        if people[j, 0] >= need_m[row]:
+            continue  # stopping keeps clear of the movers: the scan stopped it
+        ok = static[j] >= need_m[row]
+        score = np.where(ok, people[j], -np.inf)
+        c = int(score.argmax())
+        if c == 0 or score[c] <= people[j, 0] + 0.05:
+            continue
+        f, rt = speeds[c] * math.cos(offs[c]), speeds[c] * math.sin(offs[c])
+        out[int(row)] = (0.0 if abs(f) < 1e-12 else f, 0.0 if abs(rt) < 1e-12 else rt,
+                         float(min(static[j, c], people[j, c])))
+    return out

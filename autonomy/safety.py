@@ -29,6 +29,12 @@ only away from what the scan shows (the hold backoff below):
   braking now comes too close, the vehicle backs away from what is inside
   ``hold_clearance_m`` as the hold does (``obstacle_backoff``), at the speed the braking
   prediction admits along that way out (none: it stays);
+* **people** — tracked moving obstacles (``SafetyInput.movers``, from
+  :mod:`autonomy.perception`) are predicted at constant velocity along every candidate
+  path (:func:`autonomy.braking.mover_clearance_m`): a cut they cause is ``person_slow`` /
+  ``person_stop``; where even stopping lets one reach the vehicle (a person walking at a
+  vehicle that stands still), the vehicle evades (``person_evade``: the second exception
+  that adds motion, away from the person and clear of the scan);
 * **geofence** — forward speed -> 0 when flying ``geofence_lookahead_s`` ahead would leave
   the room rectangle ``[north_min_m + margin, north_max_m - margin] x [east_min_m + margin,
   east_max_m - margin]`` (local NED, metres) and the move does not bring the vehicle back
@@ -52,6 +58,7 @@ import numpy as np
 from autonomy.braking import (
     GUIDE_ANGLE_DEG,
     BrakingConfig,
+    Movers,
     ResponseState,
     ScanArcs,
     admissible_speeds,
@@ -64,7 +71,7 @@ log = logging.getLogger("uavnav.safety")
 
 INTERVENTIONS = ("link_loss", "estimator_unhealthy", "hold_backoff", "obstacle_slide", "obstacle_slow",
                  "obstacle_stop", "obstacle_backoff", "no_range_data", "stale_range_data",
-                 "geofence")
+                 "person_slow", "person_stop", "person_evade", "geofence")
 
 
 @dataclass(frozen=True)
@@ -246,6 +253,28 @@ class SafetyInput:
     sigma_position_m: float | None = None
     yaw_rate_rad_s: float | None = None
     sigma_velocity_m_s: float | None = None
+    movers: MoverTracks | None = None
+
+
+@dataclass(frozen=True)
+class MoverTracks:
+    """Tracked moving obstacles in the local NE frame: centres (M, 2) m, velocities (M, 2)
+    m/s, keep-off radius (M,) m (the person's radius plus its position uncertainty) and
+    velocity sigma (M,) m/s (the radius grows by it per second ahead)."""
+
+    pos_ne_m: np.ndarray
+    vel_ne_m_s: np.ndarray
+    radius_m: np.ndarray
+    sigma_vel_m_s: np.ndarray
+
+    def body(self, pos_ne_m: tuple[float, float], yaw_rad: float) -> Movers:
+        """As :class:`autonomy.braking.Movers` of one vehicle at ``pos_ne_m``, ``yaw_rad``."""
+        return Movers.from_ne(np.asarray(self.pos_ne_m, dtype=np.float64).reshape(1, -1, 2),
+                              np.asarray(self.vel_ne_m_s, dtype=np.float64).reshape(1, -1, 2),
+                              np.asarray(self.radius_m, dtype=np.float64).reshape(1, -1),
+                              np.asarray(self.sigma_vel_m_s, dtype=np.float64).reshape(1, -1),
+                              np.asarray(pos_ne_m, dtype=np.float64).reshape(1, 2),
+                              np.array([float(yaw_rad)]))
 
 
 @dataclass(frozen=True)
@@ -322,7 +351,12 @@ class SafetyShield:
                 else self._braking(fwd, right, rate, s)
             speed = math.hypot(v_fwd, v_right)
             what_dir = f"{math.degrees(math.atan2(right, fwd)):.0f} deg" if asked > 0 else ""
-            if slide != 0.0:
+            if limited == "person_evade":
+                found.append(("person_evade", f"a person would reach the vehicle standing "
+                              f"still: evading at {speed:.2f} m/s towards "
+                              f"{math.degrees(math.atan2(v_right, v_fwd)):.0f} deg"))
+                fwd, right = v_fwd, v_right
+            elif slide != 0.0:
                 found.append(("obstacle_slide", f"{asked:.2f} m/s at {what_dir} blocked: "
                               f"sliding {math.degrees(slide):+.0f} deg, {speed:.2f} m/s"))
                 fwd, right = v_fwd, v_right
@@ -335,6 +369,9 @@ class SafetyShield:
                     age = "none yet" if s.scan is None else f"{s.t_s - s.scan.t_s:.2f} s old"
                     found.append(("stale_range_data", f"range data {age}: {what}") if stale
                                  else ("no_range_data", f"a sector without data: {what}"))
+                elif limited == "person":
+                    found.append(("person_stop" if speed <= 0.0 else "person_slow",
+                                  f"a person's predicted path within reach: {what}"))
                 else:
                     found.append(("obstacle_stop" if speed <= 0.0 else "obstacle_slow",
                                   f"obstacle within reach: {what} "
@@ -468,10 +505,13 @@ class SafetyShield:
         cfg = self.config
         self._observed = self._response(s)
         arcs = self._arcs(s)
+        movers = None
+        if s.movers is not None and s.pos_ne_m is not None and s.yaw_rad is not None:
+            movers = s.movers.body(s.pos_ne_m, s.yaw_rad)
         v = admissible_speeds(np.array([math.hypot(fwd, right)]), np.array([rate]), arcs,
                               self._observed, cfg.braking,
                               direction_rad=np.array([math.atan2(right, fwd)]),
-                              margin_m=np.array([self._margin_m(s)]))
+                              margin_m=np.array([self._margin_m(s)]), movers=movers)
         return (float(v.forward_m_s[0]), v.limited_by[0], float(v.clearance_m[0]),
                 float(v.right_m_s[0]), float(v.slide_rad[0]))
 

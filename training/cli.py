@@ -322,7 +322,8 @@ def _eval(args: argparse.Namespace) -> int:
                 res = evaluate(policy, cfg, episodes=episodes, seed=args.seed,
                                keep_trajectories=keep, progress=not args.no_progress, shield=shield,
                                planner=planner, spl=True, fence=args.fence == "room",
-                               record_dir=record, record_episodes=args.mcap_episodes)
+                               record_dir=record, record_episodes=args.mcap_episodes,
+                               person_tracks=args.person_tracks)
                 if record is not None:
                     print(f"recorded episodes 0-{min(args.mcap_episodes, episodes) - 1} to "
                           f"{record}/episode-K.mcap", file=sys.stderr)
@@ -465,6 +466,11 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                         "0.5-1.5 m/s with pauses (default 0: each scenario's own, none in the "
                         "built-in rooms and families); collisions they cause where the vehicle "
                         "could not get away count apart (collision by a walker)")
+    e.add_argument("--person-tracks", choices=["tracked", "truth", "off"], default="tracked",
+                   help="fast mode with --people and the shield: what the shield predicts "
+                        "walkers from: tracked (default: each vehicle's tracker on its own "
+                        "scans, as on the vehicle), truth (the walkers' true motion: the "
+                        "shield's share of a result), off (only what the scan shows now)")
     e.add_argument("--max-episode-steps", type=int, metavar="N",
                    help="decisions before every episode times out (default: from the floor: "
                         "the bundle's 300 (150 s) at least, more where the episode's shortest "

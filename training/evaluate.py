@@ -168,14 +168,15 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
              shield: SafetyConfig | None = None, scan_drop_pct: float = 0.0,
              planner: NavigatorConfig | None = None, spl: bool = False,
              fence: bool = False, record_dir: str | Path | None = None,
-             record_episodes: int = 3) -> EvalResult:
+             record_episodes: int = 3, person_tracks: str = "tracked") -> EvalResult:
     """Run exactly ``episodes`` episodes of ``config`` with ``policy`` in the fast simulation,
     with every setpoint filtered by a safety shield of ``shield`` when given, and the
     policy flying to the subgoals of the navigation layer when ``planner`` is given.
     ``spl``: also measure SPL against the shortest collision-free path on the true map
     (a grid search per new start/goal pair, ~0.05 s each; ``uavnav eval`` asks for it).
     ``record_dir``: write the first ``record_episodes`` episodes there as MCAP files
-    (:mod:`training.eval_recording`)."""
+    (:mod:`training.eval_recording`). ``person_tracks``: what the shield knows of walkers
+    (``training.envs.fast_shield.FastShield``'s ``people``)."""
     if episodes < 1:
         raise ValueError("episodes must be >= 1")
     # the bundle's action space and lidar
@@ -190,7 +191,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         config = replace(config, max_rooms=min(pool, n))
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
-    guard = FastShield(shield, sim, seed, scan_drop_pct) if shield is not None else None
+    guard = FastShield(shield, sim, seed, scan_drop_pct, people=person_tracks) \
+        if shield is not None else None
     plan = _FastPlanner(planner, sim, fence=fence) if planner is not None else None
     spl_episodes: list[tuple] = []
     touched = np.zeros(n, dtype=bool)

@@ -7,15 +7,18 @@ The fast evaluation (``uavnav eval --shield on``) and training with the shield i
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import replace
 
 import numpy as np
 
-from autonomy.braking import UINT16_UNKNOWN, ResponseState, ScanArcs, admissible_speeds
+from autonomy.braking import UINT16_UNKNOWN, Movers, ResponseState, ScanArcs, admissible_speeds
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.lidar import cast, to_obstacle_distance
 from training.envs.core import BatchedNavSim
+
+PEOPLE_MODES = ("tracked", "truth", "off")
 
 
 class FastShield:
@@ -26,10 +29,19 @@ class FastShield:
     ``scan_drop_pct``: each decision, each slot's new scan is lost with this probability
     (seeded) and the shield works on the last one it got, seen from where the vehicle is
     now; beyond the range timeout it counts as stale. ``log_interventions``: False keeps
-    the shields from logging each intervention's start (training counts them only)."""
+    the shields from logging each intervention's start (training counts them only).
+
+    ``people`` (when the rooms have walkers): ``"tracked"`` (default) predicts the tracks
+    of each slot's own :class:`autonomy.perception.MovingObstacleTracker`, fed the slot's
+    scans as the runtime's is; ``"truth"`` the walkers' true positions and last-step
+    velocities (what a perfect tracker would give: the shield's own share of a result);
+    ``"off"`` none (people are then only what the scan shows now)."""
 
     def __init__(self, config: SafetyConfig, sim: BatchedNavSim, seed: int,
-                 scan_drop_pct: float = 0.0, log_interventions: bool = True) -> None:
+                 scan_drop_pct: float = 0.0, log_interventions: bool = True,
+                 people: str = "tracked") -> None:
+        if people not in PEOPLE_MODES:
+            raise ValueError(f"people must be one of {PEOPLE_MODES}, got {people!r}")
         if not 0.0 <= scan_drop_pct <= 100.0:
             raise ValueError(f"scan_drop_pct must be in [0, 100], got {scan_drop_pct!r}")
         self.sim = sim
@@ -48,10 +60,54 @@ class FastShield:
         self._scan_t = np.full(n, -np.inf)
         self._increment_deg = to_obstacle_distance(np.full((1, sim.lidar.num_beams), np.inf),
                                                    sim.lidar).increment_deg
+        self.people = people if sim.crowd is not None else "off"
+        self.trackers = None
+        if self.people == "tracked":
+            from autonomy.perception import MovingObstacleTracker
+
+            self.trackers = [MovingObstacleTracker() for _ in range(n)]
 
     def forget(self, slots: np.ndarray) -> None:
-        """New episodes in ``slots``: no scan kept from the last one."""
+        """New episodes in ``slots``: no scan kept from the last one, no tracks."""
         self._scan_t[slots] = -np.inf
+        if self.trackers is not None:
+            for i in np.atleast_1d(slots):
+                self.trackers[int(i)].reset()
+
+    def _movers(self, pos: np.ndarray, yaw: np.ndarray, t: np.ndarray, active: np.ndarray,
+                fresh: np.ndarray) -> Movers | None:
+        """Every slot's movers in its body frame (see ``people``); trackers take the fresh
+        scans of the active slots."""
+        sim = self.sim
+        if self.people == "off":
+            return None
+        if self.people == "truth":
+            crowd = sim.crowd
+            vel = crowd.step_ne_m / sim.config.decision_period_s
+            there = crowd.present
+            return Movers.from_ne(np.where(there[..., None], crowd.pos_ne_m, 0.0), vel,
+                                  np.where(there, crowd.radius_m, 0.0),
+                                  np.zeros(there.shape), pos, yaw)
+        n = sim.num_envs
+        rows: list[list] = []
+        for i in range(n):
+            tracker = self.trackers[i]
+            if active[i] and fresh[i]:
+                scan = RangeScan(self._scan_cm[i], self._increment_deg, 0.0,
+                                 float(sim.lidar.max_distance_cm), float(t[i]))
+                tracker.update(scan, pos[i], float(yaw[i]), float(t[i]))
+            rows.append(tracker.moving_tracks() if active[i] else [])
+        m = max((len(r) for r in rows), default=0)
+        p, v = np.zeros((n, max(m, 1), 2)), np.zeros((n, max(m, 1), 2))
+        rad, sig = np.zeros((n, max(m, 1))), np.zeros((n, max(m, 1)))
+        gain = self.config.sigma_gain
+        for i, tracks in enumerate(rows):
+            for k, tr in enumerate(tracks):
+                cov = np.asarray(tr.cov)
+                p[i, k], v[i, k] = tr.pos_ne_m, tr.vel_ne_m_s
+                rad[i, k] = tr.radius_m + gain * math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2])))
+                sig[i, k] = math.sqrt(max(np.linalg.eigvalsh(cov[2:, 2:])))
+        return Movers.from_ne(p, v, rad, sig, pos, yaw)
 
     def _response(self, yaw: np.ndarray) -> ResponseState:
         sim = self.sim
@@ -88,6 +144,7 @@ class FastShield:
         # reused instead of cast again (rooms without an active slot are not cast at all)
         last = sim.last_scan
         same = np.zeros(n, dtype=bool)
+        fresh_all = np.zeros(n, dtype=bool)
         if self.rng is None and last is not None:
             sp, sy = sim.last_scan_true_pose
             same = (sp == pos).all(axis=1) & (sy == yaw)
@@ -99,8 +156,11 @@ class FastShield:
             elif self.rng is None and not active[idx].any():
                 continue  # nothing flies here; its kept scan is not used
             else:
+                crowd = sim.crowd
+                movers = None if crowd is None else (crowd.pos_ne_m[idx], crowd.radius_m[idx])
                 cm = to_obstacle_distance(cast(sc.geometry, pos[idx], yaw[idx], sim.lidar,
-                                               self.rng), sim.lidar).distances_cm
+                                               self.rng, movers=movers), sim.lidar).distances_cm
+            fresh_all[idx] = fresh
             rows = idx[fresh]
             self._scan_cm[rows] = cm[fresh]
             self._scan_pose[rows] = np.column_stack([pos[rows], yaw[rows]])
@@ -119,7 +179,8 @@ class FastShield:
         verdicts = admissible_speeds(np.hypot(asked[:, 0], asked[:, 1]), asked[:, 2], arcs,
                                      response, cfg.braking,
                                      direction_rad=np.arctan2(asked[:, 1], asked[:, 0]),
-                                     margin_m=np.zeros(n))
+                                     margin_m=np.zeros(n),
+                                     movers=self._movers(pos, yaw, t, active, fresh_all))
         setpoints = np.full((n, 3), np.nan)
         hit = np.zeros(n, dtype=bool)
         for i in np.flatnonzero(active):
