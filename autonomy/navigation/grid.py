@@ -277,9 +277,14 @@ class OccupancyGrid:
 
     def update(self, pos_ne_m, yaw_rad: float, distances_cm, increment_deg: float,
                angle_offset_deg: float, max_distance_cm: float,
-               min_distance_cm: float = 0.0) -> None:
+               min_distance_cm: float = 0.0, movers: np.ndarray | None = None) -> None:
         """Integrate one scan taken at ``pos_ne_m`` [north, east] m with heading ``yaw_rad``
-        (clockwise from north). Sets ``became_occupied`` / ``became_free``."""
+        (clockwise from north). Sets ``became_occupied`` / ``became_free``.
+
+        ``movers`` (bool, one per element): elements whose return is a tracked moving
+        obstacle (a walking person, :mod:`autonomy.perception`): they clear the cells in
+        front of it as any return does, and mark nothing occupied, so a person walking
+        through a door is not burnt into the map as a wall."""
         cfg = self.config
         d = np.asarray(distances_cm).reshape(-1).astype(np.float64)
         pos = np.asarray(pos_ne_m, dtype=np.float64).reshape(2)
@@ -290,6 +295,14 @@ class OccupancyGrid:
         hit = known & (d <= max_distance_cm) & (d >= min_distance_cm)
         freeb = known & (d > max_distance_cm)
         use = hit | freeb
+        if movers is not None:
+            mv = np.asarray(movers, dtype=bool).reshape(-1)
+            if mv.shape != d.shape:
+                raise ValueError(f"movers must have one entry per scan element ({d.size}), "
+                                 f"got {mv.size}")
+            marks = hit & ~mv
+        else:
+            marks = hit
         k = np.flatnonzero(use)
         ang = yaw_rad + np.radians(angle_offset_deg + k * increment_deg)
         rng_m = np.where(hit[k], d[k] / 100.0, max_m)
@@ -307,7 +320,7 @@ class OccupancyGrid:
         clear = (t[None, :] <= (rng_m[:, None] - self.res)) & (fi >= 0) & (fi < h) \
             & (fj >= 0) & (fj < w)
         flat_free = fi[clear] * w + fj[clear]
-        hk = hit[k]
+        hk = marks[k]
         hi_ = np.floor(rel[0] + rng_m[hk] / self.res * dirs[hk, 0]).astype(np.int64)
         hj_ = np.floor(rel[1] + rng_m[hk] / self.res * dirs[hk, 1]).astype(np.int64)
         ok = (hi_ >= 0) & (hi_ < h) & (hj_ >= 0) & (hj_ < w)

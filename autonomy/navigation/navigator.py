@@ -213,12 +213,15 @@ class Navigator:
     # ------------------------------------------------------------------ per decision
     def update(self, t_s: float, pos_ne_m, yaw_rad: float, distances_cm, increment_deg: float,
                angle_offset_deg: float, max_distance_cm: float,
-               min_distance_cm: float = 0.0) -> NavDecision:
+               min_distance_cm: float = 0.0, movers: np.ndarray | None = None
+               ) -> NavDecision:
+        """Map the scan (``movers``: its elements that are tracked people, which the map
+        does not keep; :meth:`OccupancyGrid.update`) and decide."""
         if self.goal_ne_m is None:
             raise RuntimeError("Navigator.update before set_goal")
         pos = np.asarray(pos_ne_m, dtype=np.float64).reshape(2)
         self.grid.update(pos, yaw_rad, distances_cm, increment_deg, angle_offset_deg,
-                         max_distance_cm, min_distance_cm)
+                         max_distance_cm, min_distance_cm, movers=movers)
         m = self.config.goal_margin_m
         self.grid.ensure_covers(np.minimum(pos, self.goal_ne_m) - m,
                                 np.maximum(pos, self.goal_ne_m) + m)

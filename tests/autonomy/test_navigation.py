@@ -62,6 +62,19 @@ def test_a_known_scan_from_a_known_pose_gives_the_known_cells():
     assert value_at(g, 1.1, 0.1) == pytest.approx(cfg.log_odds_min)
 
 
+def test_elements_of_a_tracked_person_clear_the_way_but_mark_nothing():
+    g = OccupancyGrid(OccupancyGridConfig(resolution_m=0.2, join_gap_m=1.5))
+    movers = np.zeros(36, dtype=bool)
+    movers[0] = True  # sector 0 sees a walking person 3 m ahead; sector 9 a wall
+    for _ in range(5):
+        g.update([0.1, 0.1], 0.0, scan(s0=300, s9=200), 10.0, 0.0, MAX_CM, movers=movers)
+    assert value_at(g, 3.1, 0.1) == 0.0  # not a wall
+    assert value_at(g, 1.1, 0.1) < 0.0  # the way to it is still seen free
+    assert value_at(g, 0.1, 2.1) > g.config.occupied_above  # the wall is
+    with pytest.raises(ValueError, match="one entry per scan element"):
+        g.update([0.1, 0.1], 0.0, scan(s0=300), 10.0, 0.0, MAX_CM, movers=movers[:10])
+
+
 def test_unknown_beams_change_nothing_and_free_beams_clear_to_max_range():
     g = OccupancyGrid()
     g.update([5.0, 5.0], 0.3, np.full(36, UNKNOWN, dtype=np.uint16), 10.0, 0.0, MAX_CM)
