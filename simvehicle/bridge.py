@@ -43,6 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from simvehicle import lidar as lidar_mod
 from simvehicle.endpoint import SigningConfig, UdpLink
+from simvehicle.world.people import ScenePeople
 
 MAV_COMP_ID_OBSTACLE_AVOIDANCE = 196
 
@@ -78,7 +79,10 @@ class BridgeConfig:
     heartbeat arrives (1 before that). ``range_period_s`` is in the followed autopilot's
     time. ``collision_hysteresis_m``: clearance above the vehicle radius needed before a
     collision counts as over. ``signing``: sign the bridge's own messages (relayed and
-    forwarded datagrams pass unchanged, signatures included)."""
+    forwarded datagrams pass unchanged, signatures included). ``people_per_400m2``: random
+    walkers in the virtual room (0: the scenario's own), walking on the followed
+    autopilot's clock from its first position on, drawn into the virtual lidar; touching
+    one is a virtual collision too."""
 
     follow_url: str
     publish_url: str = "udpout://127.0.0.1:14540"
@@ -95,6 +99,7 @@ class BridgeConfig:
     collision_hysteresis_m: float = 0.05
     seed: int = 0
     signing: SigningConfig | None = None
+    people_per_400m2: float = 0.0
 
     def __post_init__(self) -> None:
         parse_udp_url(self.follow_url)
@@ -120,6 +125,7 @@ def bridge_config_from_settings(settings: Any) -> BridgeConfig:
         proxy=settings.bridge_proxy,
         seed=settings.seed,
         signing=settings.endpoint.signing,
+        people_per_400m2=getattr(settings, "people_per_400m2", 0.0),
     )
 
 
@@ -128,6 +134,7 @@ class BridgeStats:
     poses: int = 0
     range_publications: int = 0
     collisions: int = 0
+    person_collisions: int = 0
     relayed_to_autopilot: int = 0
     forwarded_to_runtime: int = 0
 
@@ -150,6 +157,8 @@ class Bridge:
         self.pose_room: tuple[float, float, float] | None = None  # n, e, yaw (room frame)
         self.in_collision = False
         self._rng = np.random.default_rng(config.seed)
+        self.people: ScenePeople | None = None
+        self._people_t_ms: int | None = None
         self._yaw_local = 0.0
         self._time_boot_ms = 0
         self._next_range_ms: float | None = None
@@ -269,9 +278,11 @@ class Bridge:
         local = np.array([float(m.x), float(m.y)])
         n, e = self._origin + self._rot @ local
         yaw = math.remainder(self._yaw_local + self.config.origin_yaw_rad, 2.0 * math.pi)
+        before = self.pose_room
         self.pose_room = (float(n), float(e), yaw)
         self.stats.poses += 1
         self._check_collision(float(n), float(e))
+        self._walk_people(t_ms, before, float(n), float(e))
         if self._next_range_ms is None or t_ms >= self._next_range_ms:
             period_ms = self.config.range_period_s * 1000.0
             nxt = (t_ms if self._next_range_ms is None else self._next_range_ms) + period_ms
@@ -294,12 +305,43 @@ class Bridge:
             self.in_collision = False
             self._event("bridge: clear of virtual obstacles")
 
+    def _walk_people(self, t_ms: int, before: tuple | None, n: float, e: float) -> None:
+        """Walk the virtual room's people on to the autopilot's time; a new contact with
+        one is a virtual collision."""
+        sc, cfg = self.scenario, self.config
+        if not (cfg.people_per_400m2 > 0 or sc.people):
+            return
+        if self.people is None or self._people_t_ms is None or t_ms < self._people_t_ms:
+            self.people = ScenePeople(sc, cfg.people_per_400m2 or sc.people_per_400m2,
+                                      cfg.seed + 7817, np.array([n, e]))
+            self._people_t_ms = t_ms
+            return
+        dt = (t_ms - self._people_t_ms) / 1000.0
+        if dt <= 0.0:
+            return
+        self._people_t_ms = t_ms
+        people_before = self.people.crowd.pos_ne_m.copy()
+        self.people.step(dt)
+        start = np.array(before[:2]) if before is not None else np.array([n, e])
+        new, by_person = self.people.contact(start, np.array([n, e]), people_before, dt,
+                                             float(sc.vehicle_radius_m))
+        if new:
+            self.stats.collisions += 1
+            self.stats.person_collisions += 1
+            why = "walker's fault" if by_person else "vehicle's fault"
+            text = f"Virtual person hit N {n:.1f} E {e:.1f}: {why}"  # <= 50 characters
+            self._send_publish([
+                self._mav().statustext_encode(mavlink2.MAV_SEVERITY_CRITICAL, text.encode())
+            ])
+            self._event(f"bridge: virtual collision {self.stats.collisions}: {text}")
+
     def _publish_ranges(self, n: float, e: float, yaw: float, t_ms: int) -> None:
         cfg = self.config
         lid = cfg.lidar
         ranges = lidar_mod.cast(
             self.scenario.geometry, np.array([[n, e]]), np.array([yaw]), lid,
             self._rng if lid.is_random else None,
+            movers=None if self.people is None else self.people.movers(),
         )
         od = lidar_mod.to_obstacle_distance(ranges, lid)
         ds = lidar_mod.to_distance_sensors(ranges, lid, cfg.distance_sensor_orientations)

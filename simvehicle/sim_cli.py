@@ -59,6 +59,8 @@ class SimSettings:
     default), ``"first"`` (the scenario's first candidate point, the default before
     ``--spawn`` existed) or (north m, east m, yaw rad) in the room frame; instance ``i``
     uses entry ``i``, the last entry for the instances beyond.
+    people_per_400m2: random walkers per 400 m^2 of free floor in every instance's room and
+    in the bridge's virtual room (0: the scenario's own; :mod:`simvehicle.world.people`).
     """
 
     scenario: str = "paper-room"
@@ -86,6 +88,7 @@ class SimSettings:
     # the live view of instance 0 (simvehicle.view): TCP port (None: off) and bind address
     view_port: int | None = None
     view_host: str = "127.0.0.1"
+    people_per_400m2: float = 0.0
 
     def spawn_of(self, instance: int) -> SpawnSpec:
         return self.spawn[min(instance, len(self.spawn) - 1)]
@@ -270,6 +273,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "north); safe (default): the free point with the most clearance; "
                         "first: the scenario's first candidate point. Give it once per "
                         "instance (the last one applies to the rest)")
+    p.add_argument("--people", type=_non_negative, default=0.0, metavar="N",
+                   help="N walkers per 400 m^2 of free floor walk the room (0.5-1.5 m/s, with "
+                        "pauses; seeded by --seed); they show in the range messages only, "
+                        "and in bridge mode in the virtual lidar (default 0: the scenario's "
+                        "own [[person]] walkers and people = N)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
                    help="random seed; instance i uses S + i (default 0)")
     p.add_argument("--lidar-beams", type=int, default=36, metavar="B",
@@ -434,6 +442,7 @@ def settings_from_args(args: argparse.Namespace) -> SimSettings:
         duplicate_route=args.duplicate_route,
         view_port=getattr(args, "view", None),
         view_host=getattr(args, "view_host", "127.0.0.1"),
+        people_per_400m2=getattr(args, "people", 0.0),
     )
 
 
@@ -504,6 +513,7 @@ def build_core(settings: SimSettings, scenario: Any, instance: int) -> Any:
         unix_time_at_boot_s=time.time(),
         estimate_error=settings.estimate_error,
         stream_rates_hz=dict(settings.stream_rates_hz) or None,
+        people_per_400m2=settings.people_per_400m2,
     )
     return Autopilot(scenario, config, seed=settings.seed + instance,
                      start_pos_ne_m=(north, east), start_yaw_rad=yaw)

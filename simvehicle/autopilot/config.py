@@ -52,6 +52,9 @@ class AutopilotConfig:
       real time against wall-clock clients sets F.
     unix_time_at_boot_s: SYSTEM_TIME.time_unix_usec origin (None: report 0 = unknown).
     params: initial parameter values by PX4 name (validated like PARAM_SET).
+    people_per_400m2: random walkers per 400 m^2 of free floor (0: the scenario's own
+      ``people``); the scenario's hand-drawn ``[[person]]`` walkers always walk
+      (:mod:`simvehicle.world.people`). They are only seen through the range messages.
     """
 
     system_id: int = 1
@@ -68,6 +71,7 @@ class AutopilotConfig:
     gcs_stream_rates_hz: Mapping[str, float] | None = None
     links: tuple[str, ...] = (LINK_API, LINK_GCS)
     dynamics: DynamicsConfig = DynamicsConfig()
+    people_per_400m2: float = 0.0
     disturbance: DisturbanceConfig = DisturbanceConfig()
     estimate_error: EstimateErrorConfig = EstimateErrorConfig()
     command_retry_window_s: float = 3.0

@@ -164,6 +164,7 @@ class Autopilot:
             start_ne_m=(float(start_pos_ne_m[0]), float(start_pos_ne_m[1])),
             start_yaw_rad=float(start_yaw_rad),
             estimate=config.estimate_error, estimate_rng=np.random.default_rng(seeds[2]),
+            people_per_400m2=config.people_per_400m2, people_seed=int(seed),
         )
         self._telemetry = Telemetry(
             self._codec, system_id=config.system_id, home_lat_deg=config.home_lat_deg,

@@ -17,6 +17,10 @@ detected:
   the floor at the contact point (moved CRASH_REST_GAP_M clear of the surface, so it can
   be armed again and fly on), disarmed, and the crash counted. With SIM_COLLIDE = 0 it is
   stopped there, moved CONTACT_REST_GAP_M clear of the surface, and flies on.
+* Walkers (``people``, :class:`simvehicle.world.people.ScenePeople`) walk on the same
+  clock, whether or not the vehicle flies. A vehicle in the air that touches one collides
+  as with a wall (a crash with SIM_COLLIDE = 1; counted, with a STATUSTEXT saying whose
+  fault it was, either way); the walker walks on.
 * A disarmed vehicle in the air (forced disarm, Disarm/Terminate failsafe) falls freely;
   hitting the floor faster than 1 m/s counts as a crash.
 
@@ -43,6 +47,7 @@ from simvehicle.autopilot.offboard import Gains, OffboardFollower, OffboardSigna
 from simvehicle.autopilot.params import ParamStore
 from simvehicle.disturbance import DisturbanceConfig
 from simvehicle.physics import BatchedMulticopter, DynamicsConfig
+from simvehicle.world.people import ScenePeople
 from simvehicle.world.scenario import Scenario
 
 LIFTOFF_M = 0.05
@@ -67,6 +72,7 @@ class FlightCounters:
     """What happened to the vehicle (read-only for callers)."""
 
     collisions: int = 0
+    person_collisions: int = 0
     steps: int = 0
 
 
@@ -87,6 +93,8 @@ class Flight:
         estimate: EstimateErrorConfig | None = None,
         estimate_rng: np.random.Generator | None = None,
         geo: FlatEarth | None = None,
+        people_per_400m2: float = 0.0,
+        people_seed: int = 0,
     ) -> None:
         self.params = params
         self.geo = geo or FlatEarth(47.397742, 8.545594, 488.0)
@@ -121,6 +129,9 @@ class Flight:
         if problem:
             raise ValueError(f"start position {start_ne_m}: {problem}")
         self.physics.reset(0, np.array([start_ne_m[0], start_ne_m[1], 0.0]), start_yaw_rad)
+        self._people_density = float(people_per_400m2)
+        self._people_seed = int(people_seed) + 7817  # its own draws: the rest stay as they were
+        self.people = self._make_people(scenario, start_ne_m)
         self.home_ned = (float(start_ne_m[0]), float(start_ne_m[1]), 0.0)
         self.home_time_s = 0.0
         """When home was last set (HOME_POSITION.time_usec, as PX4)."""
@@ -147,17 +158,41 @@ class Flight:
             disturbance=self.disturbance, rng=self.rng,
         )
 
+    def _make_people(self, scenario: Scenario, avoid_ne_m) -> ScenePeople | None:
+        if not (self._people_density > 0 or scenario.people):
+            return None
+        return ScenePeople(scenario, self._people_density or scenario.people_per_400m2,
+                           self._people_seed, np.asarray(avoid_ne_m, dtype=np.float64))
+
     def set_scenario(self, scenario: Scenario) -> None:
-        """Swap the room; the vehicle keeps its pose if it fits there, else it is put on
-        the floor at the room's first candidate point."""
+        """Swap the room (and its walkers); the vehicle keeps its pose if it fits there,
+        else it is put on the floor at the room's first candidate point."""
         old = self.physics.state.copy()
         self.scenario = scenario
         self.physics = self._make_physics(scenario)
+        self.people = self._make_people(scenario, old.pos_ned_m[0, :2])
         n, e, d = (float(v) for v in old.pos_ned_m[0])
         if self.check_point(n, e):
             n, e = (float(v) for v in scenario.points_ne_m[0])
             d = 0.0
         self.physics.reset(0, np.array([n, e, d]), float(old.yaw_rad[0]))
+
+    def _person_contact(self, before_ne: np.ndarray, after_ne: np.ndarray,
+                        people_before: np.ndarray, dt_s: float) -> bool:
+        """A new contact with a walker this step: counted, and said in a STATUSTEXT (whose
+        fault it was: the vehicle's, or a walker's that it could not get away from)."""
+        new, by_person = self.people.contact(before_ne, after_ne, people_before, dt_s,
+                                             self.scenario.vehicle_radius_m)
+        if not new:
+            return False
+        self.counters.person_collisions += 1
+        n, e = (float(v) for v in after_ne)
+        # STATUSTEXT holds 50 characters: "walker's fault" = it could not get away; the
+        # vehicle's = it flew into the person or stood in its way with room to move
+        why = "walker's fault" if by_person else "vehicle's fault"
+        self.commander.sink.text(mavlink2.MAV_SEVERITY_CRITICAL,
+                                 f"Person hit N {n:.1f} E {e:.1f}: {why}")
+        return True
 
     def check_point(self, north_m: float, east_m: float) -> str:
         """Why the vehicle cannot stand at (north, east) ('' when it can)."""
@@ -302,6 +337,10 @@ class Flight:
         if self.frozen:
             return
         self.counters.steps += 1
+        people_before = None
+        if self.people is not None:
+            people_before = self.people.crowd.pos_ne_m.copy()
+            self.people.step(dt_s)
         c = self.commander
         p = self.params.get
         c.update(t_s, self.offboard_fresh(t_s), int(p("COM_OBL_RC_ACT")),
@@ -333,8 +372,17 @@ class Flight:
             return  # idle on the floor
         bn, be, bd = self.bias.value  # (0, 0, 0) on the ground and with the error off
         fwd, right = ned_to_body(self.yaw, vn - bn, ve - be)
+        before_ne = np.array(self.pos[:2])
         result = self.physics.step(np.array([[fwd, right, vd - bd, rate]]), dt_s)
         n, e, d = self.pos
+        if people_before is not None and not c.landed and not bool(result.collided[0]) \
+                and self._person_contact(before_ne, np.array([n, e]), people_before, dt_s):
+            self.counters.collisions += 1
+            if int(p("SIM_COLLIDE")) == 1:
+                self.physics.reset(0, np.array([n, e, 0.0]), self.yaw)
+                self.bias.reset()
+                c.on_crash(t_s, (n, e))
+                return
         if bool(result.collided[0]):
             self.counters.collisions += 1
             if int(p("SIM_COLLIDE")) == 1:

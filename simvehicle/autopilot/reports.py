@@ -148,8 +148,10 @@ class Reporter:
         key = (view.time_s, view.true_pos[0], view.true_pos[1], view.yaw)
         if cached is not None and cached[0] == key and cached[1] == cfg:
             return cached[2], cfg
+        people = self.flight.people
         ranges = lidar_mod.cast(self.flight.scenario.geometry, np.array([view.true_pos[:2]]),
-                                np.array([view.yaw]), cfg, self.rng)
+                                np.array([view.yaw]), cfg, self.rng,
+                                movers=None if people is None else people.movers())
         self._scan = (key, cfg, ranges)
         return ranges, cfg
 

@@ -481,3 +481,58 @@ def contacts_with_people(
         cornered = ~np.asarray(escape_clear(slots[passive], where[passive], -normal[passive]))
         by_person[slots[passive]] = cornered
     return hit, by_person, gap
+
+
+def room_to_back_off(geometry: Geometry, pos_ne_m: np.ndarray, away_ne: np.ndarray,
+                     vehicle_radius_m: float, distance_m: float = 1.0) -> np.ndarray:
+    """Whether a vehicle disc at each of ``pos_ne_m`` (K, 2) could move ``distance_m`` along
+    the unit directions ``away_ne`` (K, 2) without touching a wall or obstacle. (K,) bool."""
+    pos = np.asarray(pos_ne_m, dtype=np.float64).reshape(-1, 2)
+    away = np.asarray(away_ne, dtype=np.float64).reshape(-1, 2)
+    steps = np.linspace(0.1, 1.0, 10) * distance_m
+    line = pos[:, None, :] + steps[None, :, None] * away[:, None, :]  # (K, 10, 2)
+    clear = geometry.clearance(line.reshape(-1, 2)).reshape(len(pos), steps.size)
+    return (clear >= vehicle_radius_m).all(axis=1)
+
+
+class ScenePeople:
+    """The walkers of one vehicle's world (the MAVLink simulator, the bridge's virtual
+    room): the scenario's hand-drawn ones and random ones at ``density_per_400m2`` drawn
+    from ``seed`` (at least 2 m from ``avoid_ne_m``, the vehicle's start), stepped on the
+    vehicle's clock. ``crowd`` is a one-slot :class:`Crowd`."""
+
+    def __init__(self, scenario, density_per_400m2: float, seed: int,
+                 avoid_ne_m: np.ndarray | None = None) -> None:
+        geometry = scenario.geometry
+        walkers = scenario_walkers(scenario.people)
+        radii: list[float | None] = [p.radius_m for p in scenario.people]
+        extra = random_walkers(geometry, density_per_400m2, np.random.default_rng(seed),
+                               avoid_ne_m)
+        walkers += extra
+        radii += [None] * len(extra)
+        self.geometry = geometry
+        self.count = len(walkers)
+        self.crowd = Crowd(1, max(1, self.count))
+        self.crowd.reset_slot(0, walkers, radii)
+        self._touching = False
+
+    def step(self, dt_s: float) -> None:
+        self.crowd.step(dt_s)
+
+    def movers(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(centre (1, P, 2), radius (1, P))`` for :func:`simvehicle.lidar.cast`."""
+        return self.crowd.pos_ne_m, self.crowd.radius_m
+
+    def contact(self, before_ne_m, after_ne_m, people_before_ne_m: np.ndarray, dt_s: float,
+                vehicle_radius_m: float) -> tuple[bool, bool]:
+        """(a new contact this step, the walker's doing) for the vehicle's move from
+        ``before`` to ``after`` while the walkers moved from ``people_before_ne_m``
+        (1, P, 2) to where they are; a contact that goes on is not new."""
+        hit, by_person, _ = contacts_with_people(
+            np.asarray(before_ne_m, dtype=np.float64).reshape(1, 2),
+            np.asarray(after_ne_m, dtype=np.float64).reshape(1, 2), people_before_ne_m,
+            self.crowd.pos_ne_m, self.crowd.radius_m, np.array([vehicle_radius_m]), dt_s,
+            lambda _s, p, a: room_to_back_off(self.geometry, p, a, vehicle_radius_m))
+        new = bool(hit[0]) and not self._touching
+        self._touching = bool(hit[0])
+        return new, bool(by_person[0])

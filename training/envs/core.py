@@ -30,6 +30,7 @@ from simvehicle.world.people import (
     Crowd,
     contacts_with_people,
     random_walkers,
+    room_to_back_off,
     scenario_walkers,
     walker_count,
     walker_roadmap,
@@ -437,11 +438,10 @@ class BatchedNavSim:
         """Whether each slot's vehicle at ``pos_ne_m`` (K, 2) had 1 m of free space along
         the unit directions ``away_ne`` (K, 2) (away from the walker that reached it)."""
         ok = np.ones(len(slots), dtype=bool)
-        steps = np.linspace(0.1, 1.0, 10)
         for k, slot in enumerate(slots):
             sc = self.scenarios[int(self.slot_room[slot])]
-            line = pos_ne_m[k] + steps[:, None] * away_ne[k]
-            ok[k] = bool((sc.geometry.clearance(line) >= sc.vehicle_radius_m).all())
+            ok[k] = room_to_back_off(sc.geometry, pos_ne_m[k:k + 1], away_ne[k:k + 1],
+                                     sc.vehicle_radius_m)[0]
         return ok
 
 
