@@ -83,6 +83,8 @@ class BrakingConfig:
         constant velocity this far ahead; a path must keep ``min_distance_m`` from each
         along it (the next decisions can still react beyond it: 2 s is a decision, the
         delay and the next decision's brake with room left).
+    mover_margin_m: more distance kept from a mover than from a wall (m): a person turns,
+        speeds up and steps aside where a constant-velocity prediction does not.
     evade_speed_m_s, evade_directions: when even stopping lets a mover reach the vehicle
         (a person walking at it), the vehicle evades: the direction (of ``evade_directions``
         round the body, at this speed or half of it) whose path keeps farthest from the
@@ -112,7 +114,8 @@ class BrakingConfig:
     yaw_tau_s: float = 0.486
     yaw_acc_max_rad_s2: float = 0.379
     mover_horizon_s: float = 2.0
-    evade_speed_m_s: float = 1.0
+    mover_margin_m: float = 0.3
+    evade_speed_m_s: float = 1.5
     evade_directions: int = 16
 
     def __post_init__(self) -> None:
@@ -123,7 +126,7 @@ class BrakingConfig:
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"BrakingConfig.{name} must be a positive number, got {v!r}")
         for name in ("delay_s", "no_data_travel_m", "response_ki_1_s2", "response_drag_1_s",
-                     "guide_angle_rad", "clearance_per_speed_s"):
+                     "guide_angle_rad", "clearance_per_speed_s", "mover_margin_m"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"BrakingConfig.{name} must be a number >= 0, got {v!r}")
@@ -289,7 +292,8 @@ def mover_clearance_m(paths: np.ndarray, movers: Movers, config: BrakingConfig,
                       extra_m: np.ndarray | None = None) -> np.ndarray:
     """Smallest distance (N, C) from each path (N, C, K, 2), its point k at time
     ``k * step_s``, to its movers' surfaces over the first ``mover_horizon_s``: each mover at
-    constant velocity, its radius grown by ``sigma_vel_m_s`` per second; less ``extra_m``
+    constant velocity, its radius grown by ``mover_margin_m`` and by ``sigma_vel_m_s`` per
+    second; less ``extra_m``
     (N, C, K) at each point when given. inf without movers."""
     n, c, k = paths.shape[:3]
     if movers.count == 0:
@@ -298,7 +302,8 @@ def mover_clearance_m(paths: np.ndarray, movers: Movers, config: BrakingConfig,
     t = np.arange(kk) * config.step_s
     at = movers.pos_m[:, None, :, :] + movers.vel_m_s[:, None, :, :] * t[None, :, None, None]
     rel = paths[:, :, :kk, None, :] - at[:, None]  # (N, C, K', M, 2)
-    grow = movers.radius_m[:, None, :] + movers.sigma_vel_m_s[:, None, :] * t[None, :, None]
+    grow = movers.radius_m[:, None, :] + config.mover_margin_m \
+        + movers.sigma_vel_m_s[:, None, :] * t[None, :, None]
     d = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2) - grow[:, None]
     if extra_m is not None:
         d = d - extra_m[:, :, :kk, None]

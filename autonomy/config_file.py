@@ -66,7 +66,8 @@ class FlyConfig:
     goal_radius_m, max_flight_s: see :class:`autonomy.runtime.RuntimeConfig`.
     safety: the safety layer's limits.
     planner / navigation: fly with the navigation layer (:mod:`autonomy.navigation`) and its
-    settings.
+    settings. track_people: track moving obstacles in the scan (:mod:`autonomy.perception`):
+    the shield predicts them and the map leaves them out ([navigation] people).
     log_dir: flight.jsonl and telemetry.tlog go here (None: no logs); with log_per_flight
     each run writes into a new ``YYYYmmddTHHMMSSZ`` subdirectory, so a restarted service
     never overwrites the log of the flight before.
@@ -94,6 +95,7 @@ class FlyConfig:
     view_host: str = "127.0.0.1"
     planner: bool = True
     navigation: NavigatorConfig = field(default_factory=NavigatorConfig)
+    track_people: bool = True
     source: str = "defaults"
 
 
@@ -172,7 +174,8 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
     safety_keys = tuple(f.name for f in fields(SafetyConfig))
     saf = _Table(data, "safety", source, base, safety_keys)
     log = _Table(data, "log", source, base, ("dir", "per_flight"))
-    nav = _Table(data, "navigation", source, base, ("planner", "lookahead_m", "resolution_m"))
+    nav = _Table(data, "navigation", source, base, ("planner", "lookahead_m", "resolution_m",
+                                                    "people"))
     rec = _Table(data, "recording", source, base, ("mcap", "view_port", "view_host"))
     view_port = rec.raw.get("view_port")
     if view_port is not None and (isinstance(view_port, bool) or not isinstance(view_port, int)
@@ -206,6 +209,7 @@ def parse_fly_config(data: dict[str, Any], *, source: str = "<config>",
         log_per_flight=log.get("per_flight", "bool", d.log_per_flight),
         planner=nav.get("planner", "bool", d.planner),
         navigation=_navigation(nav, d.navigation),
+        track_people=nav.get("people", "bool", d.track_people),
         record_mcap=rec.get("mcap", "bool", d.record_mcap),
         view_port=view_port,
         view_host=rec.get("view_host", "str", d.view_host),
@@ -310,6 +314,8 @@ def merge_fly_args(args: argparse.Namespace, *, now: datetime | None = None
     pick("max_flight", cfg.max_flight_s)
     if getattr(out, "planner", None) is None:
         out.planner = "on" if cfg.planner else "off"
+    if getattr(out, "track_people", None) is None:
+        out.track_people = "on" if cfg.track_people else "off"
     if not out.goal and out.mission is None:
         out.goal = list(cfg.goals)
         out.mission = cfg.mission_file

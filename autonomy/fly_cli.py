@@ -110,6 +110,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner", choices=("on", "off"),
                         help="online map + global planner; the policy flies to its subgoals "
                              f"(default {'on' if d.planner else 'off'})")
+    parser.add_argument("--track-people", choices=("on", "off"),
+                        help="track moving obstacles (people) in the scan: the shield predicts "
+                             "them and yields or steps aside, the map leaves them out "
+                             f"(default {'on' if d.track_people else 'off'})")
     parser.add_argument("--png", type=Path, metavar="FILE",
                         help="after the flight, draw the map, the planned path and the "
                              "trajectory here (with the planner)")
@@ -295,8 +299,13 @@ async def _fly(args: argparse.Namespace, policy: Policy, goals: list[tuple[float
     if recorder is not None and recorder.view_url is not None:
         print(f"uavnav fly: live view on {recorder.view_url} (Foxglove / Lichtblick: open "
               "connection, Foxglove WebSocket)", flush=True)
+    tracker = None
+    if getattr(args, "track_people", "on") == "on":
+        from autonomy.perception import MovingObstacleTracker
+
+        tracker = MovingObstacleTracker()
     runtime = PolicyRuntime(link, policy, goals, shield=shield, config=config, log_dir=args.log,
-                            navigator=navigator, recorder=recorder)
+                            navigator=navigator, recorder=recorder, tracker=tracker)
     try:
         result = await runtime.run(takeoff=args.takeoff, land_at_end=args.land_at_end)
         print(f"uavnav fly: {result.status}: {result.goals_reached}/{len(goals)} goals, "

@@ -61,7 +61,7 @@ from autonomy.link.base import (
 from autonomy.navigation import Navigator
 from autonomy.observation import build_observation, distance_to_goal_m
 from autonomy.policy import Policy
-from autonomy.safety import RangeScan, SafetyInput, SafetyShield
+from autonomy.safety import MoverTracks, RangeScan, SafetyInput, SafetyShield
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_SEVERITY_WARNING = 4
@@ -210,8 +210,12 @@ class PolicyRuntime:
                  shield: SafetyShield | None = None, config: RuntimeConfig | None = None,
                  estimator: VehicleEstimator | None = None,
                  log_dir: str | Path | None = None,
-                 navigator: Navigator | None = None, recorder: Any = None) -> None:
+                 navigator: Navigator | None = None, recorder: Any = None,
+                 tracker: Any = None) -> None:
         self.link = link
+        # autonomy.perception.MovingObstacleTracker: fed every scan; the shield predicts its
+        # moving tracks, the map leaves their scan elements out
+        self.tracker = tracker
         self.recorder = recorder  # autonomy.recording.Recorder: hears every record, never waits
         self.navigator = navigator
         self._map_logged_s = -math.inf
@@ -285,6 +289,7 @@ class PolicyRuntime:
         scan = feed_pipeline(self.estimator, msg, self.link.vehicle_time_s)
         if scan is not None:
             self._scan = scan
+            self._track(scan)
         elif msg.get_type() == "STATUSTEXT" and int(getattr(msg, "severity", 7)) <= \
                 MAV_SEVERITY_WARNING:
             text = self._text_chunks.add(msg)
@@ -292,6 +297,29 @@ class PolicyRuntime:
                 self._autopilot_texts.append(text)
                 self.event(f"autopilot: {text}", source="autopilot",
                            severity=int(msg.severity))
+
+    def _track(self, scan: RangeScan) -> None:
+        """Give the tracker the scan, at the estimated pose of its time (nothing before the
+        estimate is up or while it is unhealthy)."""
+        if self.tracker is None or not self.estimator.initialised:
+            return
+        health = self.estimator.health(scan.t_s)
+        if not health.healthy:
+            return
+        est = self.estimator.predict_to(max(scan.t_s, self.estimator.time_s or scan.t_s))
+        self.tracker.update(scan, (float(est.x[0]), float(est.x[1])), float(est.yaw_rad),
+                            float(scan.t_s))
+
+    def _movers(self, t: float) -> MoverTracks | None:
+        """The tracker's moving tracks predicted to ``t``, with their uncertainty as the
+        shield takes them."""
+        if self.tracker is None:
+            return None
+        tracks = self.tracker.moving_tracks()
+        if not tracks:
+            return None
+        return MoverTracks.from_tracks(tracks, self.tracker.predict, t,
+                                       self.shield.config.sigma_gain)
 
     async def _drain(self, timeout_s: float) -> None:
         q = self._ensure_queue()
@@ -579,12 +607,20 @@ class PolicyRuntime:
                     action = int(self.policy.act(obs, deterministic=not stochastic,
                                                  rng=self._recovery_rng))
                     fwd, right, rate = spec.actions.to_frd(action)
+        movers = self._movers(t) if healthy else None
+        if movers is not None:
+            record["tracks"] = [{"north_m": float(p[0]), "east_m": float(p[1]),
+                                 "v_north_m_s": float(v[0]), "v_east_m_s": float(v[1]),
+                                 "radius_m": float(r)}
+                                for p, v, r in zip(movers.pos_ne_m, movers.vel_ne_m_s,
+                                                   movers.radius_m, strict=True)]
         situation = SafetyInput(
             t_s=t, telemetry_age_s=self.link.telemetry_age_s, estimator_healthy=healthy,
             pos_ne_m=pos, yaw_rad=yaw, scan=self._scan,
             estimator_reason=health.reason if health is not None else "not initialised",
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
-            sigma_position_m=sigma, yaw_rate_rad_s=yaw_rate, sigma_velocity_m_s=sigma_v)
+            sigma_position_m=sigma, yaw_rate_rad_s=yaw_rate, sigma_velocity_m_s=sigma_v,
+            movers=movers)
         decision = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(decision, situation)
         down = self.altitude.down_m_s(*reported_z(self.link.latest("LOCAL_POSITION_NED"),
@@ -623,8 +659,9 @@ class PolicyRuntime:
         """Map the scan, plan, and return the subgoal (None: no route, hold)."""
         nav = self.navigator
         assert nav is not None
+        movers = None if self.tracker is None else self.tracker.mover_elements(sc, pos, yaw)
         d = nav.update(t, pos, yaw, sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
-                       sc.max_distance_cm, min_cm)
+                       sc.max_distance_cm, min_cm, movers=movers)
         rec: dict[str, Any] = {"status": d.status, "subgoal_ne_m": d.subgoal_ne_m,
                                "route_m": d.route_m, "replanned": d.replanned}
         if d.replanned and nav.path_ne_m is not None:

@@ -267,6 +267,23 @@ class MoverTracks:
     radius_m: np.ndarray
     sigma_vel_m_s: np.ndarray
 
+    @classmethod
+    def from_tracks(cls, tracks: list, predict: Any, t_s: float, sigma_gain: float
+                    ) -> MoverTracks:
+        """From tracks (:class:`autonomy.perception.Track`) predicted to ``t_s`` with
+        ``predict(track, dt_s) -> (pos (2,), cov (2, 2))``: keep-off radius = the track's
+        radius + ``sigma_gain`` x its largest position sigma then, velocity sigma = its
+        largest velocity sigma."""
+        pos, rad, sig = [], [], []
+        for tr in tracks:
+            at, cov = predict(tr, max(0.0, float(t_s) - tr.t_s))
+            pos.append(at)
+            rad.append(tr.radius_m + sigma_gain * _largest_sigma(cov))
+            sig.append(_largest_sigma(np.asarray(tr.cov)[2:, 2:]))
+        return cls(np.array(pos, dtype=np.float64).reshape(-1, 2),
+                   np.array([tr.vel_ne_m_s for tr in tracks], dtype=np.float64).reshape(-1, 2),
+                   np.array(rad, dtype=np.float64), np.array(sig, dtype=np.float64))
+
     def body(self, pos_ne_m: tuple[float, float], yaw_rad: float) -> Movers:
         """As :class:`autonomy.braking.Movers` of one vehicle at ``pos_ne_m``, ``yaw_rad``."""
         return Movers.from_ne(np.asarray(self.pos_ne_m, dtype=np.float64).reshape(1, -1, 2),
@@ -275,6 +292,11 @@ class MoverTracks:
                               np.asarray(self.sigma_vel_m_s, dtype=np.float64).reshape(1, -1),
                               np.asarray(pos_ne_m, dtype=np.float64).reshape(1, 2),
                               np.array([float(yaw_rad)]))
+
+
+def _largest_sigma(cov: np.ndarray) -> float:
+    """Square root of the largest eigenvalue of a 2 x 2 covariance (m or m/s)."""
+    return math.sqrt(max(0.0, float(np.linalg.eigvalsh(np.asarray(cov)).max())))
 
 
 @dataclass(frozen=True)

@@ -111,8 +111,10 @@ class _FastPlanner:
     ``unreachable`` after ``unreachable_timeout_s`` without one."""
 
     def __init__(self, config: NavigatorConfig, sim: BatchedNavSim,
-                 unreachable_timeout_s: float = 10.0, fence: bool = False) -> None:
+                 unreachable_timeout_s: float = 10.0, fence: bool = False,
+                 trackers=None) -> None:
         self.sim = sim
+        self.trackers = trackers  # FastTrackers: the map leaves their moving tracks out
         self.fence = fence  # the planner knows each room's outer walls (its geofence)
         self.nav = BatchedNavigator(config, sim.num_envs)
         self.timeout_s = float(unreachable_timeout_s)
@@ -137,9 +139,11 @@ class _FastPlanner:
         self.hold[:] = False
         for i in np.flatnonzero(active):
             t0 = time.perf_counter()
+            movers = None if self.trackers is None else \
+                self.trackers.mover_elements(i, distances[i], pos[i], float(yaw[i]))
             d = self.nav.navs[i].update(float(t[i]), pos[i], float(yaw[i]), distances[i],
                                         od.increment_deg, od.angle_offset_deg,
-                                        od.max_distance_cm, od.min_distance_cm)
+                                        od.max_distance_cm, od.min_distance_cm, movers=movers)
             self.cost_s.append(time.perf_counter() - t0)
             if d.subgoal_ne_m is None:
                 self.hold[i] = True
@@ -191,9 +195,15 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         config = replace(config, max_rooms=min(pool, n))
     sim = BatchedNavSim(config, n)
     sim.seed(seed)
-    guard = FastShield(shield, sim, seed, scan_drop_pct, people=person_tracks) \
-        if shield is not None else None
-    plan = _FastPlanner(planner, sim, fence=fence) if planner is not None else None
+    trackers = None
+    if sim.crowd is not None and person_tracks == "tracked":
+        from training.envs.fast_tracking import FastTrackers
+
+        trackers = FastTrackers(sim, sigma_gain=(shield or SafetyConfig()).sigma_gain)
+    guard = FastShield(shield, sim, seed, scan_drop_pct, people=person_tracks,
+                       trackers=trackers) if shield is not None else None
+    plan = _FastPlanner(planner, sim, fence=fence, trackers=trackers) \
+        if planner is not None else None
     spl_episodes: list[tuple] = []
     touched = np.zeros(n, dtype=bool)
     with_intervention = 0
@@ -237,6 +247,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         if recordings is not None:
             recordings.decision(sim, plan, asked, setpoints, hit if guard is not None else None)
         out = sim.step(actions, setpoints)
+        if trackers is not None:
+            trackers.update(active)
         pos, _ = sim.true_pose()
         gave_up = plan.given_up() & ~out.terminated if plan is not None else np.zeros(n, bool)
         done = (out.terminated | out.truncated | gave_up) & active
@@ -274,6 +286,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         ended = np.flatnonzero(done)
         if ended.size:
             sim.reset_slots(ended)
+            if trackers is not None:
+                trackers.reset(ended)
             if guard is not None:
                 guard.forget(ended)
             if plan is not None:
@@ -304,6 +318,11 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         details["planner"] = plan.stats()
     if people is not None:
         details["people"] = people.summary()
+        details["people"]["tracks"] = person_tracks
+        if trackers is not None and trackers.update_s:
+            c = np.asarray(trackers.update_s) * 1e3
+            details["people"]["tracker_update_ms_median"] = float(np.median(c))
+            details["people"]["tracker_update_ms_p99"] = float(np.percentile(c, 99))
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
                       goals_ne_m=goals, mode="fast", shield=guard is not None,
                       interventions=guard.counts if guard is not None else {},

@@ -59,6 +59,10 @@ class NavEnvConfig:
       0 for the built-in rooms and families). Hand-drawn ``[[person]]`` walkers always walk.
       A walker reaching a vehicle ends the episode as a collision (``collision_by_person``
       when the vehicle could not get away).
+    people_scan_period_s: with walkers, the decision period is flown in chunks of this
+      length (contacts checked, a scan cast at the end of each): the scans a vehicle's
+      tracker of moving obstacles gets between decisions, at the 10 Hz PX4 and the
+      simulator send OBSTACLE_DISTANCE at.
     """
 
     scenario: str = "empty-room"
@@ -82,6 +86,7 @@ class NavEnvConfig:
     observation_version: int = 1
     shield: bool = False
     people_per_400m2: float = 0.0
+    people_scan_period_s: float = 0.1
 
     def episode_steps(self, scenario: Any, start_ne_m: Any, goal_ne_m: Any) -> int:
         """The step budget of an episode (or a goal list's leg) from ``start_ne_m`` to
@@ -122,6 +127,9 @@ class NavEnvConfig:
         if not (math.isfinite(self.people_per_400m2) and 0 <= self.people_per_400m2 <= 100):
             raise ValueError(f"people_per_400m2 must be in [0, 100], got "
                              f"{self.people_per_400m2!r}")
+        if not (0 < self.people_scan_period_s <= self.decision_period_s):
+            raise ValueError(f"people_scan_period_s must be in (0, decision_period_s], got "
+                             f"{self.people_scan_period_s!r}")
         if self.goal_radius_m is not None and not self.goal_radius_m > 0:
             raise ValueError(f"goal_radius_m must be > 0, got {self.goal_radius_m!r}")
 

@@ -156,6 +156,7 @@ class BatchedNavSim:
         self.crowd = Crowd(self.num_envs, most) if most else None
         n = self.num_envs
         self.person_distance_m = np.full(n, np.inf)  # closest surface gap this episode (m)
+        self.tracking_scans: list[tuple] = []  # the last step's scans between decisions
 
     @property
     def rotates_rooms(self) -> bool:
@@ -379,31 +380,16 @@ class BatchedNavSim:
             sp = self._setpoints[:, [0, 1, 3]]
         collided = np.zeros(self.num_envs, dtype=bool)
         before, _ = self.true_pose()
-        crowd = self.crowd
-        if crowd is not None:
-            people_before = crowd.pos_ne_m.copy()
-            crowd.step(self.config.decision_period_s)
         d = self.config.disturbance
         # rooms without a live slot stand still (only without gusts and sensor noise, whose
         # draws would shift the other rooms' random numbers)
         only = self.live_slots if not (d.has_gusts or d.has_sensor_noise) else None
-        for _, idx, phys in self.groups:
-            if only is not None and not only[idx].any():
-                continue
-            res = phys.step(self._setpoints[idx], self.config.decision_period_s)
-            collided[idx] = res.collided
-        pos, yaw = self.true_pose()
         by_person = contact = None
-        if crowd is not None:
-            radius = np.array([self.scenarios[int(r)].vehicle_radius_m for r in self.slot_room])
-            hit, by_person, gap = contacts_with_people(
-                before, pos, people_before, crowd.pos_ne_m, crowd.radius_m, radius,
-                self.config.decision_period_s, self._escape_clear)
-            hit &= ~collided  # a wall was hit first (the physics stopped the vehicle there)
-            by_person &= hit
-            contact = hit
-            collided |= hit
-            np.minimum(self.person_distance_m, gap, out=self.person_distance_m)
+        if self.crowd is None:
+            self._fly(self.config.decision_period_s, only, collided)
+        else:
+            by_person, contact = self._fly_among_people(only, collided)
+        pos, yaw = self.true_pose()
         self.path_length_m += np.hypot(*(pos - before).T)
         distance = np.hypot(*(pos - self.goal_ne_m).T)
         if self.routes is None:
@@ -432,6 +418,60 @@ class BatchedNavSim:
             episode_return=self.returns.copy(), episode_length=self.steps.copy(),
             distance_m=distance, heading_rad=heading, collision_by_person=by_person,
             person_contact=contact)
+
+    def _fly(self, dt_s: float, only: np.ndarray | None, collided: np.ndarray) -> None:
+        """Physics for ``dt_s`` under the slots' setpoints; collisions OR into ``collided``."""
+        for _, idx, phys in self.groups:
+            if only is not None and not only[idx].any():
+                continue
+            res = phys.step(self._setpoints[idx], dt_s)
+            collided[idx] |= res.collided
+
+    def _fly_among_people(self, only: np.ndarray | None, collided: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """The decision period in ``people_scan_period_s`` chunks: walkers and vehicles
+        move, contacts are checked, and a scan is cast at the end of each chunk (the scans
+        a vehicle's tracker gets at the lidar's rate: ``tracking_scans``, (t_s (N,),
+        distances_cm (N, 72), pos_ne_m (N, 2), yaw_rad (N,)) each). Returns
+        (by_person, person_contact)."""
+        crowd = self.crowd
+        period = self.config.decision_period_s
+        chunks = max(1, int(round(period / self.config.people_scan_period_s)))
+        dt = period / chunks
+        radius = np.array([self.scenarios[int(r)].vehicle_radius_m for r in self.slot_room])
+        by_person = np.zeros(self.num_envs, dtype=bool)
+        contact = np.zeros(self.num_envs, dtype=bool)
+        self.tracking_scans = []
+        t0 = self.steps * period
+        for k in range(chunks):
+            before, _ = self.true_pose()
+            people_before = crowd.pos_ne_m.copy()
+            crowd.step(dt)
+            walls = np.zeros(self.num_envs, dtype=bool)
+            self._fly(dt, only, walls)
+            pos, yaw = self.true_pose()
+            hit, mine, gap = contacts_with_people(before, pos, people_before, crowd.pos_ne_m,
+                                                  crowd.radius_m, radius, dt, self._escape_clear)
+            hit &= ~(walls | collided)  # a wall was hit first (the physics stopped it there)
+            by_person |= mine & hit
+            contact |= hit
+            collided |= walls | hit
+            np.minimum(self.person_distance_m, gap, out=self.person_distance_m)
+            self.tracking_scans.append((t0 + (k + 1) * dt, self._scan_cm(pos, yaw), pos, yaw))
+        return by_person, contact
+
+    def _scan_cm(self, pos: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """OBSTACLE_DISTANCE distances (N, 72) of every slot at these true poses, walkers
+        included (noise-free: the tracking scans between decisions)."""
+        out = np.empty((self.num_envs, 72), dtype=np.uint16)
+        clean = self.lidar if not self.lidar.is_random else \
+            LidarConfig(num_beams=self.lidar.num_beams, max_range_m=self.lidar.max_range_m,
+                        rays_per_beam=self.lidar.rays_per_beam)
+        for sc, idx, _ in self.groups:
+            ranges = cast(sc.geometry, pos[idx], yaw[idx], clean,
+                          movers=(self.crowd.pos_ne_m[idx], self.crowd.radius_m[idx]))
+            out[idx] = to_obstacle_distance(ranges, clean).distances_cm
+        return out
 
     def _escape_clear(self, slots: np.ndarray, pos_ne_m: np.ndarray,
                       away_ne: np.ndarray) -> np.ndarray:

@@ -7,7 +7,6 @@ The fast evaluation (``uavnav eval --shield on``) and training with the shield i
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from dataclasses import replace
 
@@ -32,14 +31,15 @@ class FastShield:
     the shields from logging each intervention's start (training counts them only).
 
     ``people`` (when the rooms have walkers): ``"tracked"`` (default) predicts the tracks
-    of each slot's own :class:`autonomy.perception.MovingObstacleTracker`, fed the slot's
-    scans as the runtime's is; ``"truth"`` the walkers' true positions and last-step
-    velocities (what a perfect tracker would give: the shield's own share of a result);
-    ``"off"`` none (people are then only what the scan shows now)."""
+    of ``trackers`` (:class:`training.envs.fast_tracking.FastTrackers`: each slot's own
+    tracker on its scans, as on the vehicle; made here when not given); ``"truth"`` the
+    walkers' true positions and last-step velocities (what a perfect tracker would give:
+    the shield's own share of a result); ``"off"`` none (people are then only what the
+    scan shows now). The caller feeds the trackers (``FastTrackers.update``)."""
 
     def __init__(self, config: SafetyConfig, sim: BatchedNavSim, seed: int,
                  scan_drop_pct: float = 0.0, log_interventions: bool = True,
-                 people: str = "tracked") -> None:
+                 people: str = "tracked", trackers=None) -> None:
         if people not in PEOPLE_MODES:
             raise ValueError(f"people must be one of {PEOPLE_MODES}, got {people!r}")
         if not 0.0 <= scan_drop_pct <= 100.0:
@@ -61,53 +61,31 @@ class FastShield:
         self._increment_deg = to_obstacle_distance(np.full((1, sim.lidar.num_beams), np.inf),
                                                    sim.lidar).increment_deg
         self.people = people if sim.crowd is not None else "off"
-        self.trackers = None
-        if self.people == "tracked":
-            from autonomy.perception import MovingObstacleTracker
+        self.trackers = trackers
+        if self.people == "tracked" and trackers is None:
+            from training.envs.fast_tracking import FastTrackers
 
-            self.trackers = [MovingObstacleTracker() for _ in range(n)]
+            self.trackers = FastTrackers(sim, sigma_gain=self.config.sigma_gain)
 
     def forget(self, slots: np.ndarray) -> None:
-        """New episodes in ``slots``: no scan kept from the last one, no tracks."""
+        """New episodes in ``slots``: no scan kept from the last one."""
         self._scan_t[slots] = -np.inf
-        if self.trackers is not None:
-            for i in np.atleast_1d(slots):
-                self.trackers[int(i)].reset()
 
-    def _movers(self, pos: np.ndarray, yaw: np.ndarray, t: np.ndarray, active: np.ndarray,
-                fresh: np.ndarray) -> Movers | None:
-        """Every slot's movers in its body frame (see ``people``); trackers take the fresh
-        scans of the active slots."""
+    def _movers(self, pos: np.ndarray, yaw: np.ndarray, t: np.ndarray, active: np.ndarray
+                ) -> Movers | None:
+        """Every slot's movers in its body frame (see ``people``)."""
         sim = self.sim
         if self.people == "off":
             return None
-        if self.people == "truth":
-            crowd = sim.crowd
-            vel = crowd.step_ne_m / sim.config.decision_period_s
-            there = crowd.present
-            return Movers.from_ne(np.where(there[..., None], crowd.pos_ne_m, 0.0), vel,
-                                  np.where(there, crowd.radius_m, 0.0),
-                                  np.zeros(there.shape), pos, yaw)
-        n = sim.num_envs
-        rows: list[list] = []
-        for i in range(n):
-            tracker = self.trackers[i]
-            if active[i] and fresh[i]:
-                scan = RangeScan(self._scan_cm[i], self._increment_deg, 0.0,
-                                 float(sim.lidar.max_distance_cm), float(t[i]))
-                tracker.update(scan, pos[i], float(yaw[i]), float(t[i]))
-            rows.append(tracker.moving_tracks() if active[i] else [])
-        m = max((len(r) for r in rows), default=0)
-        p, v = np.zeros((n, max(m, 1), 2)), np.zeros((n, max(m, 1), 2))
-        rad, sig = np.zeros((n, max(m, 1))), np.zeros((n, max(m, 1)))
-        gain = self.config.sigma_gain
-        for i, tracks in enumerate(rows):
-            for k, tr in enumerate(tracks):
-                cov = np.asarray(tr.cov)
-                p[i, k], v[i, k] = tr.pos_ne_m, tr.vel_ne_m_s
-                rad[i, k] = tr.radius_m + gain * math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2])))
-                sig[i, k] = math.sqrt(max(np.linalg.eigvalsh(cov[2:, 2:])))
-        return Movers.from_ne(p, v, rad, sig, pos, yaw)
+        if self.people == "tracked":
+            return self.trackers.movers(pos, yaw, t, active)
+        crowd = sim.crowd
+        vel = crowd.step_ne_m / (sim.config.decision_period_s
+                                 / max(1, len(sim.tracking_scans)))
+        there = crowd.present
+        return Movers.from_ne(np.where(there[..., None], crowd.pos_ne_m, 0.0), vel,
+                              np.where(there, crowd.radius_m, 0.0), np.zeros(there.shape),
+                              pos, yaw)
 
     def _response(self, yaw: np.ndarray) -> ResponseState:
         sim = self.sim
@@ -144,7 +122,6 @@ class FastShield:
         # reused instead of cast again (rooms without an active slot are not cast at all)
         last = sim.last_scan
         same = np.zeros(n, dtype=bool)
-        fresh_all = np.zeros(n, dtype=bool)
         if self.rng is None and last is not None:
             sp, sy = sim.last_scan_true_pose
             same = (sp == pos).all(axis=1) & (sy == yaw)
@@ -160,7 +137,6 @@ class FastShield:
                 movers = None if crowd is None else (crowd.pos_ne_m[idx], crowd.radius_m[idx])
                 cm = to_obstacle_distance(cast(sc.geometry, pos[idx], yaw[idx], sim.lidar,
                                                self.rng, movers=movers), sim.lidar).distances_cm
-            fresh_all[idx] = fresh
             rows = idx[fresh]
             self._scan_cm[rows] = cm[fresh]
             self._scan_pose[rows] = np.column_stack([pos[rows], yaw[rows]])
@@ -180,7 +156,7 @@ class FastShield:
                                      response, cfg.braking,
                                      direction_rad=np.arctan2(asked[:, 1], asked[:, 0]),
                                      margin_m=np.zeros(n),
-                                     movers=self._movers(pos, yaw, t, active, fresh_all))
+                                     movers=self._movers(pos, yaw, t, active))
         setpoints = np.full((n, 3), np.nan)
         hit = np.zeros(n, dtype=bool)
         for i in np.flatnonzero(active):

@@ -50,15 +50,16 @@ def _verdict(asked, movers, state=None, direction=0.0):
 
 def test_mover_clearance_follows_both_motions():
     paths = predict_paths(np.array([[0.0]]), np.zeros(1), _state(), CFG)  # hovering
+    keep = 0.25 + CFG.mover_margin_m  # the walker's radius and the margin kept from people
     # a walker 3 m ahead walking at the vehicle at 1 m/s: 2 s later it is 1 m away
     got = mover_clearance_m(paths, _one([3.0, 0.0], [-1.0, 0.0]), CFG)[0, 0]
-    assert got == pytest.approx(3.0 - 2.0 - 0.25, abs=1e-9)
+    assert got == pytest.approx(3.0 - 2.0 - keep, abs=1e-9)
     # walking away: the present distance
     assert mover_clearance_m(paths, _one([3.0, 0.0], [1.0, 0.0]), CFG)[0, 0] == \
-        pytest.approx(2.75)
+        pytest.approx(3.0 - keep)
     # a velocity sigma grows the radius per second of the horizon
     assert mover_clearance_m(paths, _one([3.0, 0.0], [0.0, 0.0], sigma=0.2), CFG)[0, 0] == \
-        pytest.approx(2.75 - 0.4)
+        pytest.approx(3.0 - keep - 0.4)
     # padding (radius 0) is nobody
     assert mover_clearance_m(paths, _one([0.5, 0.0], [0.0, 0.0], radius=0.0), CFG)[0, 0] \
         == np.inf
