@@ -182,6 +182,30 @@ def feed_pipeline(estimator: Any, msg: Any, vehicle_time_s: float | None) -> Ran
     return None
 
 
+def feed_tracker(tracker: Any, estimator: Any, scan: RangeScan) -> None:
+    """Give a tracker of moving obstacles (:mod:`autonomy.perception`) a scan at the
+    estimated pose of its time; nothing without a tracker, before the estimate is up or
+    while it is unhealthy."""
+    if tracker is None or not estimator.initialised or not estimator.health(scan.t_s).healthy:
+        return
+    est = estimator.predict_to(max(scan.t_s, estimator.time_s or scan.t_s))
+    tracker.update(scan, (float(est.x[0]), float(est.x[1])), float(est.yaw_rad),
+                   float(scan.t_s))
+
+
+def shield_movers(tracker: Any, t_s: float, sigma_gain: float) -> MoverTracks | None:
+    """What the shield predicts at vehicle time ``t_s``: the tracker's
+    :func:`autonomy.perception.shield_tracks` predicted to then (None: no tracker or none)."""
+    if tracker is None:
+        return None
+    from autonomy.perception import shield_tracks
+
+    tracks = shield_tracks(tracker)
+    if not tracks:
+        return None
+    return MoverTracks.from_tracks(tracks, tracker.predict, t_s, sigma_gain)
+
+
 class StatusTextJoiner:
     """Whole STATUSTEXT texts from their chunks: MAVLink 2 splits a text over 50 characters
     into messages with the same nonzero ``id`` (``chunk_seq`` 0, 1, ...), the last one
@@ -299,27 +323,10 @@ class PolicyRuntime:
                            severity=int(msg.severity))
 
     def _track(self, scan: RangeScan) -> None:
-        """Give the tracker the scan, at the estimated pose of its time (nothing before the
-        estimate is up or while it is unhealthy)."""
-        if self.tracker is None or not self.estimator.initialised:
-            return
-        health = self.estimator.health(scan.t_s)
-        if not health.healthy:
-            return
-        est = self.estimator.predict_to(max(scan.t_s, self.estimator.time_s or scan.t_s))
-        self.tracker.update(scan, (float(est.x[0]), float(est.x[1])), float(est.yaw_rad),
-                            float(scan.t_s))
+        feed_tracker(self.tracker, self.estimator, scan)
 
     def _movers(self, t: float) -> MoverTracks | None:
-        """The tracker's moving tracks predicted to ``t``, with their uncertainty as the
-        shield takes them."""
-        if self.tracker is None:
-            return None
-        tracks = self.tracker.moving_tracks()
-        if not tracks:
-            return None
-        return MoverTracks.from_tracks(tracks, self.tracker.predict, t,
-                                       self.shield.config.sigma_gain)
+        return shield_movers(self.tracker, t, self.shield.config.sigma_gain)
 
     async def _drain(self, timeout_s: float) -> None:
         q = self._ensure_queue()

@@ -308,9 +308,6 @@ def _eval(args: argparse.Namespace) -> int:
                            max_episode_steps=steps,
                            step_budget="fixed" if args.max_episode_steps is not None else "path",
                            people_per_400m2=args.people)
-        if args.people and args.mode != "fast":
-            raise ValueError("--people walks people in the fast evaluation; over MAVLink "
-                             "start the simulator with `uavnav sim --people N` and pass --connect")
         combos = [(p, s) for p in planners for s in shields]
         for plan_on, on in combos:
             shield = SafetyConfig(min_distance_m=args.min_distance,
@@ -332,6 +329,8 @@ def _eval(args: argparse.Namespace) -> int:
 
                 link = MavlinkEnvConfig(url=args.connect, speed_factor=args.speed_factor,
                                         shield=shield, planner=planner,
+                                        people_per_400m2=args.people,
+                                        track_people=args.people > 0,
                                         pause_between_steps=args.pause_between_steps)
                 res = evaluate_mavlink(policy, cfg, episodes=episodes, seed=args.seed, link=link,
                                        keep_trajectories=keep, progress=not args.no_progress,
@@ -354,7 +353,8 @@ def _eval(args: argparse.Namespace) -> int:
         from training.report import plot_trajectories
 
         plot_trajectories(resolve_scenarios(args.scenario)[0], last.trajectories, last.goals_ne_m,
-                          args.png, title=f"{args.scenario}: goal rate {last.goal_rate:.1%}")
+                          args.png, title=f"{args.scenario}: goal rate {last.goal_rate:.1%}",
+                          people=last.people_trajectories)
     if args.json:
         if len(results) == 1:
             print(json.dumps(last.to_json()))
@@ -462,10 +462,12 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                         "outer walls as its geofence (as `uavnav fly --geofence` gives it), so "
                         "it does not route round the outside of a building; none (default)")
     e.add_argument("--people", type=float, default=0.0, metavar="N",
-                   help="fast mode: N walkers per 400 m^2 of free floor walk every room, "
-                        "0.5-1.5 m/s with pauses (default 0: each scenario's own, none in the "
-                        "built-in rooms and families); collisions they cause where the vehicle "
-                        "could not get away count apart (collision by a walker)")
+                   help="N walkers per 400 m^2 of free floor walk every room, 0.5-1.5 m/s "
+                        "with pauses, and the vehicle tracks them (default 0: each scenario's "
+                        "own, none in the built-in rooms and families); collisions they cause "
+                        "where the vehicle could not get away count apart (collision by a "
+                        "walker). mavlink: the simulator started is `uavnav sim --people N` "
+                        "(with --connect, start yours so)")
     e.add_argument("--person-tracks", choices=["tracked", "truth", "off"], default="tracked",
                    help="fast mode with --people and the shield: what the shield predicts "
                         "walkers from: tracked (default: each vehicle's tracker on its own "

@@ -70,6 +70,8 @@ class EvalResult:
     unreachable_rate: float = 0.0
     by_layout: dict[str, dict[str, Any]] = field(default_factory=dict)
     collision_by_person_rate: float = 0.0  # a walker reached a vehicle that could not get away
+    # the walkers of the kept trajectories' episodes, (T, P, 2) [north, east] m, NaN = absent
+    people_trajectories: list[np.ndarray] = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict:
         """The metrics; ``details`` holds mode-specific extras (late steps, lost vehicles)."""
@@ -219,6 +221,8 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
     kinds: list[str] = []
     times, effs = [], []
     trajs: list[list[np.ndarray]] = [[sim.true_pose()[0][i].copy()] for i in range(n)]
+    walks: list[list[np.ndarray]] = [[] for _ in range(n)]  # walkers, for kept episodes
+    kept_walks: list[np.ndarray] = []
     kept: list[np.ndarray] = []
     goals: list[np.ndarray] = []
     motion = _MotionShares(n)
@@ -254,6 +258,10 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
         done = (out.terminated | out.truncated | gave_up) & active
         for i in np.flatnonzero(active):
             trajs[i].append(pos[i].copy())
+        if sim.crowd is not None and len(kept) < keep_trajectories:
+            here = np.where(sim.crowd.present[..., None], sim.crowd.pos_ne_m, np.nan)
+            for i in np.flatnonzero(active):
+                walks[i].append(here[i].copy())
         for i in np.flatnonzero(done):
             by_person = out.collision_by_person is not None and out.collision_by_person[i]
             reason = "goal" if out.goal[i] else "collision_by_person" if by_person else \
@@ -278,6 +286,9 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             if len(kept) < keep_trajectories:
                 kept.append(np.array(trajs[i]))
                 goals.append(sim.goal_ne_m[i].copy())
+                if walks[i]:
+                    kept_walks.append(np.array(walks[i]))
+            walks[i] = []
             quota[i] -= 1
             with_intervention += int(touched[i])
             touched[i] = False
@@ -324,7 +335,7 @@ def evaluate(policy: Policy, config: NavEnvConfig, episodes: int = 1000, seed: i
             details["people"]["tracker_update_ms_median"] = float(np.median(c))
             details["people"]["tracker_update_ms_p99"] = float(np.percentile(c, 99))
     return _summarise(outcomes, times, effs, scenario=config.scenario, trajectories=kept,
-                      goals_ne_m=goals, mode="fast", shield=guard is not None,
+                      people_trajectories=kept_walks, goals_ne_m=goals, mode="fast", shield=guard is not None,
                       interventions=guard.counts if guard is not None else {},
                       episodes_with_intervention=with_intervention, details=details,
                       planner=plan is not None,

@@ -54,11 +54,11 @@ def plot_goal_rate(csv_path: str | Path, png_path: str | Path, title: str = "") 
 
 
 def plot_trajectories(scenario, trajectories, goals_ne_m, png_path: str | Path,
-                      title: str | None = None) -> Path:
+                      title: str | None = None, people=()) -> Path:
     from simvehicle.world.plot import save_top_view
 
     return save_top_view(scenario, png_path, trajectories=trajectories, goals_ne_m=goals_ne_m,
-                         title=title)
+                         title=title, people=people)
 
 
 def run_row(run_dir: str | Path) -> dict:

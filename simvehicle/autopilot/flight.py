@@ -257,8 +257,8 @@ class Flight:
 
     @property
     def idle(self) -> bool:
-        """Disarmed on the floor: nothing moves, steps may be skipped."""
-        return not self.commander.armed and self.commander.landed
+        """Disarmed on the floor and no walkers: nothing moves, steps may be skipped."""
+        return not self.commander.armed and self.commander.landed and self.people is None
 
     @property
     def in_contact(self) -> bool:

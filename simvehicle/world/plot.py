@@ -47,8 +47,11 @@ def save_top_view(
     trajectories: Sequence[np.ndarray] = (),
     goals_ne_m: Sequence[Sequence[float]] = (),
     title: str | None = None,
+    people: Sequence[np.ndarray] = (),
 ) -> Path:
-    """Write a top-view PNG. ``trajectories`` are (T, 2) [north, east] arrays."""
+    """Write a top-view PNG. ``trajectories`` are (T, 2) [north, east] arrays; ``people``
+    the walkers of those episodes, (T, P, 2) each (NaN where a walker is absent), drawn as
+    thin grey tracks ending in a disc of the person radius."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -61,6 +64,19 @@ def save_top_view(
         traj = np.asarray(traj)
         ax.plot(traj[:, 1], traj[:, 0], lw=1.6, label="trajectory" if k == 0 else None)
         ax.plot(traj[0, 1], traj[0, 0], "o", c="green", ms=6)
+    first = True
+    for walk in people:
+        walk = np.asarray(walk, dtype=np.float64)
+        for k in range(walk.shape[1]):
+            track = walk[:, k]
+            seen = np.isfinite(track).all(axis=1)
+            if not seen.any():
+                continue
+            ax.plot(track[:, 1], track[:, 0], lw=0.8, ls="--", c="#888888",
+                    label="walkers" if first else None)
+            last = track[np.flatnonzero(seen)[-1]]
+            ax.add_patch(Circle((last[1], last[0]), 0.25, fc="#bbbbbb", ec="#555555", lw=0.8))
+            first = False
     for g in goals_ne_m:
         ax.add_patch(Circle((g[1], g[0]), scenario.goal_radius_m, fc="none", ec="red", lw=1.5))
         ax.plot(g[1], g[0], "*", c="red", ms=11)

@@ -83,6 +83,3 @@ def test_eval_reports_people(capsys):
     assert res["collision_by_person_rate"] >= 0.0
     assert people["collision_with_person_at_fault_rate"] <= res["collision_rate"]
     assert people["collision_by_person_rate"] == res["collision_by_person_rate"]
-    rc = main(["eval", "default", "--people", "2", "--mode", "mavlink", "--episodes", "1"])
-    assert rc == 2
-    assert "uavnav sim --people" in capsys.readouterr().err

@@ -64,7 +64,7 @@ from autonomy.link import CommandError, LinkError, open_link
 from autonomy.link.base import PX4_MODE_OFFBOARD
 from autonomy.navigation import Navigator, NavigatorConfig
 from autonomy.observation import ObservationSpec, build_observation, heading_to_goal_rad
-from autonomy.runtime import feed_pipeline
+from autonomy.runtime import feed_pipeline, feed_tracker, shield_movers
 from autonomy.safety import RangeScan, SafetyConfig, SafetyInput, SafetyShield
 from simvehicle.disturbance import DisturbanceConfig
 from simvehicle.world import Scenario, ScenarioError
@@ -150,6 +150,12 @@ class MavlinkEnvConfig:
     planner: fly with the navigation layer (:mod:`autonomy.navigation`, as ``uavnav fly``):
       the observation's goal is the planner's subgoal; no route: the step holds (setpoint
       0) and after ``unreachable_timeout_s`` the episode ends as ``unreachable``.
+    track_people: run the runtime's tracker of moving obstacles on every scan
+      (:mod:`autonomy.perception`): the shield predicts its tracks, the planner's map leaves
+      them out (OBSTACLE_DISTANCE then stays at 10 Hz in lockstep too).
+    people_per_400m2: the simulator the env starts walks this many people per 400 m^2
+      (``uavnav sim --people``); a contact a walker caused where the vehicle could not get
+      away ends the episode as ``collision_by_person``.
     """
 
     url: str | None = None
@@ -168,6 +174,8 @@ class MavlinkEnvConfig:
     sim_log: str | None = None
     planner: NavigatorConfig | None = None
     unreachable_timeout_s: float = 10.0
+    track_people: bool = False
+    people_per_400m2: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("speed_factor", "connect_timeout_s", "ready_timeout_s", "step_timeout_s"):
@@ -209,7 +217,7 @@ class MavlinkEnvConfig:
         """The (message name, Hz) pairs the env asks for: ``stream_rates_hz``, with
         OBSTACLE_DISTANCE at ``lockstep_scan_rate_hz`` in lockstep without a planner."""
         rates = self.stream_rates_hz
-        if not (self.pause_between_steps and self.planner is None
+        if not (self.pause_between_steps and self.planner is None and not self.track_people
                 and self.lockstep_scan_rate_hz is not None):
             return rates
         kept = tuple((n, hz) for n, hz in rates or () if n != "OBSTACLE_DISTANCE")
@@ -330,6 +338,11 @@ class MavlinkNavEnv(gym.Env):
                                    ) if self.link_config.shield else None
         self.navigator = Navigator(self.link_config.planner) \
             if self.link_config.planner is not None else None
+        self.tracker = None
+        if self.link_config.track_people:
+            from autonomy.perception import MovingObstacleTracker
+
+            self.tracker = MovingObstacleTracker()
         self._hold = False
         self.late_steps = 0
         self.offboard_recoveries = 0
@@ -389,7 +402,9 @@ class MavlinkNavEnv(gym.Env):
                 scenario=self.rooms[0].spec, speed_factor=lc.speed_factor, seed=lc.sim_seed,
                 lidar_beams=self.config.lidar_beams,
                 lidar_rays_per_beam=self.config.lidar_rays_per_beam,
-                extra_args=stream_rate_args(lc.requested_stream_rates())), log_path=lc.sim_log)
+                extra_args=stream_rate_args(lc.requested_stream_rates())
+                + (("--people", repr(float(lc.people_per_400m2)))
+                   if lc.people_per_400m2 > 0 else ())), log_path=lc.sim_log)
             self._sim.start(lc.connect_timeout_s)
             url = self._sim.url
         self._link = open_link(url, setpoint_rate_hz=lc.stream_rate_hz)
@@ -444,6 +459,7 @@ class MavlinkNavEnv(gym.Env):
         scan = feed_pipeline(self.estimator, msg, self._link.vehicle_time_s)
         if scan is not None:
             self._scan = scan
+            feed_tracker(self.tracker, self.estimator, scan)
         elif name == "STATUSTEXT":
             text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
             self._texts.append((self._link.vehicle_time_s or 0.0, text))
@@ -512,6 +528,8 @@ class MavlinkNavEnv(gym.Env):
         t_place = link.vehicle_time_s or 0.0
         self._flush()
         self.estimator.reset()
+        if self.tracker is not None:
+            self.tracker.reset()
         self._scan = None
         self._crash_text = self._disarmed = self._heartbeat_seen = False
         self._texts.clear()
@@ -633,7 +651,9 @@ class MavlinkNavEnv(gym.Env):
             vel_ne_m_s=vel, velocity_error_ne_m_s=verr,
             sigma_position_m=est.sigma_position_m if est_ok else None,
             yaw_rate_rad_s=est.yaw_rate_rad_s if est_ok else None,
-            sigma_velocity_m_s=est.sigma_velocity_m_s if est_ok else None)
+            sigma_velocity_m_s=est.sigma_velocity_m_s if est_ok else None,
+            movers=shield_movers(self.tracker, t, self.shield.config.sigma_gain)
+            if bool(health and health.healthy) else None)
         d = self.shield.filter(fwd, rate, situation, right_m_s=right)
         send_fwd, send_right = self.shield.compensated(d, situation)
         return send_fwd, send_right, d.yaw_rate_rad_s, d.interventions
@@ -656,8 +676,10 @@ class MavlinkNavEnv(gym.Env):
         target = self._episode["goal"]
         nav = self.navigator
         if nav is not None:
+            movers = None if self.tracker is None else \
+                self.tracker.mover_elements(sc, pos, yaw)
             d = nav.update(t, pos, yaw, sc.distances_cm, sc.increment_deg, sc.angle_offset_deg,
-                           sc.max_distance_cm, min_cm)
+                           sc.max_distance_cm, min_cm, movers=movers)
             self._hold = d.subgoal_ne_m is None
             if not self._hold:
                 target = np.asarray(d.subgoal_ne_m)
@@ -816,7 +838,10 @@ class MavlinkNavEnv(gym.Env):
         }
         if terminated or truncated:
             ep["done"] = True
-            info["reason"] = ("goal" if goal else "collision" if collided else "lost" if lost
+            by_person = collided and any(x.startswith("Person hit") and
+                                         x.endswith("walker's fault") for _, x in self._texts)
+            info["reason"] = ("goal" if goal else "collision_by_person" if by_person
+                              else "collision" if collided else "lost" if lost
                               else "unreachable" if gave_up else "timeout")
             info["is_success"] = goal
             if lost or collided:  # what the vehicle said, and the steps before
