@@ -27,8 +27,12 @@ START, GOAL = (3.0, 4.0), (12.0, 8.0)
 def test_the_holonomic_bundle_flies_through_a_1_m_door(tmp_path):
     log = tmp_path / "log"
     with running_sim("door:1", f"{START[0]},{START[1]},0") as sim:
+        # the controller's door flight at 5x: the people tracker's cost per scan (about
+        # 2 ms, 50 scans per wall second) made decisions late on 2 cores; the door with
+        # the tracker is flown at 2.5x in test_fly_people.py
         rc = fly_cli.main(["holonomic", "--connect", sim.url, "--goal", f"{GOAL[0]},{GOAL[1]}",
-                           "--takeoff", "--max-flight", "300", "--log", str(log)])
+                           "--takeoff", "--max-flight", "300", "--log", str(log),
+                           "--track-people", "off"])
     records = [json.loads(line) for line in (log / FLIGHT_LOG).read_text().splitlines()]
     assert rc == 0, [r["event"] for r in records if "event" in r][-8:]
     decisions = [r for r in records if "event" not in r and "estimate" in r]
