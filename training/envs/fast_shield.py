@@ -35,7 +35,10 @@ class FastShield:
     tracker on its scans, as on the vehicle; made here when not given); ``"truth"`` the
     walkers' true positions and last-step velocities (what a perfect tracker would give:
     the shield's own share of a result); ``"off"`` none (people are then only what the
-    scan shows now). The caller feeds the trackers (``FastTrackers.update``)."""
+    scan shows now). Given ``trackers`` are the caller's to feed (``FastTrackers.update``,
+    after each step) and reset; trackers made here are fed at each :meth:`filter` with the
+    scans of the step before and reset by :meth:`forget` (training with the shield in the
+    loop)."""
 
     def __init__(self, config: SafetyConfig, sim: BatchedNavSim, seed: int,
                  scan_drop_pct: float = 0.0, log_interventions: bool = True,
@@ -62,14 +65,18 @@ class FastShield:
                                                    sim.lidar).increment_deg
         self.people = people if sim.crowd is not None else "off"
         self.trackers = trackers
-        if self.people == "tracked" and trackers is None:
+        self._own_trackers = self.people == "tracked" and trackers is None
+        if self._own_trackers:
             from training.envs.fast_tracking import FastTrackers
 
             self.trackers = FastTrackers(sim, sigma_gain=self.config.sigma_gain)
 
     def forget(self, slots: np.ndarray) -> None:
-        """New episodes in ``slots``: no scan kept from the last one."""
+        """New episodes in ``slots``: no scan kept from the last one (nor tracks, when the
+        trackers are this shield's)."""
         self._scan_t[slots] = -np.inf
+        if self._own_trackers:
+            self.trackers.reset(slots)
 
     def _movers(self, pos: np.ndarray, yaw: np.ndarray, t: np.ndarray, active: np.ndarray
                 ) -> Movers | None:
@@ -78,6 +85,8 @@ class FastShield:
         if self.people == "off":
             return None
         if self.people == "tracked":
+            if self._own_trackers:
+                self.trackers.update(active)
             return self.trackers.movers(pos, yaw, t, active)
         crowd = sim.crowd
         vel = crowd.step_ne_m / (sim.config.decision_period_s

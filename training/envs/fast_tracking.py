@@ -10,6 +10,8 @@ from these tracks, as on the vehicle.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from autonomy.braking import Movers
@@ -41,8 +43,6 @@ class FastTrackers:
 
     def update(self, active: np.ndarray) -> None:
         """Feed every active slot the scans its last step cast."""
-        import time
-
         for t, cm, pos, yaw in self.sim.tracking_scans:
             tt = np.broadcast_to(np.asarray(t, dtype=np.float64), (self.sim.num_envs,))
             for i in np.flatnonzero(active):

@@ -175,3 +175,5 @@ def test_a_hovering_vehicle_gets_out_of_a_walkers_way(tmp_path, route, speed):
 
     assert run(None)  # left alone, the walker walks into it
     assert not run("truth")  # the shield predicts the walker and steps aside
+    # and with its own trackers, fed the scans between decisions (training's shield)
+    assert not run("tracked")
